@@ -1,0 +1,3 @@
+from rediffuser.cli import main
+
+main()

@@ -1,0 +1,39 @@
+"""The ``rediffuser`` command line: thin wiring over the library modules.
+
+Every user error (:class:`rediffuser.errors.RediffuserError`) is printed as one line on stderr with exit code 2.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import typer
+
+from rediffuser.cli import data as _data
+from rediffuser.cli import train as _train
+from rediffuser.cli._app import app
+from rediffuser.errors import RediffuserError
+
+__all__ = ["app", "main"]
+_registered = (_data, _train)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of the console script; turns user errors into one line on stderr and exit code 2."""
+    try:
+        app(args=argv, standalone_mode=False)
+    except RediffuserError as error:
+        print(f"error: {error}", file=sys.stderr)
+        raise SystemExit(2) from None
+    except typer.Exit as done:
+        raise SystemExit(done.exit_code) from None
+    except typer.Abort:
+        print("aborted", file=sys.stderr)
+        raise SystemExit(130) from None
+    except Exception as error:  # click usage errors
+        import click
+
+        if isinstance(error, click.ClickException):
+            error.show()
+            raise SystemExit(2) from None
+        raise

@@ -1,0 +1,17 @@
+"""The Typer application objects that the command modules attach to."""
+
+from __future__ import annotations
+
+import typer
+
+app = typer.Typer(
+    name="rediffuser",
+    help="Reliable diffusion planning: Diffuser and ReDiffuser for offline RL.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+train_app = typer.Typer(help="Train models (diffusion planner, value function).", no_args_is_help=True)
+data_app = typer.Typer(help="Generate and inspect offline datasets.", no_args_is_help=True)
+app.add_typer(train_app, name="train")
+app.add_typer(data_app, name="data")

@@ -1,0 +1,3 @@
+"""``rediffuser data ...`` commands (generate, info)."""
+
+from __future__ import annotations

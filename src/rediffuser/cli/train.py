@@ -1,0 +1,3 @@
+"""``rediffuser train ...`` commands."""
+
+from __future__ import annotations
