@@ -93,9 +93,7 @@ def validate_arrays(data: OfflineDataset) -> None:
         array = getattr(data, name)
         if not np.isfinite(array).all():
             bad = int(np.count_nonzero(~np.isfinite(array)))
-            raise DatasetError(
-                f"'{name}' contains {bad} NaN or infinite values; clean the dataset or regenerate it"
-            )
+            raise DatasetError(f"'{name}' contains {bad} NaN or infinite values; clean the dataset or regenerate it")
 
 
 def _as_float32(array: np.ndarray) -> np.ndarray:
@@ -168,6 +166,7 @@ def save_d4rl(path: str | os.PathLike[str], data: OfflineDataset, compression: s
     path = Path(path).expanduser()
     try:
         with atomic_path(path, suffix=".hdf5") as tmp, h5py.File(tmp, "w") as handle:
+
             def put(key: str, array: np.ndarray) -> None:
                 handle.create_dataset(key, data=array, compression=compression)
 

@@ -1,0 +1,163 @@
+"""Typed configurations with named presets (``paper``, ``quick``, ``tiny``) per task family.
+
+Each field is documented once, in its ``metadata["help"]``; the command line lists these in ``--help`` and accepts
+overrides as ``--set section.field=value`` (e.g. ``--set train.batch_size=64``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from dataclasses import dataclass, field, fields
+from typing import Any, get_type_hints
+
+from rediffuser.errors import ConfigError
+
+
+def doc(default: Any, help: str) -> Any:
+    """A dataclass field with a default and its one-line documentation."""
+    if isinstance(default, (list, dict, tuple)):
+        return field(default_factory=lambda: default, metadata={"help": help})
+    return field(default=default, metadata={"help": help})
+
+
+@dataclass
+class ModelConfig:
+    """The temporal U-Net denoiser."""
+
+    dim: int = doc(32, "base channel width of the U-Net")
+    dim_mults: tuple[int, ...] = doc((1, 2, 4, 8), "width multipliers per resolution level")
+    attention: bool = doc(False, "linear attention after each residual pair (HalfCheetah)")
+
+
+@dataclass
+class DiffusionConfig:
+    """The diffusion process and its loss."""
+
+    horizon: int = doc(32, "planning horizon H (divisible by 2^(levels-1))")
+    n_diffusion_steps: int = doc(20, "diffusion steps T of the cosine schedule")
+    predict_epsilon: bool = doc(False, "predict the noise instead of x0")
+    clip_denoised: bool = doc(False, "clip predicted x0 to [-1, 1] (limits normalizer)")
+    action_weight: float = doc(10.0, "loss weight of the first action")
+    loss_discount: float = doc(1.0, "per-step discount of the loss weights")
+
+
+@dataclass
+class DataConfig:
+    """How windows are cut from the dataset."""
+
+    normalizer: str = doc("gaussian", "per-dimension normalizer: gaussian or limits")
+    windows: str = doc("padded", "window kind: padded (locomotion) or goal (Maze2D: first and last state)")
+    max_path_length: int = doc(1000, "episodes longer than this are cut into pieces")
+    maze2d_resegment: bool = doc(False, "Maze2D: end a path where the agent leaves the goal (ignore timeouts)")
+    termination_penalty: float = doc(-100.0, "added to the last reward of terminated episodes (value targets)")
+    discount: float = doc(0.997, "discount of the value targets")
+
+
+@dataclass
+class TrainConfig:
+    """The optimisation loop."""
+
+    steps: int = doc(1_000_000, "optimizer steps")
+    batch_size: int = doc(32, "windows per gradient step")
+    learning_rate: float = doc(2e-4, "Adam learning rate")
+    gradient_accumulation: int = doc(2, "batches accumulated per optimizer step")
+    ema_decay: float = doc(0.995, "decay of the exponential moving average of the weights")
+    ema_every: int = doc(10, "update the EMA every this many steps")
+    ema_start: int = doc(2000, "before this step the EMA is a copy of the weights")
+    save_every: int = doc(10_000, "write a checkpoint every this many steps")
+    log_every: int = doc(100, "log metrics every this many steps")
+    seed: int = doc(0, "seed of the window sampling and the diffusion noise")
+
+
+@dataclass
+class DiffuserConfig:
+    """Everything that defines a Diffuser training run."""
+
+    model: ModelConfig = field(default_factory=ModelConfig)
+    diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+
+@dataclass
+class ValueConfig:
+    """Everything that defines a value-function training run (trained on noisy trajectories)."""
+
+    model: ModelConfig = field(default_factory=ModelConfig)
+    diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    train: TrainConfig = field(default_factory=lambda: TrainConfig(steps=200_000))
+
+
+# ------------------------------------------------------------------------------------------ serialisation
+def to_dict(config: Any) -> dict[str, Any]:
+    """Plain nested dict of a config (tuples become lists)."""
+    return dataclasses.asdict(config)
+
+
+def from_dict(cls: type, payload: dict[str, Any]) -> Any:
+    """Rebuild a config of class ``cls`` from :func:`to_dict` output; unknown keys are an error."""
+    hints = get_type_hints(cls)
+    kwargs: dict[str, Any] = {}
+    for key, value in payload.items():
+        if key not in hints:
+            raise ConfigError(f"unknown config field '{key}' for {cls.__name__}")
+        kind = hints[key]
+        if dataclasses.is_dataclass(kind):
+            kwargs[key] = from_dict(kind, value)  # type: ignore[arg-type]
+        elif isinstance(value, list):
+            kwargs[key] = tuple(value)
+        else:
+            kwargs[key] = value
+    return cls(**kwargs)
+
+
+def field_docs(config_cls: type) -> list[tuple[str, str, str]]:
+    """(``section.field``, type, help) for every documented field of a two-level config class."""
+    rows = []
+    hints = get_type_hints(config_cls)
+    for section in fields(config_cls):
+        section_cls = hints[section.name]
+        section_hints = get_type_hints(section_cls)
+        for item in fields(section_cls):
+            type_name = getattr(section_hints[item.name], "__name__", str(section_hints[item.name]))
+            rows.append((f"{section.name}.{item.name}", type_name, item.metadata.get("help", "")))
+    return rows
+
+
+def _parse_value(text: str, kind: Any, name: str) -> Any:
+    try:
+        if kind is bool:
+            if text.lower() in ("1", "true", "yes", "on"):
+                return True
+            if text.lower() in ("0", "false", "no", "off"):
+                return False
+            raise ValueError(text)
+        if kind in (int, float, str):
+            return kind(float(text)) if kind is int and re.fullmatch(r"\d+(\.0*)?e\d+", text) else kind(text)
+        return tuple(int(part) for part in text.strip("()[] ").split(",") if part.strip())
+    except ValueError:
+        raise ConfigError(f"cannot read '{text}' as the value of {name}") from None
+
+
+def apply_overrides(config: Any, overrides: list[str]) -> Any:
+    """Return a copy of ``config`` with ``section.field=value`` overrides applied."""
+    config = dataclasses.replace(config)
+    for override in overrides:
+        if "=" not in override:
+            raise ConfigError(f"override '{override}' must look like section.field=value, e.g. train.steps=1000")
+        path, text = override.split("=", 1)
+        parts = path.strip().split(".")
+        if len(parts) != 2:
+            raise ConfigError(f"override '{override}' must name a section and a field, e.g. train.steps=1000")
+        section_name, field_name = parts
+        if not hasattr(config, section_name):
+            raise ConfigError(f"unknown config section '{section_name}'; see --help for the fields")
+        section = dataclasses.replace(getattr(config, section_name))
+        hints = get_type_hints(type(section))
+        if field_name not in hints:
+            raise ConfigError(f"unknown config field '{path}'; see --help for the fields")
+        setattr(section, field_name, _parse_value(text.strip(), hints[field_name], path))
+        setattr(config, section_name, section)
+    return config

@@ -1,0 +1,151 @@
+"""Window datasets: fixed-horizon slices of episodes, normalized, in the ``[action, observation]`` row layout.
+
+Three kinds, as the reference Diffuser uses them:
+
+* ``padded`` (locomotion): windows start anywhere in an episode and may run past its end; the missing rows are
+  raw zeros (the reference's padding), normalized like real rows. Conditioned on the first state.
+* ``goal`` (Maze2D): windows lie fully inside a path (no padding) and are conditioned on their first and last
+  state, which is how the planner is later asked to go from the current state to the target.
+* value targets (for either kind, ``with_values=True``): the discounted return from the window's first step to
+  the end of its episode, ``V_t = sum_k gamma^k r_{t+k}``, with ``termination_penalty`` added to the last reward of
+  episodes that end by termination (not by time-out).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import torch
+
+from rediffuser.data.episodes import episode_bounds, split_lengths
+from rediffuser.data.hdf5 import OfflineDataset
+from rediffuser.data.normalizers import Normalizer, fit_normalizer
+from rediffuser.errors import ConfigError, DatasetError
+
+WindowKind = Literal["padded", "goal"]
+Conditions = dict[int, torch.Tensor]
+
+
+@dataclass
+class Batch:
+    """A training batch: normalized trajectories ``[B, H, A + O]``, their conditions and optional values."""
+
+    trajectories: torch.Tensor
+    conditions: Conditions
+    values: torch.Tensor | None = None
+
+    def to(self, device: torch.device | str) -> Batch:
+        return Batch(
+            trajectories=self.trajectories.to(device),
+            conditions={k: v.to(device) for k, v in self.conditions.items()},
+            values=None if self.values is None else self.values.to(device),
+        )
+
+
+def discounted_returns(rewards: np.ndarray, bounds: np.ndarray, discount: float) -> np.ndarray:
+    """Per step, the discounted sum of rewards from that step to the end of its episode."""
+    returns = np.zeros(len(rewards), dtype=np.float64)
+    for start, end in bounds:
+        running = 0.0
+        for t in range(int(end) - 1, int(start) - 1, -1):
+            running = float(rewards[t]) + discount * running
+            returns[t] = running
+    return returns
+
+
+class WindowDataset:
+    """Normalized windows of ``horizon`` steps cut from the episodes of an :class:`OfflineDataset`.
+
+    Args:
+        data: the transitions.
+        horizon: window length H.
+        kind: ``"padded"`` or ``"goal"`` (see the module docstring).
+        normalizer: ``"gaussian"`` or ``"limits"``, fitted on the real steps of complete episodes only.
+        max_path_length: episodes longer than this are cut into consecutive pieces.
+        timeouts: optional replacement for the stored timeouts (e.g. Maze2D's leave-goal re-segmentation).
+        with_values: also compute value targets (discount, termination_penalty).
+    """
+
+    def __init__(
+        self,
+        data: OfflineDataset,
+        horizon: int,
+        kind: WindowKind = "padded",
+        normalizer: str = "gaussian",
+        max_path_length: int = 1000,
+        timeouts: np.ndarray | None = None,
+        with_values: bool = False,
+        discount: float = 0.997,
+        termination_penalty: float = -100.0,
+    ) -> None:
+        if horizon < 1:
+            raise ConfigError(f"horizon must be at least 1, got {horizon}")
+        if kind not in ("padded", "goal"):
+            raise ConfigError(f"unknown window kind '{kind}'; choose 'padded' or 'goal'")
+        self.horizon = horizon
+        self.kind = kind
+        self.action_dim = data.action_dim
+        self.observation_dim = data.observation_dim
+        stored_timeouts = data.timeouts if timeouts is None else np.asarray(timeouts, dtype=bool)
+        bounds = split_lengths(episode_bounds(data.terminals, stored_timeouts), max_path_length)
+        self.bounds = bounds
+        real = np.concatenate([np.arange(s, e) for s, e in bounds])
+        raw_rows = np.concatenate([data.actions, data.observations], axis=1)
+        self.normalizer: Normalizer = fit_normalizer(normalizer, raw_rows[real])
+        self.rows = np.asarray(self.normalizer.normalize(raw_rows.astype(np.float32)), dtype=np.float32)
+        self.pad_row = np.asarray(self.normalizer.normalize(np.zeros((1, raw_rows.shape[1]), np.float32)))[0]
+        self.starts, self.ends = self._window_starts(bounds)
+        if self.starts.size == 0:
+            longest = int((bounds[:, 1] - bounds[:, 0]).max())
+            raise DatasetError(
+                f"no episode is long enough for horizon {horizon} (longest has {longest} steps); "
+                "use a shorter horizon or padded windows"
+            )
+        self.values: np.ndarray | None = None
+        if with_values:
+            rewards = data.rewards.astype(np.float64).copy()
+            ends_by_termination = bounds[data.terminals[bounds[:, 1] - 1], 1] - 1
+            rewards[ends_by_termination] += termination_penalty
+            self.values = discounted_returns(rewards, bounds, discount)[self.starts].astype(np.float32)
+
+    def _window_starts(self, bounds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        starts, ends = [], []
+        for start, end in bounds:
+            last = end - 1 if self.kind == "padded" else end - self.horizon
+            if last < start:
+                continue
+            window_starts = np.arange(start, last + 1)
+            starts.append(window_starts)
+            ends.append(np.full_like(window_starts, end))
+        if not starts:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        return np.concatenate(starts), np.concatenate(ends)
+
+    def __len__(self) -> int:
+        return int(self.starts.size)
+
+    @property
+    def transition_dim(self) -> int:
+        return self.action_dim + self.observation_dim
+
+    def windows(self, indices: np.ndarray) -> Batch:
+        """The windows with the given indices (in ``[0, len(self))``) as a batch."""
+        offsets = np.arange(self.horizon)
+        rows_index = self.starts[indices, None] + offsets[None, :]
+        valid = rows_index < self.ends[indices, None]
+        trajectories = self.rows[np.minimum(rows_index, self.ends[indices, None] - 1)]
+        trajectories[~valid] = self.pad_row
+        observations = trajectories[:, :, self.action_dim :]
+        conditions = {0: torch.from_numpy(observations[:, 0].copy())}
+        if self.kind == "goal":
+            conditions[self.horizon - 1] = torch.from_numpy(observations[:, -1].copy())
+        values = None
+        if self.values is not None:
+            values = torch.from_numpy(self.values[indices, None].copy())
+        return Batch(torch.from_numpy(trajectories), conditions, values)
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
+        """A batch of windows drawn uniformly (with replacement) using ``rng``."""
+        return self.windows(rng.integers(0, len(self), size=batch_size))

@@ -1,0 +1,376 @@
+"""Gaussian diffusion over trajectories (Ho et al., 2020; Janner et al., 2022), with inpainting conditions.
+
+Notation: ``x_0`` a normalized trajectory ``[B, H, A + O]``; ``q(x_t | x_0) = N(sqrt(abar_t) x_0, (1 - abar_t) I)``
+(Eq. 1 of DDPM); the denoiser predicts ``x_0`` (or the noise ``eps``); the reverse step samples the posterior
+``q(x_{t-1} | x_t, x_0)`` with fixed variance ``beta~_t = beta_t (1 - abar_{t-1}) / (1 - abar_t)`` (DDPM Eq. 7).
+Conditioning is inpainting: observation columns at the conditioned time indices are overwritten with the given
+states in training (input and output) and after every reverse step; actions are never overwritten.
+
+Samplers: ``ddpm`` (ancestral, every step) and ``ddim`` (Song et al., 2021, Eq. 12) on any subsequence of the
+training steps, which reuses a DDPM-trained model unchanged. Value guidance (Diffuser Sec. 3.2): before each
+reverse step, ``n_guide_steps`` times ``x_t += scale * beta~_t * grad_x J(x_t, t)`` (zero when ``t < t_stopgrad``),
+re-applying the conditions each time.
+
+Every sampling call takes an explicit ``torch.Generator``: the same generator state gives the same plan.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Literal
+
+import torch
+from torch import nn
+
+from rediffuser.data.windows import Conditions
+from rediffuser.errors import ConfigError
+
+Sampler = Literal["ddpm", "ddim"]
+
+
+def cosine_beta_schedule(steps: int, s: float = 0.008) -> torch.Tensor:
+    """Cosine schedule (Nichol & Dhariwal, 2021, Eq. 17) as the reference computes it, betas clipped to [0, 0.999]."""
+    count = steps + 1
+    x = torch.linspace(0, count, count, dtype=torch.float64)
+    alphas_cumprod = torch.cos(((x / count) + s) / (1 + s) * math.pi * 0.5) ** 2
+    alphas_cumprod = alphas_cumprod / alphas_cumprod[0]
+    betas = 1 - (alphas_cumprod[1:] / alphas_cumprod[:-1])
+    return betas.clamp(0.0, 0.999).float()
+
+
+def schedule_buffers(steps: int) -> dict[str, torch.Tensor]:
+    """Every per-step coefficient of the forward process and the posterior, computed in float64, stored float32."""
+    betas = cosine_beta_schedule(steps).double()
+    alphas = 1.0 - betas
+    alphas_cumprod = torch.cumprod(alphas, dim=0)
+    alphas_cumprod_prev = torch.cat([torch.ones(1, dtype=torch.float64), alphas_cumprod[:-1]])
+    posterior_variance = betas * (1.0 - alphas_cumprod_prev) / (1.0 - alphas_cumprod)
+    buffers = {
+        "betas": betas,
+        "alphas_cumprod": alphas_cumprod,
+        "alphas_cumprod_prev": alphas_cumprod_prev,
+        "sqrt_alphas_cumprod": alphas_cumprod.sqrt(),
+        "sqrt_one_minus_alphas_cumprod": (1.0 - alphas_cumprod).sqrt(),
+        "sqrt_recip_alphas_cumprod": (1.0 / alphas_cumprod).sqrt(),
+        "sqrt_recipm1_alphas_cumprod": (1.0 / alphas_cumprod - 1).sqrt(),
+        "posterior_variance": posterior_variance,
+        "posterior_log_variance_clipped": posterior_variance.clamp(min=1e-20).log(),
+        "posterior_mean_coef1": betas * alphas_cumprod_prev.sqrt() / (1.0 - alphas_cumprod),
+        "posterior_mean_coef2": (1.0 - alphas_cumprod_prev) * alphas.sqrt() / (1.0 - alphas_cumprod),
+    }
+    return {name: value.float() for name, value in buffers.items()}
+
+
+def _at(buffer: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """Per-sample coefficient ``buffer[t]`` shaped ``[B, 1, 1]`` to broadcast over ``[B, H, C]``."""
+    return buffer[t][:, None, None]
+
+
+def noise_like(shape: tuple[int, ...], generator: torch.Generator, device: torch.device) -> torch.Tensor:
+    """Standard normal noise drawn from ``generator`` (on its own device, so CPU and GPU runs share noise)."""
+    return torch.randn(shape, generator=generator, device=generator.device).to(device)
+
+
+def noisy_training_input(
+    module: nn.Module, x0: torch.Tensor, conditions: Conditions, generator: torch.Generator
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Forward noising (DDPM Eq. 4): draw ``t ~ U{0..T-1}`` and ``eps``, return ``(x_t, t, eps)``.
+
+    The conditions are inpainted into ``x_t``.
+
+    ``module`` carries the schedule buffers (``n_timesteps``, ``sqrt_alphas_cumprod``, ...).
+    """
+    batch = x0.shape[0]
+    t = torch.randint(0, module.n_timesteps, (batch,), generator=generator, device=generator.device).to(x0.device)
+    noise = noise_like(tuple(x0.shape), generator, x0.device)
+    x_t = _at(module.sqrt_alphas_cumprod, t) * x0 + _at(module.sqrt_one_minus_alphas_cumprod, t) * noise
+    return apply_conditions(x_t, conditions, module.action_dim), t, noise
+
+
+def apply_conditions(x: torch.Tensor, conditions: Conditions, action_dim: int) -> torch.Tensor:
+    """Inpaint: overwrite the observation columns at each conditioned time index (in place; returns ``x``)."""
+    for index, state in conditions.items():
+        x[:, index, action_dim:] = state
+    return x
+
+
+def loss_weights(
+    horizon: int, transition_dim: int, action_dim: int, action_weight: float, discount: float
+) -> torch.Tensor:
+    """Weights ``[H, C]`` of the L2 loss: ``discount^t`` over time normalized by its mean; first action weighted
+    ``action_weight``."""
+    discounts = discount ** torch.arange(horizon, dtype=torch.float32)
+    discounts = discounts / discounts.mean()
+    weights = discounts[:, None].repeat(1, transition_dim)
+    weights[0, :action_dim] = action_weight
+    return weights
+
+
+@dataclass
+class Guide:
+    """Value guidance settings for sampling (Diffuser Sec. 3.2; defaults of the released locomotion models).
+
+    Args:
+        value: a network ``J(x_t, t) -> [B, 1]``.
+        scale: step size of each gradient step.
+        n_guide_steps: gradient steps before each reverse step.
+        t_stopgrad: no guidance at diffusion steps ``t < t_stopgrad``.
+        scale_by_variance: multiply the gradient by the posterior variance at t (the reference's fixed version);
+            otherwise by the posterior standard deviation (an older branch).
+    """
+
+    value: Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+    scale: float = 0.1
+    n_guide_steps: int = 2
+    t_stopgrad: int = 2
+    scale_by_variance: bool = True
+
+
+@dataclass
+class SampleResult:
+    """The output of one sampling call: trajectories ``[B, H, C]`` (normalized), values ``[B]`` if guided
+    (sorted, best first), and the optional denoising chain ``[B, S + 1, H, C]``."""
+
+    trajectories: torch.Tensor
+    values: torch.Tensor | None = None
+    chain: torch.Tensor | None = None
+    order: torch.Tensor | None = field(default=None)
+
+
+class GaussianDiffusion(nn.Module):
+    """Diffusion model over ``[H, A + O]`` trajectories with a denoiser network.
+
+    Args:
+        model: denoiser ``f(x_t, t) -> x_0`` (or ``eps`` when ``predict_epsilon``), shapes ``[B, H, C]``.
+        horizon: training horizon H (sampling may use another valid horizon).
+        observation_dim, action_dim: the column split; observations are the last ``observation_dim`` columns.
+        n_diffusion_steps: T.
+        predict_epsilon: the network predicts the noise instead of ``x_0``.
+        clip_denoised: clip the predicted ``x_0`` to [-1, 1] (Maze2D with the limits normalizer).
+        action_weight, loss_discount: loss weights (see :func:`loss_weights`).
+    """
+
+    def __init__(
+        self,
+        model: nn.Module,
+        horizon: int,
+        observation_dim: int,
+        action_dim: int,
+        n_diffusion_steps: int = 20,
+        predict_epsilon: bool = False,
+        clip_denoised: bool = False,
+        action_weight: float = 1.0,
+        loss_discount: float = 1.0,
+    ) -> None:
+        super().__init__()
+        if n_diffusion_steps < 1:
+            raise ConfigError(f"n_diffusion_steps must be at least 1, got {n_diffusion_steps}")
+        self.model = model
+        self.horizon = horizon
+        self.observation_dim = observation_dim
+        self.action_dim = action_dim
+        self.transition_dim = observation_dim + action_dim
+        self.n_timesteps = n_diffusion_steps
+        self.predict_epsilon = predict_epsilon
+        self.clip_denoised = clip_denoised
+        self.action_weight = action_weight
+        self.loss_discount = loss_discount
+
+        for name, value in schedule_buffers(n_diffusion_steps).items():
+            self.register_buffer(name, value, persistent=False)
+        self.register_buffer(
+            "weights",
+            loss_weights(horizon, self.transition_dim, action_dim, action_weight, loss_discount),
+            persistent=False,
+        )
+
+    # ----------------------------------------------------------------------------------------------- helpers
+    def predict_start(self, x_t: torch.Tensor, t: torch.Tensor, output: torch.Tensor) -> torch.Tensor:
+        """``x_0`` from the network output: the output itself, or ``(x_t - sqrt(1 - abar) eps) / sqrt(abar)``."""
+        if self.predict_epsilon:
+            return _at(self.sqrt_recip_alphas_cumprod, t) * x_t - _at(self.sqrt_recipm1_alphas_cumprod, t) * output
+        return output
+
+    def denoise(self, x_t: torch.Tensor, t: torch.Tensor, conditions: Conditions) -> torch.Tensor:
+        """The model's estimate of ``x_0`` at ``(x_t, t)``, clipped if configured, with conditions inpainted."""
+        x0 = self.predict_start(x_t, t, self.model(x_t, t))
+        if self.clip_denoised:
+            x0 = x0.clamp(-1.0, 1.0)
+        return apply_conditions(x0, conditions, self.action_dim)
+
+    # ---------------------------------------------------------------------------------------------- training
+    def loss(self, x0: torch.Tensor, conditions: Conditions, generator: torch.Generator) -> torch.Tensor:
+        """Weighted L2 between the network output and ``x_0`` (or ``eps``) at a uniformly drawn step (DDPM Eq. 14)."""
+        x_t, t, noise = noisy_training_input(self, x0, conditions, generator)
+        output = self.model(x_t, t)
+        if self.predict_epsilon:
+            target = noise
+        else:
+            output = apply_conditions(output, conditions, self.action_dim)
+            target = x0
+        weights = (
+            self.weights
+            if x0.shape[1] == self.horizon
+            else loss_weights(
+                x0.shape[1], self.transition_dim, self.action_dim, self.action_weight, self.loss_discount
+            ).to(x0.device)
+        )
+        return ((output - target) ** 2 * weights).mean()
+
+    # ---------------------------------------------------------------------------------------------- sampling
+    def timesteps(self, sampler: Sampler, steps: int | None) -> list[int]:
+        """The descending diffusion steps a sampler visits (all T for DDPM; an even subsequence for DDIM)."""
+        if sampler == "ddpm":
+            if steps not in (None, self.n_timesteps):
+                raise ConfigError(
+                    f"the ddpm sampler takes every one of the {self.n_timesteps} steps; use --sampler ddim for "
+                    f"{steps} steps"
+                )
+            return list(range(self.n_timesteps - 1, -1, -1))
+        if sampler != "ddim":
+            raise ConfigError(f"unknown sampler '{sampler}'; choose 'ddpm' or 'ddim'")
+        steps = self.n_timesteps if steps is None else steps
+        if not 1 <= steps <= self.n_timesteps:
+            raise ConfigError(f"ddim steps must be in [1, {self.n_timesteps}], got {steps}")
+        grid = torch.linspace(0, self.n_timesteps - 1, steps).round().long().unique().tolist()
+        return sorted(grid, reverse=True)
+
+    def _guide(self, x: torch.Tensor, t: torch.Tensor, conditions: Conditions, guide: Guide) -> torch.Tensor:
+        if int(t[0]) < guide.t_stopgrad:
+            return x
+        factor = _at(self.posterior_variance, t)
+        if not guide.scale_by_variance:
+            factor = factor.sqrt()
+        for _ in range(guide.n_guide_steps):
+            with torch.enable_grad():
+                x_in = x.detach().requires_grad_(True)
+                (gradient,) = torch.autograd.grad(guide.value(x_in, t).sum(), x_in)
+            x = apply_conditions(x.detach() + guide.scale * factor * gradient, conditions, self.action_dim)
+        return x
+
+    def _ddpm_step(
+        self, x: torch.Tensor, t: torch.Tensor, conditions: Conditions, generator: torch.Generator
+    ) -> torch.Tensor:
+        x0 = self.denoise(x, t, conditions)
+        mean = _at(self.posterior_mean_coef1, t) * x0 + _at(self.posterior_mean_coef2, t) * x
+        if int(t[0]) == 0:
+            return mean
+        std = (0.5 * _at(self.posterior_log_variance_clipped, t)).exp()
+        return mean + std * noise_like(tuple(x.shape), generator, x.device)
+
+    def _ddim_step(
+        self,
+        x: torch.Tensor,
+        t: torch.Tensor,
+        t_prev: int,
+        conditions: Conditions,
+        eta: float,
+        generator: torch.Generator,
+    ) -> torch.Tensor:
+        x0 = self.denoise(x, t, conditions)
+        abar = _at(self.alphas_cumprod, t)
+        eps = (x - abar.sqrt() * x0) / (1.0 - abar).sqrt()
+        if t_prev < 0:
+            return x0
+        abar_prev = self.alphas_cumprod[t_prev]
+        sigma = eta * ((1 - abar_prev) / (1 - abar) * (1 - abar / abar_prev)).sqrt()
+        x_prev = abar_prev.sqrt() * x0 + (1 - abar_prev - sigma**2).clamp(min=0).sqrt() * eps
+        if eta > 0:
+            x_prev = x_prev + sigma * noise_like(tuple(x.shape), generator, x.device)
+        return x_prev
+
+    @torch.no_grad()
+    def sample(
+        self,
+        conditions: Conditions,
+        generator: torch.Generator,
+        batch_size: int | None = None,
+        horizon: int | None = None,
+        sampler: Sampler = "ddpm",
+        steps: int | None = None,
+        eta: float = 0.0,
+        guide: Guide | None = None,
+        return_chain: bool = False,
+    ) -> SampleResult:
+        """Sample trajectories that satisfy ``conditions`` exactly.
+
+        Args:
+            conditions: ``{time index: states [B, O]}`` (normalized); ``B`` is the batch size.
+            generator: the random generator that makes the call reproducible.
+            batch_size: defaults to the conditions' batch size.
+            horizon: defaults to the training horizon; any horizon the network accepts.
+            sampler: ``"ddpm"`` (ancestral, all steps) or ``"ddim"`` (``steps`` of them, ``eta`` noise).
+            guide: optional value guidance; the candidates are then returned sorted by value, best first.
+            return_chain: also return the intermediate ``x_t``.
+        """
+        horizon = self.horizon if horizon is None else horizon
+        if conditions:
+            batch_size = next(iter(conditions.values())).shape[0] if batch_size is None else batch_size
+        if batch_size is None:
+            raise ConfigError("give batch_size when sampling without conditions")
+        for index, state in conditions.items():
+            if not 0 <= index < horizon:
+                raise ConfigError(f"condition index {index} lies outside the horizon {horizon}")
+            if state.shape != (batch_size, self.observation_dim):
+                raise ConfigError(
+                    f"condition at {index} has shape {tuple(state.shape)}, "
+                    f"expected ({batch_size}, {self.observation_dim})"
+                )
+        device = self.betas.device
+        schedule = self.timesteps(sampler, steps)
+        x = noise_like((batch_size, horizon, self.transition_dim), generator, device)
+        x = apply_conditions(x, conditions, self.action_dim)
+        chain = [x] if return_chain else None
+        for position, step in enumerate(schedule):
+            t = torch.full((batch_size,), step, dtype=torch.long, device=device)
+            if guide is not None:
+                x = self._guide(x, t, conditions, guide)
+            if sampler == "ddpm":
+                x = self._ddpm_step(x, t, conditions, generator)
+            else:
+                t_prev = schedule[position + 1] if position + 1 < len(schedule) else -1
+                x = self._ddim_step(x, t, t_prev, conditions, eta, generator)
+            x = apply_conditions(x, conditions, self.action_dim)
+            if chain is not None:
+                chain.append(x)
+        result = SampleResult(trajectories=x, chain=None if chain is None else torch.stack(chain, dim=1))
+        if guide is not None:
+            zero = torch.zeros(batch_size, dtype=torch.long, device=device)
+            values = guide.value(x, zero).reshape(-1)
+            order = torch.argsort(values, descending=True)
+            result = SampleResult(
+                trajectories=x[order],
+                values=values[order],
+                chain=None if result.chain is None else result.chain[order],
+                order=order,
+            )
+        return result
+
+
+class ValueDiffusion(nn.Module):
+    """A value network trained on noisy trajectories ``x_t`` of the same cosine schedule (Diffuser Sec. 3.2).
+
+    ``loss`` regresses ``J(x_t, t)`` on the window's discounted return with MSE; calling the module evaluates
+    ``J(x, t)`` (the guide used by :meth:`GaussianDiffusion.sample`).
+    """
+
+    def __init__(self, model: nn.Module, observation_dim: int, action_dim: int, n_diffusion_steps: int) -> None:
+        super().__init__()
+        self.model = model
+        self.observation_dim = observation_dim
+        self.action_dim = action_dim
+        self.n_timesteps = n_diffusion_steps
+        for name, value in schedule_buffers(n_diffusion_steps).items():
+            self.register_buffer(name, value, persistent=False)
+
+    def forward(self, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        return self.model(x, t)
+
+    def loss(
+        self, x0: torch.Tensor, conditions: Conditions, values: torch.Tensor, generator: torch.Generator
+    ) -> torch.Tensor:
+        """MSE between ``J(x_t, t)`` and the target values, ``x_t`` drawn by forward noising at uniform t."""
+        x_t, t, _ = noisy_training_input(self, x0, conditions, generator)
+        return ((self.model(x_t, t) - values) ** 2).mean()

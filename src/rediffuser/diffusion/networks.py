@@ -1,0 +1,229 @@
+"""Denoiser and value networks over trajectories ``[B, H, C]`` (Janner et al., 2022).
+
+The temporal U-Net convolves over the time axis. Layer for layer it follows the reference Diffuser (see
+``docs``/the spec): residual temporal blocks with a time embedding, stride-2 down- and transposed up-sampling,
+optional linear attention. As in the reference, the highest-resolution skip connection is not used by the up
+path, so that parameter counts and behaviour match the published models.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import torch
+from torch import nn
+
+from rediffuser.errors import ConfigError
+
+
+class SinusoidalEmbedding(nn.Module):
+    """Sinusoidal step embedding ``[sin(t w_i), cos(t w_i)]`` with ``w_i = exp(-i ln(1e4) / (half - 1))``."""
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        if dim < 4 or dim % 2:
+            raise ConfigError(f"the time-embedding size must be even and at least 4, got {dim}")
+        half = dim // 2
+        frequencies = torch.exp(torch.arange(half, dtype=torch.float32) * -(math.log(10000.0) / (half - 1)))
+        self.register_buffer("frequencies", frequencies, persistent=False)
+
+    def forward(self, t: torch.Tensor) -> torch.Tensor:
+        angles = t.float()[:, None] * self.frequencies[None, :]
+        return torch.cat([angles.sin(), angles.cos()], dim=-1)
+
+
+def time_mlp(dim: int) -> nn.Sequential:
+    """Step embedding: sinusoidal(dim) -> Linear(dim, 4 dim) -> Mish -> Linear(4 dim, dim)."""
+    return nn.Sequential(SinusoidalEmbedding(dim), nn.Linear(dim, dim * 4), nn.Mish(), nn.Linear(dim * 4, dim))
+
+
+class Conv1dBlock(nn.Sequential):
+    """Conv1d(kernel k, padding k // 2) -> GroupNorm(8) -> Mish."""
+
+    def __init__(self, in_channels: int, out_channels: int, kernel_size: int, groups: int = 8) -> None:
+        super().__init__(
+            nn.Conv1d(in_channels, out_channels, kernel_size, padding=kernel_size // 2),
+            nn.GroupNorm(groups, out_channels),
+            nn.Mish(),
+        )
+
+
+class ResidualTemporalBlock(nn.Module):
+    """Two Conv1dBlocks (kernel 5); the projected time embedding is added after the first; 1x1 conv residual."""
+
+    def __init__(self, in_channels: int, out_channels: int, embed_dim: int, kernel_size: int = 5) -> None:
+        super().__init__()
+        self.block1 = Conv1dBlock(in_channels, out_channels, kernel_size)
+        self.block2 = Conv1dBlock(out_channels, out_channels, kernel_size)
+        self.time_projection = nn.Sequential(nn.Mish(), nn.Linear(embed_dim, out_channels))
+        self.residual = nn.Conv1d(in_channels, out_channels, 1) if in_channels != out_channels else nn.Identity()
+
+    def forward(self, x: torch.Tensor, time_embedding: torch.Tensor) -> torch.Tensor:
+        out = self.block1(x) + self.time_projection(time_embedding)[:, :, None]
+        return self.block2(out) + self.residual(x)
+
+
+class ChannelLayerNorm(nn.Module):
+    """Layer norm over the channel axis of ``[B, C, H]`` with a per-channel gain and bias."""
+
+    def __init__(self, channels: int, eps: float = 1e-5) -> None:
+        super().__init__()
+        self.eps = eps
+        self.gain = nn.Parameter(torch.ones(1, channels, 1))
+        self.bias = nn.Parameter(torch.zeros(1, channels, 1))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        var, mean = torch.var_mean(x, dim=1, unbiased=False, keepdim=True)
+        return (x - mean) / (var + self.eps).sqrt() * self.gain + self.bias
+
+
+class LinearAttention(nn.Module):
+    """Residual, pre-normalized linear attention over time (4 heads of 32), as used for HalfCheetah."""
+
+    def __init__(self, channels: int, heads: int = 4, head_dim: int = 32) -> None:
+        super().__init__()
+        self.heads, self.scale = heads, head_dim**-0.5
+        hidden = heads * head_dim
+        self.norm = ChannelLayerNorm(channels)
+        self.to_qkv = nn.Conv1d(channels, hidden * 3, 1, bias=False)
+        self.to_out = nn.Conv1d(hidden, channels, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        batch, _, length = x.shape
+        q, k, v = self.to_qkv(self.norm(x)).reshape(batch, 3, self.heads, -1, length).unbind(dim=1)
+        q = q * self.scale
+        k = k.softmax(dim=-1)
+        context = torch.einsum("bhdn,bhen->bhde", k, v)
+        out = torch.einsum("bhde,bhdn->bhen", context, q).reshape(batch, -1, length)
+        return x + self.to_out(out)
+
+
+def check_horizon(horizon: int, dim_mults: tuple[int, ...]) -> None:
+    """Raise a clear error unless ``horizon`` is divisible by ``2 ** (len(dim_mults) - 1)``."""
+    factor = 2 ** (len(dim_mults) - 1)
+    if horizon < 1 or horizon % factor:
+        raise ConfigError(
+            f"horizon {horizon} is not divisible by {factor} (2^(levels-1) for dim_mults {tuple(dim_mults)}); "
+            f"use a multiple of {factor}, e.g. {max(factor, round(horizon / factor) * factor)}"
+        )
+
+
+class TemporalUnet(nn.Module):
+    """The Diffuser denoiser: ``[B, H, C]`` noisy trajectories and steps ``[B]`` -> ``[B, H, C]``.
+
+    Args:
+        transition_dim: C = action_dim + observation_dim.
+        dim: base width (32 in every published model).
+        dim_mults: width multipliers per resolution level, e.g. (1, 2, 4, 8) or (1, 4, 8).
+        attention: add linear attention after each residual pair (HalfCheetah).
+    """
+
+    def __init__(
+        self, transition_dim: int, dim: int = 32, dim_mults: tuple[int, ...] = (1, 2, 4, 8), attention: bool = False
+    ) -> None:
+        super().__init__()
+        self.dim_mults = tuple(dim_mults)
+        dims = [transition_dim, *(dim * m for m in dim_mults)]
+        in_out = list(itertools.pairwise(dims))
+        self.time_mlp = time_mlp(dim)
+
+        def attend(channels: int) -> nn.Module:
+            return LinearAttention(channels) if attention else nn.Identity()
+
+        self.downs = nn.ModuleList()
+        for level, (c_in, c_out) in enumerate(in_out):
+            last = level == len(in_out) - 1
+            self.downs.append(
+                nn.ModuleList(
+                    [
+                        ResidualTemporalBlock(c_in, c_out, dim),
+                        ResidualTemporalBlock(c_out, c_out, dim),
+                        attend(c_out),
+                        nn.Identity() if last else nn.Conv1d(c_out, c_out, 3, stride=2, padding=1),
+                    ]
+                )
+            )
+        mid = dims[-1]
+        self.mid1 = ResidualTemporalBlock(mid, mid, dim)
+        self.mid_attention = attend(mid)
+        self.mid2 = ResidualTemporalBlock(mid, mid, dim)
+        self.ups = nn.ModuleList()
+        for c_in, c_out in reversed(in_out[1:]):
+            self.ups.append(
+                nn.ModuleList(
+                    [
+                        ResidualTemporalBlock(c_out * 2, c_in, dim),
+                        ResidualTemporalBlock(c_in, c_in, dim),
+                        attend(c_in),
+                        nn.ConvTranspose1d(c_in, c_in, 4, stride=2, padding=1),
+                    ]
+                )
+            )
+        self.final = nn.Sequential(Conv1dBlock(dim, dim, 5), nn.Conv1d(dim, transition_dim, 1))
+
+    def forward(self, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        check_horizon(x.shape[1], self.dim_mults)
+        x = x.transpose(1, 2)
+        embedding = self.time_mlp(t)
+        skips = []
+        for block1, block2, attention, downsample in self.downs:
+            x = attention(block2(block1(x, embedding), embedding))
+            skips.append(x)
+            x = downsample(x)
+        x = self.mid2(self.mid_attention(self.mid1(x, embedding)), embedding)
+        for block1, block2, attention, upsample in self.ups:
+            x = torch.cat([x, skips.pop()], dim=1)
+            x = upsample(attention(block2(block1(x, embedding), embedding)))
+        return self.final(x).transpose(1, 2)
+
+
+class ValueNetwork(nn.Module):
+    """Value of a noisy trajectory: the U-Net's down path, two width-halving blocks, then an MLP on [flat, t].
+
+    The flattened size is computed from the real shapes (the reference computes it wrongly for long horizons).
+    """
+
+    def __init__(
+        self, transition_dim: int, horizon: int, dim: int = 32, dim_mults: tuple[int, ...] = (1, 2, 4, 8)
+    ) -> None:
+        super().__init__()
+        dims = [transition_dim, *(dim * m for m in dim_mults)]
+        self.time_mlp = time_mlp(dim)
+        self.blocks = nn.ModuleList(
+            nn.ModuleList(
+                [
+                    ResidualTemporalBlock(c_in, c_out, dim),
+                    ResidualTemporalBlock(c_out, c_out, dim),
+                    nn.Conv1d(c_out, c_out, 3, stride=2, padding=1),
+                ]
+            )
+            for c_in, c_out in itertools.pairwise(dims)
+        )
+        mid = dims[-1]
+        self.mid1 = ResidualTemporalBlock(mid, mid // 2, dim)
+        self.mid_down1 = nn.Conv1d(mid // 2, mid // 2, 3, stride=2, padding=1)
+        self.mid2 = ResidualTemporalBlock(mid // 2, mid // 4, dim)
+        self.mid_down2 = nn.Conv1d(mid // 4, mid // 4, 3, stride=2, padding=1)
+        length = horizon
+        for _ in range(len(dim_mults) + 2):
+            length = (length - 1) // 2 + 1
+        flat = (mid // 4) * length
+        self.horizon = horizon
+        self.head = nn.Sequential(nn.Linear(flat + dim, flat // 2), nn.Mish(), nn.Linear(flat // 2, 1))
+
+    def forward(self, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        if x.shape[1] != self.horizon:
+            raise ConfigError(f"the value network was built for horizon {self.horizon}, got {x.shape[1]}")
+        x = x.transpose(1, 2)
+        embedding = self.time_mlp(t)
+        for block1, block2, downsample in self.blocks:
+            x = downsample(block2(block1(x, embedding), embedding))
+        x = self.mid_down1(self.mid1(x, embedding))
+        x = self.mid_down2(self.mid2(x, embedding))
+        return self.head(torch.cat([x.flatten(1), embedding], dim=-1))
+
+
+def parameter_count(module: nn.Module) -> int:
+    """Number of trainable parameters."""
+    return sum(p.numel() for p in module.parameters() if p.requires_grad)
