@@ -1,3 +1,96 @@
-"""``rediffuser train ...`` commands."""
+"""``rediffuser train diffuser|value``: train a model on a dataset with a named preset."""
 
 from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from rediffuser.cli._app import train_app
+from rediffuser.cli._common import open_dataset, overrides_help, task_goal
+from rediffuser.config import DiffuserConfig, ValueConfig, apply_overrides
+from rediffuser.presets import PRESETS, TASKS, diffuser_preset, task_of, value_preset
+from rediffuser.training.runs import prepare_diffuser_run, prepare_value_run
+from rediffuser.training.trainer import pick_device
+
+DatasetOption = Annotated[
+    str, typer.Option("--dataset", help="A D4RL-layout HDF5 file, or a known dataset name (e.g. maze2d-umaze-v1).")
+]
+PresetOption = Annotated[str, typer.Option("--preset", help=f"Named settings: {', '.join(PRESETS)}.")]
+TaskOption = Annotated[
+    str | None, typer.Option("--task", help=f"Task family ({', '.join(TASKS)}); read from the dataset name if omitted.")
+]
+StepsOption = Annotated[int | None, typer.Option("--steps", help="Optimizer steps (overrides the preset).")]
+SeedOption = Annotated[int | None, typer.Option("--seed", help="Training seed (overrides the preset).")]
+OutOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--out", help="Run folder; an interrupted run in it is resumed. Default: runs/<task>-<preset>-<kind>."
+    ),
+]
+DeviceOption = Annotated[str, typer.Option("--device", help="auto (CUDA if available), cpu, or cuda[:N].")]
+ProgressOption = Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")]
+TensorboardOption = Annotated[bool, typer.Option("--tensorboard", help="Also log to TensorBoard.")]
+
+
+def _configure(config, steps: int | None, seed: int | None, overrides: list[str]):
+    extra = [f"train.steps={steps}"] if steps is not None else []
+    extra += [f"train.seed={seed}"] if seed is not None else []
+    return apply_overrides(config, list(overrides) + extra)
+
+
+@train_app.command("diffuser")
+def train_diffuser(
+    dataset: DatasetOption,
+    preset: PresetOption = "quick",
+    task: TaskOption = None,
+    steps: StepsOption = None,
+    seed: SeedOption = None,
+    out: OutOption = None,
+    overrides: Annotated[list[str] | None, typer.Option("--set", help=overrides_help(DiffuserConfig))] = None,
+    device: DeviceOption = "auto",
+    progress: ProgressOption = True,
+    tensorboard: TensorboardOption = False,
+) -> None:
+    """Train the Diffuser trajectory model (temporal U-Net, cosine-schedule Gaussian diffusion, EMA)."""
+    task = task or task_of(dataset)
+    config = _configure(diffuser_preset(task, preset), steps, seed, overrides or [])
+    data, name = open_dataset(dataset)
+    out = out or Path("runs") / f"{task}-{preset}-diffuser"
+    run = prepare_diffuser_run(
+        data, name, task, config, out, pick_device(device), task_goal(task), progress, tensorboard
+    )
+    _report(run.trainer.fit(), run.trainer.checkpoint_dir, run.trainer.step)
+
+
+@train_app.command("value")
+def train_value(
+    dataset: DatasetOption,
+    preset: PresetOption = "quick",
+    task: TaskOption = None,
+    steps: StepsOption = None,
+    seed: SeedOption = None,
+    out: OutOption = None,
+    diffuser: Annotated[
+        Path | None, typer.Option("--diffuser", help="Diffuser checkpoint this value model must pair with (checked).")
+    ] = None,
+    overrides: Annotated[list[str] | None, typer.Option("--set", help=overrides_help(ValueConfig))] = None,
+    device: DeviceOption = "auto",
+    progress: ProgressOption = True,
+    tensorboard: TensorboardOption = False,
+) -> None:
+    """Train the value function J(x_t, t) on noisy trajectories (for value-guided sampling)."""
+    task = task or task_of(dataset)
+    config = _configure(value_preset(task, preset), steps, seed, overrides or [])
+    data, name = open_dataset(dataset)
+    out = out or Path("runs") / f"{task}-{preset}-value"
+    run = prepare_value_run(
+        data, name, task, config, out, pick_device(device), task_goal(task), diffuser, progress, tensorboard
+    )
+    _report(run.trainer.fit(), run.trainer.checkpoint_dir, run.trainer.step)
+
+
+def _report(metrics: dict[str, float], checkpoint: Path, step: int) -> None:
+    loss = f", last loss {metrics['loss']:.4f}" if metrics else ""
+    typer.echo(f"trained to step {step}{loss}; checkpoint: {checkpoint}")

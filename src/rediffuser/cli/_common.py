@@ -1,0 +1,35 @@
+"""Helpers shared by the command modules: dataset opening, config overrides and their help text."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from rediffuser.config import field_docs
+from rediffuser.data.hdf5 import OfflineDataset, load_d4rl
+
+
+def open_dataset(spec: str) -> tuple[OfflineDataset, str]:
+    """Load a dataset given as a file path or a known name (generated once and cached); return it and its name."""
+    path = Path(spec).expanduser()
+    if path.exists() or path.suffix in (".hdf5", ".h5"):
+        return load_d4rl(path), path.name
+    from rediffuser.data.registry import resolve_dataset
+
+    return load_d4rl(resolve_dataset(spec)), spec
+
+
+def task_goal(task: str) -> np.ndarray | None:
+    """The fixed goal (x, y) of a Maze2D task, used to re-segment its dataset; ``None`` for other tasks."""
+    if not task.startswith("maze2d-"):
+        return None
+    from rediffuser.envs.maze2d import goal_xy
+
+    return np.asarray(goal_xy(task.split("-", 1)[1]), dtype=np.float64)
+
+
+def overrides_help(config_cls: type) -> str:
+    """The ``--set`` help: every config field with its type and documentation."""
+    rows = "; ".join(f"{name} ({kind}): {text}" for name, kind, text in field_docs(config_cls))
+    return f"Override a config field as section.field=value (repeatable). Fields: {rows}"

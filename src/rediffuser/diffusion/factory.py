@@ -1,0 +1,34 @@
+"""Build the diffusion and value models described by a configuration."""
+
+from __future__ import annotations
+
+from rediffuser.config import DiffuserConfig, ValueConfig
+from rediffuser.diffusion.gaussian import GaussianDiffusion, ValueDiffusion
+from rediffuser.diffusion.networks import TemporalUnet, ValueNetwork, check_horizon
+
+
+def build_diffusion(config: DiffuserConfig, observation_dim: int, action_dim: int) -> GaussianDiffusion:
+    """A :class:`GaussianDiffusion` with a temporal U-Net, as ``config`` says (horizon checked up front)."""
+    check_horizon(config.diffusion.horizon, config.model.dim_mults)
+    network = TemporalUnet(
+        observation_dim + action_dim, config.model.dim, config.model.dim_mults, config.model.attention
+    )
+    return GaussianDiffusion(
+        network,
+        horizon=config.diffusion.horizon,
+        observation_dim=observation_dim,
+        action_dim=action_dim,
+        n_diffusion_steps=config.diffusion.n_diffusion_steps,
+        predict_epsilon=config.diffusion.predict_epsilon,
+        clip_denoised=config.diffusion.clip_denoised,
+        action_weight=config.diffusion.action_weight,
+        loss_discount=config.diffusion.loss_discount,
+    )
+
+
+def build_value(config: ValueConfig, observation_dim: int, action_dim: int) -> ValueDiffusion:
+    """A :class:`ValueDiffusion` over trajectories of the configured horizon."""
+    network = ValueNetwork(
+        observation_dim + action_dim, config.diffusion.horizon, config.model.dim, config.model.dim_mults
+    )
+    return ValueDiffusion(network, observation_dim, action_dim, config.diffusion.n_diffusion_steps)

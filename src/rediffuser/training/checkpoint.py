@@ -1,0 +1,197 @@
+"""Self-describing checkpoints: weights in safetensors, everything else in JSON. Loading never unpickles.
+
+A checkpoint is a folder::
+
+    checkpoint/
+      weights.safetensors   model.* (raw weights) and ema.* (the weights planning uses)
+      meta.json             kind, config, normalizer, dataset (name, fingerprint, dims), version, git commit, step
+      trainer.safetensors   optimizer moments and the torch generator state (for exact resume)
+      trainer.json          step, optimizer hyper-parameters, the numpy generator state
+
+The folder is written under a temporary name and renamed into place, so a reader never sees half of it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+
+from rediffuser import __version__
+from rediffuser._io import write_json_atomic
+from rediffuser.data.normalizers import Normalizer, normalizer_from_dict
+from rediffuser.errors import CheckpointError
+
+FORMAT = "rediffuser-checkpoint"
+FORMAT_VERSION = 1
+CHECKPOINT_DIR = "checkpoint"
+
+
+def git_commit() -> str | None:
+    """The commit of the source tree the package runs from, when it is a git checkout."""
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=False,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None if out.returncode == 0 else None
+
+
+@dataclass
+class Checkpoint:
+    """A loaded checkpoint: its metadata and tensors (``weights``; ``trainer`` only when present)."""
+
+    path: Path
+    meta: dict[str, Any]
+    weights: dict[str, torch.Tensor]
+    trainer_tensors: dict[str, torch.Tensor] | None = None
+    trainer_state: dict[str, Any] | None = None
+
+    @property
+    def kind(self) -> str:
+        return str(self.meta["kind"])
+
+    @property
+    def normalizer(self) -> Normalizer:
+        return normalizer_from_dict(self.meta["normalizer"])
+
+    def state_dict(self, prefix: str = "ema") -> dict[str, torch.Tensor]:
+        """The weights stored under ``prefix.`` (``ema`` for planning, ``model`` for the raw weights)."""
+        marker = prefix + "."
+        state = {key[len(marker) :]: value for key, value in self.weights.items() if key.startswith(marker)}
+        if not state:
+            raise CheckpointError(f"{self.path} holds no '{prefix}' weights; it is incomplete, re-train or re-export")
+        return state
+
+
+def save_checkpoint(
+    folder: str | os.PathLike[str],
+    weights: dict[str, torch.Tensor],
+    meta: dict[str, Any],
+    trainer_tensors: dict[str, torch.Tensor] | None = None,
+    trainer_state: dict[str, Any] | None = None,
+) -> Path:
+    """Write a checkpoint folder atomically (temporary folder, then rename over the old one)."""
+    folder = Path(folder)
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    meta = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "version": __version__,
+        "git_commit": git_commit(),
+        **meta,
+    }
+    tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".tmp", dir=folder.parent))
+    try:
+        save_file({k: v.detach().contiguous().cpu() for k, v in weights.items()}, str(tmp / "weights.safetensors"))
+        write_json_atomic(tmp / "meta.json", meta)
+        if trainer_tensors is not None:
+            save_file({k: v.contiguous().cpu() for k, v in trainer_tensors.items()}, str(tmp / "trainer.safetensors"))
+            write_json_atomic(tmp / "trainer.json", trainer_state or {})
+        old = folder.with_name(f".{folder.name}.old")
+        if folder.exists():
+            shutil.rmtree(old, ignore_errors=True)
+            os.replace(folder, old)
+        os.replace(tmp, folder)
+        shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return folder
+
+
+def resolve_checkpoint_dir(path: str | os.PathLike[str]) -> Path:
+    """Accept a checkpoint folder or a run folder that contains ``checkpoint/``."""
+    path = Path(path).expanduser()
+    if (path / "meta.json").exists():
+        return path
+    if (path / CHECKPOINT_DIR / "meta.json").exists():
+        return path / CHECKPOINT_DIR
+    interrupted = path.with_name(f".{path.name}.old")
+    if (interrupted / "meta.json").exists():
+        return interrupted
+    if (path / f".{CHECKPOINT_DIR}.old" / "meta.json").exists():
+        return path / f".{CHECKPOINT_DIR}.old"
+    raise CheckpointError(f"no checkpoint at {path} (no meta.json); pass a run folder written by 'rediffuser train'")
+
+
+def load_checkpoint(path: str | os.PathLike[str], with_trainer: bool = False) -> Checkpoint:
+    """Read a checkpoint folder without executing code; raise :class:`CheckpointError` on any problem."""
+    folder = resolve_checkpoint_dir(path)
+    try:
+        meta = json.loads((folder / "meta.json").read_text())
+    except (OSError, json.JSONDecodeError) as error:
+        raise CheckpointError(f"{folder / 'meta.json'} is unreadable ({error}); the checkpoint is corrupt") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise CheckpointError(f"{folder} is not a rediffuser checkpoint (meta.json lacks format '{FORMAT}')")
+    if int(meta.get("format_version", 0)) > FORMAT_VERSION:
+        raise CheckpointError(
+            f"{folder} was written by a newer rediffuser (format {meta['format_version']}); upgrade the package"
+        )
+    weights = _load_tensors(folder / "weights.safetensors")
+    checkpoint = Checkpoint(path=folder, meta=meta, weights=weights)
+    if with_trainer and (folder / "trainer.safetensors").exists():
+        checkpoint.trainer_tensors = _load_tensors(folder / "trainer.safetensors")
+        checkpoint.trainer_state = json.loads((folder / "trainer.json").read_text())
+    return checkpoint
+
+
+def _load_tensors(path: Path) -> dict[str, torch.Tensor]:
+    if not path.exists():
+        raise CheckpointError(f"{path} is missing; the checkpoint is incomplete, re-train or copy it again")
+    try:
+        return load_file(str(path))
+    except (SafetensorError, OSError, ValueError) as error:
+        raise CheckpointError(f"{path} is corrupt ({error}); re-train or copy the checkpoint again") from None
+
+
+def require_same_data(meta: dict[str, Any], fingerprint: str, what: str = "this dataset") -> None:
+    """Refuse a checkpoint trained on other data than ``fingerprint``."""
+    trained_on = meta.get("dataset", {}).get("fingerprint")
+    if trained_on != fingerprint:
+        name = meta.get("dataset", {}).get("name", "?")
+        raise CheckpointError(
+            f"the checkpoint was trained on dataset '{name}' (fingerprint {trained_on}), not on {what} "
+            f"(fingerprint {fingerprint}); use the matching dataset or re-train"
+        )
+
+
+def require_compatible(diffuser_meta: dict[str, Any], value_meta: dict[str, Any]) -> None:
+    """Refuse a value model paired with a diffusion model trained on other data or another normalizer."""
+    for key in ("fingerprint",):
+        a = diffuser_meta.get("dataset", {}).get(key)
+        b = value_meta.get("dataset", {}).get(key)
+        if a != b:
+            raise CheckpointError(
+                f"the value model was trained on other data (dataset {key} {b}) than the diffusion model ({a}); "
+                "train the value model on the diffusion model's dataset"
+            )
+    if diffuser_meta.get("normalizer") != value_meta.get("normalizer"):
+        raise CheckpointError(
+            "the value model uses another normalizer than the diffusion model; train both on the same dataset "
+            "with the same data settings"
+        )
+    if (
+        diffuser_meta["config"]["diffusion"]["n_diffusion_steps"]
+        != value_meta["config"]["diffusion"]["n_diffusion_steps"]
+        or diffuser_meta["config"]["diffusion"]["horizon"] != value_meta["config"]["diffusion"]["horizon"]
+    ):
+        raise CheckpointError(
+            "the value model was trained for another horizon or number of diffusion steps than the diffusion model; "
+            "train it with the diffusion model's preset"
+        )

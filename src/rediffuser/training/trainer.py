@@ -1,0 +1,243 @@
+"""The training loop shared by every model: Adam, gradient accumulation, EMA, logging, atomic checkpoints, resume.
+
+Resuming from the last checkpoint restores the weights, the EMA, Adam's moments and both random generators (the
+numpy one that draws windows and the torch one that draws diffusion steps and noise), so an interrupted run ends
+with the same weights as an uninterrupted one with the same seed.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm.auto import tqdm
+
+from rediffuser.config import TrainConfig
+from rediffuser.data.windows import Batch, WindowDataset
+from rediffuser.errors import CheckpointError, ConfigError
+from rediffuser.training.checkpoint import CHECKPOINT_DIR, load_checkpoint, save_checkpoint
+
+LossFn = Callable[[Batch, torch.Generator], torch.Tensor]
+
+
+def pick_device(name: str | None = "auto") -> torch.device:
+    """``auto`` picks CUDA when available, else the CPU; any other name is passed to :class:`torch.device`."""
+    if name in (None, "auto"):
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError(f"device '{name}' was asked for but CUDA is not available; use --device cpu")
+    try:
+        return torch.device(name)
+    except RuntimeError:
+        raise ConfigError(f"unknown device '{name}'; use auto, cpu or cuda[:N]") from None
+
+
+class ExponentialMovingAverage:
+    """EMA of a module's parameters: ``ema = decay * ema + (1 - decay) * theta``, a plain copy before ``start``."""
+
+    def __init__(self, model: nn.Module, decay: float) -> None:
+        if not 0.0 <= decay < 1.0:
+            raise ConfigError(f"ema_decay must be in [0, 1), got {decay}")
+        self.decay = decay
+        self.module = copy.deepcopy(model).requires_grad_(False)
+
+    @torch.no_grad()
+    def update(self, model: nn.Module, copy_only: bool) -> None:
+        for ema_param, param in zip(self.module.parameters(), model.parameters(), strict=True):
+            if copy_only:
+                ema_param.copy_(param)
+            else:
+                ema_param.lerp_(param, 1.0 - self.decay)
+
+
+def _check_train_config(config: TrainConfig) -> None:
+    for name in ("steps", "batch_size", "gradient_accumulation", "ema_every", "save_every", "log_every"):
+        if getattr(config, name) < 1:
+            raise ConfigError(f"train.{name} must be at least 1, got {getattr(config, name)}")
+    if config.learning_rate <= 0:
+        raise ConfigError(f"train.learning_rate must be positive, got {config.learning_rate}")
+
+
+class Trainer:
+    """Optimise ``model`` on windows of ``dataset`` with ``loss_fn``; checkpoints go to ``out_dir/checkpoint``.
+
+    Args:
+        model: the module whose parameters are trained (its EMA copy is what planning uses).
+        loss_fn: ``loss_fn(batch, generator) -> scalar loss``.
+        dataset: where batches come from.
+        config: optimisation settings.
+        out_dir: run folder (checkpoint, metrics.jsonl).
+        meta: metadata stored in every checkpoint (kind, config, normalizer, dataset, ...).
+        device: where to train.
+        progress: show a progress bar with the loss and the ETA.
+        tensorboard: also log to TensorBoard (needs the ``tensorboard`` extra).
+    """
+
+    def __init__(
+        self,
+        model: nn.Module,
+        loss_fn: LossFn,
+        dataset: WindowDataset,
+        config: TrainConfig,
+        out_dir: str | Path,
+        meta: dict[str, Any],
+        device: torch.device | str = "cpu",
+        progress: bool = True,
+        tensorboard: bool = False,
+    ) -> None:
+        _check_train_config(config)
+        self.device = torch.device(device)
+        self.model = model.to(self.device)
+        self.loss_fn = loss_fn
+        self.dataset = dataset
+        self.config = config
+        self.out_dir = Path(out_dir)
+        self.meta = meta
+        self.progress = progress
+        self.ema = ExponentialMovingAverage(self.model, config.ema_decay)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.learning_rate)
+        self.rng = np.random.default_rng(config.seed)
+        self.generator = torch.Generator().manual_seed(config.seed)
+        self.step = 0
+        self.writer = _tensorboard_writer(self.out_dir) if tensorboard else None
+        self._resume_if_possible()
+
+    # -------------------------------------------------------------------------------------------- state
+    @property
+    def checkpoint_dir(self) -> Path:
+        return self.out_dir / CHECKPOINT_DIR
+
+    def _resume_if_possible(self) -> None:
+        if (
+            not (self.checkpoint_dir / "meta.json").exists()
+            and not (self.out_dir / f".{CHECKPOINT_DIR}.old" / "meta.json").exists()
+        ):
+            return
+        checkpoint = load_checkpoint(self.out_dir, with_trainer=True)
+        for key in ("kind", "config", "dataset"):
+            if checkpoint.meta.get(key) != json.loads(json.dumps(self.meta.get(key))):
+                raise CheckpointError(
+                    f"{self.out_dir} holds a run with another {key}; choose a new --out folder to start afresh"
+                )
+        if checkpoint.trainer_tensors is None or checkpoint.trainer_state is None:
+            raise CheckpointError(f"{checkpoint.path} has no trainer state to resume from; choose a new --out folder")
+        self.model.load_state_dict(checkpoint.state_dict("model"))
+        self.ema.module.load_state_dict(checkpoint.state_dict("ema"))
+        state = checkpoint.trainer_state
+        tensors = checkpoint.trainer_tensors
+        optimizer_state: dict[int, dict[str, torch.Tensor]] = {}
+        for key, value in tensors.items():
+            if key.startswith("optim."):
+                _, index, name = key.split(".", 2)
+                optimizer_state.setdefault(int(index), {})[name] = value.to(self.device)
+        self.optimizer.load_state_dict({"state": optimizer_state, "param_groups": state["param_groups"]})
+        self.generator.set_state(tensors["rng.torch"])
+        self.rng.bit_generator.state = state["numpy_rng"]
+        self.step = int(state["step"])
+        self._truncate_metrics()
+
+    def _truncate_metrics(self) -> None:
+        path = self.out_dir / "metrics.jsonl"
+        if path.exists():
+            kept = [line for line in path.read_text().splitlines() if line and json.loads(line)["step"] <= self.step]
+            path.write_text("".join(line + "\n" for line in kept))
+
+    def save(self) -> Path:
+        """Write the current state as the run's checkpoint (atomically)."""
+        weights = {f"model.{k}": v for k, v in self.model.state_dict().items()}
+        weights.update({f"ema.{k}": v for k, v in self.ema.module.state_dict().items()})
+        optimizer = self.optimizer.state_dict()
+        tensors = {
+            f"optim.{index}.{name}": value
+            for index, entry in optimizer["state"].items()
+            for name, value in entry.items()
+        }
+        tensors["rng.torch"] = self.generator.get_state()
+        trainer_state = {
+            "step": self.step,
+            "param_groups": optimizer["param_groups"],
+            "numpy_rng": self.rng.bit_generator.state,
+        }
+        meta = {**self.meta, "step": self.step, "train_steps": self.config.steps}
+        return save_checkpoint(self.checkpoint_dir, weights, meta, tensors, trainer_state)
+
+    # -------------------------------------------------------------------------------------------- loop
+    def train_step(self) -> float:
+        """One optimizer step over ``gradient_accumulation`` batches; returns the mean loss."""
+        self.model.train()
+        total = 0.0
+        for _ in range(self.config.gradient_accumulation):
+            batch = self.dataset.sample(self.config.batch_size, self.rng).to(self.device)
+            loss = self.loss_fn(batch, self.generator) / self.config.gradient_accumulation
+            if not torch.isfinite(loss):
+                raise ConfigError(
+                    f"the training loss became {loss.item()} at step {self.step}; lower train.learning_rate"
+                )
+            loss.backward()
+            total += float(loss.detach())
+        self.optimizer.step()
+        self.optimizer.zero_grad(set_to_none=True)
+        self.step += 1
+        if self.step % self.config.ema_every == 0:
+            self.ema.update(self.model, copy_only=self.step < self.config.ema_start)
+        return total
+
+    def iterate(self) -> Iterator[tuple[int, dict[str, float]]]:
+        """Train to ``config.steps``, yielding ``(step, metrics)`` every ``log_every`` steps."""
+        bar = tqdm(
+            total=self.config.steps, initial=self.step, disable=not self.progress, desc="train", dynamic_ncols=True
+        )
+        losses: list[float] = []
+        started, started_step = time.perf_counter(), self.step
+        try:
+            while self.step < self.config.steps:
+                losses.append(self.train_step())
+                bar.update(1)
+                if self.step % self.config.log_every == 0 or self.step == self.config.steps:
+                    elapsed = time.perf_counter() - started
+                    metrics = {
+                        "loss": float(np.mean(losses)),
+                        "steps_per_s": (self.step - started_step) / max(elapsed, 1e-9),
+                    }
+                    losses = []
+                    bar.set_postfix(loss=f"{metrics['loss']:.4f}")
+                    self._log(metrics)
+                    yield self.step, metrics
+                if self.step % self.config.save_every == 0 or self.step == self.config.steps:
+                    self.save()
+        finally:
+            bar.close()
+
+    def fit(self) -> dict[str, float]:
+        """Train to the end; return the last logged metrics."""
+        last: dict[str, float] = {}
+        for _, metrics in self.iterate():
+            last = metrics
+        if not (self.checkpoint_dir / "meta.json").exists():
+            self.save()
+        return last
+
+    def _log(self, metrics: dict[str, float]) -> None:
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        with (self.out_dir / "metrics.jsonl").open("a") as handle:
+            handle.write(json.dumps({"step": self.step, **metrics}) + "\n")
+        if self.writer is not None:
+            for name, value in metrics.items():
+                self.writer.add_scalar(f"train/{name}", value, self.step)
+
+
+def _tensorboard_writer(out_dir: Path) -> Any:
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        raise ConfigError(
+            "TensorBoard logging needs the tensorboard package: pip install 'rediffuser[tensorboard]'"
+        ) from None
+    return SummaryWriter(log_dir=str(out_dir / "tensorboard"))
