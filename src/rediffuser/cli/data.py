@@ -1,3 +1,141 @@
-"""``rediffuser data ...`` commands (generate, info)."""
+"""``rediffuser data ...`` commands: ``generate`` a Maze2D dataset locally, ``info`` on any D4RL-layout file.
+
+User errors raise :class:`~rediffuser.errors.RediffuserError` subclasses; ``rediffuser.cli.main`` prints them as
+one line on stderr and exits with status 2. Files are written atomically, so a failed or interrupted run leaves
+no partial file behind.
+"""
 
 from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from rediffuser.cli._app import data_app
+from rediffuser.errors import ConfigError, DatasetError
+
+_OBS_NAMES = {4: ("x", "y", "vx", "vy")}
+
+
+def _check_writable(path: Path) -> Path:
+    """Fail fast, before a long generation, when ``path`` cannot be written; return it expanded."""
+    path = path.expanduser()
+    blocker = next((p for p in path.parents if p.exists() and not p.is_dir()), None)
+    if blocker is not None:
+        raise ConfigError(f"cannot write --out {path}: {blocker} is a file, not a folder; choose another --out")
+    if path.is_dir():
+        raise ConfigError(f"--out {path} is a folder; give a file name, e.g. --out {path / 'dataset.hdf5'}")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".probe", dir=path.parent)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as error:
+        reason = error.strerror or str(error)
+        raise ConfigError(f"cannot write --out {path}: {reason}; choose a writable location") from None
+    return path
+
+
+def _default_out(name: str, size: int, seed: int) -> Path:
+    """The cache file for the default size and seed, else a size- and seed-tagged file beside it."""
+    from rediffuser.data.registry import KNOWN_DATASETS, data_dir
+
+    known = KNOWN_DATASETS[name]
+    if size == known.size and seed == known.seed:
+        return data_dir() / known.filename
+    return data_dir() / f"{name}-n{size}-s{seed}.hdf5"
+
+
+@data_app.command("generate")
+def generate(
+    name: Annotated[
+        str,
+        typer.Argument(
+            help="Dataset to generate: maze2d-umaze, maze2d-medium or maze2d-large (a -v1 suffix is accepted)."
+        ),
+    ],
+    size: Annotated[
+        int | None,
+        typer.Option("--size", help="Number of transitions (default D4RL's: 1,000,000 / 2,000,000 / 4,000,000)."),
+    ] = None,
+    seed: Annotated[
+        int, typer.Option("--seed", help="Random seed for resets, targets, waypoint and action noise.")
+    ] = 0,
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            "--out",
+            help="Output HDF5 file (default: the dataset cache, $REDIFFUSER_DATA or ~/.cache/rediffuser/datasets; "
+            "non-default --size/--seed get a tagged file name there).",
+        ),
+    ] = None,
+    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar on stderr.")] = True,
+) -> None:
+    """Generate a Maze2D dataset with D4RL's recipe (waypoint expert + N(0, 0.5^2) action noise)."""
+    from rediffuser.data.maze2d_generator import check_size, write_maze2d
+    from rediffuser.data.registry import recipe
+
+    known = recipe(name)
+    size = check_size(known.size if size is None else size)
+    target = _check_writable(out if out is not None else _default_out(known.name, size, seed))
+    path, stats = write_maze2d(target, known.name, size=size, seed=seed, progress=progress)
+    megabytes = path.stat().st_size / 2**20
+    typer.echo(
+        f"wrote {path} ({size:,} transitions, {megabytes:.1f} MB) in {stats.seconds:.1f} s "
+        f"({stats.steps_per_second:,.0f} steps/s)"
+    )
+
+
+@data_app.command("info")
+def info(
+    path: Annotated[
+        str, typer.Argument(help="A D4RL-layout HDF5 file, or the name of a cached dataset such as maze2d-umaze.")
+    ],
+    as_json: Annotated[bool, typer.Option("--json", help="Print the statistics as JSON instead of a table.")] = False,
+) -> None:
+    """Print a dataset's size, goal switches, rewards, coverage per observation dimension and attributes."""
+    import json
+
+    from rediffuser.data.registry import cache_path, canonical_dataset_name, dataset_info
+
+    file = Path(path).expanduser()
+    if not file.exists() and canonical_dataset_name(path) is not None:
+        file = cache_path(path)
+        if not file.exists():
+            raise DatasetError(f"{path} is not generated yet; run: rediffuser data generate {path}")
+    stats = dataset_info(file)
+    typer.echo(json.dumps(stats, indent=2, default=str) if as_json else format_info(stats))
+
+
+def format_info(stats: dict[str, Any]) -> str:
+    """A readable table of :func:`rediffuser.data.registry.dataset_info`'s statistics."""
+    rows: list[tuple[str, str]] = [
+        ("file", f"{stats['path']} ({stats['file_mb']:.1f} MB)"),
+        ("transitions", f"{stats['size']:,}"),
+        ("obs / act dim", f"{stats['observation_dim']} / {stats['action_dim']}"),
+        ("goal switches", f"{stats['goal_switches']:,} (timeouts)"),
+        ("terminals", f"{stats['terminals']:,}"),
+        ("reward sum", f"{stats['reward_sum']:,.1f} (mean {stats['reward_mean']:.4f})"),
+    ]
+    if "velocity_abs_max" in stats:
+        rows.append(("|v| max", f"{stats['velocity_abs_max']:.4f}"))
+        rows.append(("diffuser paths", f"{stats['diffuser_paths']:,} (goal exits, G = {tuple(stats['goal'])})"))
+    rows.append(("fingerprint", stats["fingerprint"]))
+    width = max(len(key) for key, _ in rows)
+    lines = [f"{key:<{width}}  {value}" for key, value in rows]
+    names = _OBS_NAMES.get(stats["observation_dim"], tuple(f"o{k}" for k in range(stats["observation_dim"])))
+    lines += ["", f"{'obs':<6} {'min':>10} {'max':>10}"]
+    lines += [
+        f"{n:<6} {low:>10.4f} {high:>10.4f}"
+        for n, low, high in zip(names, stats["observation_min"], stats["observation_max"], strict=True)
+    ]
+    lines += [
+        f"{'a' + str(k):<6} {low:>10.4f} {high:>10.4f}"
+        for k, (low, high) in enumerate(zip(stats["action_min"], stats["action_max"], strict=True))
+    ]
+    if stats["attrs"]:
+        lines += ["", "attributes"] + [f"  {key} = {value}" for key, value in sorted(stats["attrs"].items())]
+    return "\n".join(lines)

@@ -1,0 +1,191 @@
+"""Named datasets and their local cache.
+
+``resolve_dataset("maze2d-umaze-v1")`` generates D4RL's dataset once with the local recipe
+(:mod:`rediffuser.data.maze2d_generator`, default size and seed 0), caches it under :func:`data_dir` and returns
+its path; later calls reuse it. A cache file that is not HDF5, lacks a key, has the wrong size or was written by
+another generator version, or lacks the completion attribute is reported on stderr and regenerated, never used.
+A path is returned as it is.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from rediffuser.data.hdf5 import REQUIRED_KEYS, load_d4rl
+from rediffuser.data.maze2d_generator import (
+    COMPLETE_ATTR,
+    DEFAULT_SIZES,
+    GENERATOR_VERSION,
+    write_maze2d,
+)
+from rediffuser.envs.maze2d import GOAL_RADIUS, goal_xy, parse_env_name
+from rediffuser.errors import DatasetError
+
+DATA_DIR_ENV = "REDIFFUSER_DATA"
+DEFAULT_DATA_DIR = "~/.cache/rediffuser/datasets"
+MAZE2D_INFO_KEYS: tuple[str, ...] = ("infos/goal", "infos/qpos", "infos/qvel")
+
+
+@dataclass(frozen=True)
+class DatasetRecipe:
+    """How a named dataset is made: the generator's environment, size and seed."""
+
+    name: str
+    size: int
+    seed: int = 0
+
+    @property
+    def filename(self) -> str:
+        return f"{self.name}.hdf5"
+
+
+KNOWN_DATASETS: dict[str, DatasetRecipe] = {
+    f"maze2d-{maze}-v1": DatasetRecipe(f"maze2d-{maze}-v1", size) for maze, size in DEFAULT_SIZES.items()
+}
+
+
+def data_dir() -> Path:
+    """The dataset cache folder: ``$REDIFFUSER_DATA``, default ``~/.cache/rediffuser/datasets``."""
+    return Path(os.environ.get(DATA_DIR_ENV) or DEFAULT_DATA_DIR).expanduser()
+
+
+def known_datasets() -> tuple[str, ...]:
+    """Names :func:`resolve_dataset` can generate (``-v1`` may be left off)."""
+    return tuple(KNOWN_DATASETS)
+
+
+def canonical_dataset_name(name: str) -> str | None:
+    """The known dataset a name refers to (``maze2d-umaze`` -> ``maze2d-umaze-v1``), or None."""
+    name = name.strip()
+    for candidate in (name, f"{name}-v1"):
+        if candidate in KNOWN_DATASETS:
+            return candidate
+    return None
+
+
+def recipe(name: str) -> DatasetRecipe:
+    """The recipe of a known dataset; raise :class:`DatasetError` listing the known ones otherwise."""
+    canonical = canonical_dataset_name(name)
+    if canonical is None:
+        raise DatasetError(
+            f"unknown dataset '{name}'; known datasets: {', '.join(known_datasets())} (or pass a file path)"
+        )
+    return KNOWN_DATASETS[canonical]
+
+
+def cache_path(name: str) -> Path:
+    """Where the cached file of a known dataset lives (it may not exist yet)."""
+    return data_dir() / recipe(name).filename
+
+
+def cache_problem(path: Path, expected: DatasetRecipe) -> str | None:
+    """Why ``path`` cannot serve as the cached ``expected`` dataset, or None if it can.
+
+    Checks cheaply, without reading the arrays: HDF5 signature, required keys, row counts, the completion
+    attribute, the environment name and the generator version.
+    """
+    if not path.is_file():
+        return "missing"
+    if not h5py.is_hdf5(path):
+        return "not an HDF5 file"
+    try:
+        with h5py.File(path, "r") as handle:
+            missing = [key for key in (*REQUIRED_KEYS, *MAZE2D_INFO_KEYS) if key not in handle]
+            if missing:
+                return f"missing keys {missing}"
+            keys = (*REQUIRED_KEYS, *MAZE2D_INFO_KEYS)
+            rows = {key: handle[key].shape[0] if handle[key].shape else 0 for key in keys}
+            if set(rows.values()) != {expected.size}:
+                return f"wrong size (rows {sorted(set(rows.values()))}, expected {expected.size})"
+            attrs = dict(handle.attrs)
+    except (OSError, KeyError, ValueError) as error:
+        return f"unreadable ({error})"
+    if not attrs.get(COMPLETE_ATTR, False):
+        return f"no '{COMPLETE_ATTR}' attribute (half-written)"
+    if _text(attrs.get("env_name")) != expected.name:
+        return f"made for {_text(attrs.get('env_name'))!r}"
+    if _text(attrs.get("generator_version")) != GENERATOR_VERSION or int(attrs.get("seed", -1)) != expected.seed:
+        return "made by another generator version or seed"
+    return None
+
+
+def _text(value: Any) -> str:
+    return value.decode() if isinstance(value, bytes) else str(value)
+
+
+def resolve_dataset(name_or_path: str | os.PathLike[str], progress: bool = True) -> Path:
+    """A dataset file for ``name_or_path``: an existing path as it is; a known name -> its cached file,
+    generated once (a message on stderr) and regenerated when the cache is damaged.
+
+    Raises :class:`DatasetError` for a missing path or an unknown name (listing the known ones).
+    """
+    text = os.fspath(name_or_path)
+    path = Path(text).expanduser()
+    if path.is_file():
+        return path
+    canonical = canonical_dataset_name(text)
+    if canonical is None:
+        if path.suffix in (".hdf5", ".h5") or os.sep in text:
+            raise DatasetError(
+                f"dataset file not found: {path}; check the path or use one of {', '.join(known_datasets())}"
+            )
+        recipe(text)  # raises, listing the known names
+    expected = KNOWN_DATASETS[str(canonical)]
+    target = data_dir() / expected.filename
+    problem = cache_problem(target, expected)
+    if problem is None:
+        return target
+    if problem != "missing":
+        print(f"cached {expected.name} at {target} is unusable ({problem}); regenerating it", file=sys.stderr)
+    print(f"generating {expected.name} ({expected.size:,} transitions) once, cached at {target}", file=sys.stderr)
+    write_maze2d(target, expected.name, size=expected.size, seed=expected.seed, progress=progress)
+    problem = cache_problem(target, expected)
+    if problem is not None:  # pragma: no cover - a freshly written file is always complete
+        raise DatasetError(f"generated {target} but it is unusable ({problem}); check the disk and retry")
+    return target
+
+
+def dataset_info(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Summary statistics of a D4RL-layout file (any environment; Maze2D extras when it is one).
+
+    Keys: ``path``, ``file_mb``, ``size``, ``observation_dim``, ``action_dim``, ``goal_switches`` (timeouts),
+    ``terminals``, ``reward_sum``, ``reward_mean``, ``observation_min`` / ``observation_max`` (per dim),
+    ``action_min`` / ``action_max``, ``fingerprint``, ``attrs``; for Maze2D also ``velocity_abs_max`` (largest
+    ``|vx|``, ``|vy|``), ``diffuser_paths`` (paths after Diffuser's re-segmentation: one ends wherever the
+    ball leaves the G goal) and ``goal``. Raises :class:`DatasetError` for a missing, non-HDF5 or incomplete file.
+    """
+    path = Path(path).expanduser()
+    data = load_d4rl(path)
+    obs = data.observations
+    info: dict[str, Any] = {
+        "path": str(path),
+        "file_mb": round(path.stat().st_size / 2**20, 2),
+        "size": len(data),
+        "observation_dim": data.observation_dim,
+        "action_dim": data.action_dim,
+        "goal_switches": int(data.timeouts.sum()),
+        "terminals": int(data.terminals.sum()),
+        "reward_sum": float(data.rewards.sum(dtype=np.float64)),
+        "reward_mean": float(data.rewards.mean(dtype=np.float64)),
+        "observation_min": obs.min(axis=0).tolist(),
+        "observation_max": obs.max(axis=0).tolist(),
+        "action_min": data.actions.min(axis=0).tolist(),
+        "action_max": data.actions.max(axis=0).tolist(),
+        "fingerprint": data.fingerprint(),
+        "attrs": dict(data.attrs),
+    }
+    env_name = str(data.attrs.get("env_name", ""))
+    if env_name.startswith("maze2d") and data.observation_dim == 4:
+        goal = goal_xy(parse_env_name(env_name)[0])
+        at_goal = np.hypot(obs[:, 0] - goal[0], obs[:, 1] - goal[1]) <= GOAL_RADIUS
+        info["velocity_abs_max"] = float(np.abs(obs[:, 2:4]).max())
+        info["diffuser_paths"] = int(np.count_nonzero(at_goal[:-1] & ~at_goal[1:]))
+        info["goal"] = goal.tolist()
+    return info
