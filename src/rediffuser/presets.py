@@ -61,7 +61,7 @@ def _maze2d(task: str, preset: str) -> DiffuserConfig:
             train=TrainConfig(steps=20_000, gradient_accumulation=1, save_every=2_000, log_every=100),
         )
     return DiffuserConfig(
-        model=ModelConfig(dim=8, dim_mults=(1, 2)),
+        model=ModelConfig(dim=16, dim_mults=(1, 2)),
         diffusion=DiffusionConfig(16, 8, clip_denoised=True, action_weight=1.0),
         data=data,
         train=_tiny_train(),
@@ -92,7 +92,7 @@ def _locomotion(task: str, preset: str) -> DiffuserConfig:
             train=TrainConfig(steps=20_000, gradient_accumulation=1, save_every=2_000),
         )
     return DiffuserConfig(
-        model=ModelConfig(dim=8, dim_mults=(1, 2)),
+        model=ModelConfig(dim=16, dim_mults=(1, 2)),
         diffusion=DiffusionConfig(8, 8, action_weight=10.0),
         data=data,
         train=_tiny_train(),

@@ -181,6 +181,7 @@ def save_d4rl(path: str | os.PathLike[str], data: OfflineDataset, compression: s
                 put(f"infos/{key}", array)
             for key, value in data.attrs.items():
                 handle.attrs[key] = value
-    except PermissionError as error:
-        raise DatasetError(f"cannot write {path}: {error.strerror}; choose a writable --out") from None
+    except OSError as error:
+        reason = error.strerror or str(error)
+        raise DatasetError(f"cannot write {path}: {reason}; choose a writable --out") from None
     return path

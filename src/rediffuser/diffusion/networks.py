@@ -39,12 +39,12 @@ def time_mlp(dim: int) -> nn.Sequential:
 
 
 class Conv1dBlock(nn.Sequential):
-    """Conv1d(kernel k, padding k // 2) -> GroupNorm(8) -> Mish."""
+    """Conv1d(kernel k, padding k // 2) -> GroupNorm(8 groups, fewer for narrow tiny layers) -> Mish."""
 
     def __init__(self, in_channels: int, out_channels: int, kernel_size: int, groups: int = 8) -> None:
         super().__init__(
             nn.Conv1d(in_channels, out_channels, kernel_size, padding=kernel_size // 2),
-            nn.GroupNorm(groups, out_channels),
+            nn.GroupNorm(math.gcd(groups, out_channels), out_channels),
             nn.Mish(),
         )
 

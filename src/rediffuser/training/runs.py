@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -47,6 +48,14 @@ def build_windows(
     )
 
 
+@contextlib.contextmanager
+def _seeded(seed: int) -> Iterator[None]:
+    """Initialise weights from ``seed`` without disturbing the global random state."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        yield
+
+
 def dataset_meta(data: OfflineDataset, name: str) -> dict[str, Any]:
     """What a checkpoint records about its training data."""
     return {
@@ -80,7 +89,8 @@ def prepare_diffuser_run(
 ) -> TrainingRun:
     """Set up Diffuser training (Eq. of the weighted L2 loss in :meth:`GaussianDiffusion.loss`)."""
     windows = build_windows(data, config, goal)
-    diffusion = build_diffusion(config, data.observation_dim, data.action_dim)
+    with _seeded(config.train.seed):
+        diffusion = build_diffusion(config, data.observation_dim, data.action_dim)
 
     def loss(batch: Any, generator: torch.Generator) -> torch.Tensor:
         return diffusion.loss(batch.trajectories, batch.conditions, generator)
@@ -104,7 +114,8 @@ def prepare_value_run(
 ) -> TrainingRun:
     """Set up value training on noisy windows; optionally check it pairs with a Diffuser checkpoint."""
     windows = build_windows(data, config, goal, with_values=True)
-    value = build_value(config, data.observation_dim, data.action_dim)
+    with _seeded(config.train.seed):
+        value = build_value(config, data.observation_dim, data.action_dim)
 
     def loss(batch: Any, generator: torch.Generator) -> torch.Tensor:
         return value.loss(batch.trajectories, batch.conditions, batch.values, generator)

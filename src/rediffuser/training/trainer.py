@@ -122,7 +122,7 @@ class Trainer:
             return
         checkpoint = load_checkpoint(self.out_dir, with_trainer=True)
         for key in ("kind", "config", "dataset"):
-            if checkpoint.meta.get(key) != json.loads(json.dumps(self.meta.get(key))):
+            if _comparable(checkpoint.meta.get(key)) != _comparable(json.loads(json.dumps(self.meta.get(key)))):
                 raise CheckpointError(
                     f"{self.out_dir} holds a run with another {key}; choose a new --out folder to start afresh"
                 )
@@ -231,6 +231,18 @@ class Trainer:
         if self.writer is not None:
             for name, value in metrics.items():
                 self.writer.add_scalar(f"train/{name}", value, self.step)
+
+
+# Settings that may change between an interrupted run and its resumption without changing the weights.
+_RESUMABLE_CHANGES = ("steps", "save_every", "log_every")
+
+
+def _comparable(value: Any) -> Any:
+    """Metadata with the freely changeable training settings removed (so ``--steps`` can extend a run)."""
+    if isinstance(value, dict) and isinstance(value.get("train"), dict):
+        train = {k: v for k, v in value["train"].items() if k not in _RESUMABLE_CHANGES}
+        return {**value, "train": train}
+    return value
 
 
 def _tensorboard_writer(out_dir: Path) -> Any:

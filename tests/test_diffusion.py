@@ -1,0 +1,137 @@
+"""Gaussian diffusion: schedule, exact conditioning, samplers, determinism, guidance, and learning."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from synthetic import straight_paths
+
+from rediffuser.config import DiffuserConfig, DiffusionConfig, ModelConfig
+from rediffuser.data.windows import WindowDataset
+from rediffuser.diffusion.factory import build_diffusion
+from rediffuser.diffusion.gaussian import GaussianDiffusion, Guide, cosine_beta_schedule, loss_weights
+from rediffuser.errors import ConfigError
+
+
+def _tiny(horizon=16, steps=10, clip=True, dim=8) -> torch.nn.Module:
+    torch.manual_seed(0)
+    config = DiffuserConfig(
+        model=ModelConfig(dim=dim, dim_mults=(1, 2)),
+        diffusion=DiffusionConfig(horizon=horizon, n_diffusion_steps=steps, clip_denoised=clip, action_weight=1.0),
+    )
+    return build_diffusion(config, observation_dim=4, action_dim=2).eval()
+
+
+def test_cosine_schedule():
+    betas = cosine_beta_schedule(64)
+    assert betas.shape == (64,)
+    assert (betas > 0).all() and (betas <= 0.999).all()
+    assert (betas[1:] >= betas[:-1]).all()  # noise grows with t
+    alphas_cumprod = torch.cumprod(1 - betas.double(), 0)
+    assert alphas_cumprod[-1] < 1e-3
+
+
+def test_loss_weights():
+    weights = loss_weights(4, 5, 2, action_weight=10.0, discount=0.5)
+    discounts = torch.tensor([1, 0.5, 0.25, 0.125])
+    discounts = discounts / discounts.mean()
+    assert weights[0, :2].tolist() == [10.0, 10.0]
+    torch.testing.assert_close(weights[1:, 0], discounts[1:])
+    torch.testing.assert_close(weights[:, 3], discounts)
+
+
+def _conditions(batch=4, horizon=16):
+    g = torch.Generator().manual_seed(1)
+    return {0: torch.rand(batch, 4, generator=g) * 2 - 1, horizon - 1: torch.rand(batch, 4, generator=g) * 2 - 1}
+
+
+@pytest.mark.parametrize("sampler,steps", [("ddpm", None), ("ddim", 4), ("ddim", 10)])
+def test_conditions_hold_exactly_in_samples(sampler, steps):
+    diffusion = _tiny()
+    conditions = _conditions()
+    result = diffusion.sample(conditions, torch.Generator().manual_seed(0), sampler=sampler, steps=steps)
+    x = result.trajectories
+    assert x.shape == (4, 16, 6)
+    assert torch.equal(x[:, 0, 2:], conditions[0])
+    assert torch.equal(x[:, 15, 2:], conditions[15])
+    assert x.abs().max() <= 1.0 + 1e-6  # clipped x0 for the limits normalizer
+
+
+def test_same_generator_state_gives_the_same_plan_and_other_seeds_differ():
+    diffusion = _tiny()
+    conditions = _conditions()
+    a = diffusion.sample(conditions, torch.Generator().manual_seed(7)).trajectories
+    b = diffusion.sample(conditions, torch.Generator().manual_seed(7)).trajectories
+    c = diffusion.sample(conditions, torch.Generator().manual_seed(8)).trajectories
+    assert torch.equal(a, b)
+    assert not torch.equal(a, c)
+
+
+def test_sampling_at_another_horizon_and_its_errors():
+    diffusion = _tiny()
+    conditions = _conditions(horizon=8)
+    x = diffusion.sample(conditions, torch.Generator().manual_seed(0), horizon=8).trajectories
+    assert x.shape == (4, 8, 6) and torch.equal(x[:, 7, 2:], conditions[7])
+    with pytest.raises(ConfigError, match="outside the horizon"):
+        diffusion.sample(_conditions(horizon=16), torch.Generator(), horizon=8)
+    with pytest.raises(ConfigError, match="not divisible"):
+        diffusion.sample({0: torch.zeros(2, 4)}, torch.Generator(), horizon=9)
+    with pytest.raises(ConfigError, match="ddim"):
+        diffusion.sample({0: torch.zeros(2, 4)}, torch.Generator(), steps=3)
+    with pytest.raises(ConfigError, match="shape"):
+        diffusion.sample({0: torch.zeros(2, 3)}, torch.Generator())
+
+
+def test_ddim_timesteps_cover_the_chain():
+    diffusion = _tiny(steps=20)
+    assert diffusion.timesteps("ddim", 5) == [19, 14, 10, 5, 0]
+    assert diffusion.timesteps("ddpm", None) == list(range(19, -1, -1))
+
+
+class _ShrinkDenoiser(torch.nn.Module):
+    """Predicts x0 = 0.9 x_t: a stand-in for a trained denoiser, so that guidance effects reach the sample."""
+
+    def forward(self, x, t):
+        return 0.9 * x
+
+
+def test_value_guidance_raises_the_value_of_samples():
+    diffusion = GaussianDiffusion(_ShrinkDenoiser(), horizon=16, observation_dim=4, action_dim=2, n_diffusion_steps=20)
+
+    def value(x, t):  # prefers trajectories whose first observation column is large
+        return x[:, :, 2].mean(dim=1, keepdim=True)
+
+    conditions = {0: torch.zeros(16, 4)}
+    unguided = diffusion.sample(conditions, torch.Generator().manual_seed(0)).trajectories
+    guide = Guide(value=value, scale=20.0, n_guide_steps=2, t_stopgrad=0)
+    guided = diffusion.sample(conditions, torch.Generator().manual_seed(0), guide=guide)
+    assert value(guided.trajectories, None).mean() > value(unguided, None).mean() + 0.5
+    assert torch.equal(guided.trajectories[:, 0, 2:], conditions[0])
+    assert (guided.values[:-1] >= guided.values[1:]).all()  # sorted best first
+
+
+def test_training_loss_falls_and_a_tiny_model_learns_straight_paths():
+    data = straight_paths(n_paths=256, length=24, seed=0)
+    windows = WindowDataset(data, horizon=16, kind="goal", normalizer="limits")
+    diffusion = _tiny(horizon=16, steps=10, dim=16).train()
+    optimizer = torch.optim.Adam(diffusion.parameters(), lr=2e-3)
+    rng, generator = np.random.default_rng(0), torch.Generator().manual_seed(0)
+    losses = []
+    for _ in range(800):
+        batch = windows.sample(32, rng)
+        loss = diffusion.loss(batch.trajectories, batch.conditions, generator)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        losses.append(loss.item())
+    assert np.mean(losses[-50:]) < 0.1 * np.mean(losses[:50])
+    diffusion.eval()
+    test = windows.windows(np.arange(0, len(windows), len(windows) // 16)[:16])
+    plans = diffusion.sample(test.conditions, torch.Generator().manual_seed(0)).trajectories
+    xy = windows.normalizer.unnormalize(plans)[:, :, 2:4].numpy()
+    start, end = xy[:, :1], xy[:, -1:]
+    direction = (end - start) / np.linalg.norm(end - start, axis=-1, keepdims=True)
+    offset = xy - start
+    off_line = np.abs(offset[..., 0] * direction[..., 1] - offset[..., 1] * direction[..., 0])
+    assert np.median(off_line) < 0.15  # maze units; the data lie exactly on the lines

@@ -1,0 +1,62 @@
+"""Shapes, parameter counts and horizon checks of the denoiser and value networks, for every preset."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from rediffuser.diffusion.factory import build_diffusion, build_value
+from rediffuser.diffusion.networks import TemporalUnet, ValueNetwork, check_horizon, parameter_count
+from rediffuser.errors import ConfigError
+from rediffuser.presets import PRESETS, TASKS, diffuser_preset, value_preset
+
+DIMS = {"maze2d": (4, 2), "hopper": (11, 3), "walker2d": (17, 6), "halfcheetah": (17, 6)}
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+@pytest.mark.parametrize("task", TASKS)
+def test_every_preset_builds_and_keeps_shapes(task, preset):
+    obs_dim, act_dim = DIMS[task.split("-")[0]]
+    config = diffuser_preset(task, preset)
+    diffusion = build_diffusion(config, obs_dim, act_dim)
+    x = torch.randn(2, config.diffusion.horizon, obs_dim + act_dim)
+    t = torch.tensor([0, config.diffusion.n_diffusion_steps - 1])
+    with torch.no_grad():
+        assert diffusion.model(x, t).shape == x.shape
+        value = build_value(value_preset(task, preset), obs_dim, act_dim)
+        assert value(x, t).shape == (2, 1)
+
+
+def test_parameter_counts_match_the_published_models():
+    hopper = TemporalUnet(14, 32, (1, 2, 4, 8))
+    maze = TemporalUnet(6, 32, (1, 4, 8))
+    assert parameter_count(hopper) == 3_956_302  # published: about 3.96M
+    assert parameter_count(maze) == 3_682_118  # published: about 3.68M
+
+
+@pytest.mark.parametrize("horizon", [32, 64, 128, 384])
+def test_value_network_takes_long_horizons(horizon):
+    value = ValueNetwork(14, horizon, 8, (1, 2, 4, 8))
+    assert value(torch.randn(3, horizon, 14), torch.zeros(3, dtype=torch.long)).shape == (3, 1)
+
+
+def test_impossible_horizon_is_a_clear_error():
+    with pytest.raises(ConfigError, match="not divisible by 8"):
+        check_horizon(100, (1, 2, 4, 8))
+    unet = TemporalUnet(6, 8, (1, 2, 4))
+    with pytest.raises(ConfigError, match="horizon 18 is not divisible by 4"):
+        unet(torch.randn(1, 18, 6), torch.zeros(1, dtype=torch.long))
+
+
+def test_unet_output_depends_on_the_step():
+    unet = TemporalUnet(6, 8, (1, 2))
+    x = torch.randn(2, 8, 6)
+    with torch.no_grad():
+        a = unet(x, torch.tensor([0, 0]))
+        b = unet(x, torch.tensor([5, 5]))
+    assert not torch.allclose(a, b)
+
+
+def test_attention_variant_runs():
+    unet = TemporalUnet(23, 32, (1, 4, 8), attention=True)
+    assert unet(torch.randn(2, 4, 23), torch.tensor([1, 2])).shape == (2, 4, 23)

@@ -1,0 +1,168 @@
+"""Trainer, EMA, checkpoints and resume."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+from synthetic import locomotion_like, straight_paths
+
+from rediffuser.config import apply_overrides
+from rediffuser.errors import CheckpointError, ConfigError
+from rediffuser.presets import diffuser_preset, value_preset
+from rediffuser.training.checkpoint import load_checkpoint, require_compatible
+from rediffuser.training.runs import load_diffusion_model, load_value_model, prepare_diffuser_run, prepare_value_run
+from rediffuser.training.trainer import ExponentialMovingAverage, pick_device
+
+
+def _config(steps=60, **train):
+    config = diffuser_preset("hopper", "tiny")
+    overrides = [f"train.steps={steps}", "train.save_every=20", "train.log_every=10", "train.ema_start=10"]
+    overrides += [f"train.{k}={v}" for k, v in train.items()]
+    return apply_overrides(config, overrides)
+
+
+def _run(tmp_path, name, config, data=None):
+    data = locomotion_like() if data is None else data
+    return prepare_diffuser_run(data, "toy", "hopper", config, tmp_path / name, torch.device("cpu"), progress=False)
+
+
+def test_checkpoint_round_trip_gives_bit_identical_samples(tmp_path):
+    run = _run(tmp_path, "a", _config())
+    run.trainer.fit()
+    model, meta = load_diffusion_model(tmp_path / "a")
+    conditions = {0: torch.randn(3, 5, generator=torch.Generator().manual_seed(0))}
+    ema = run.trainer.ema.module.eval()
+    a = ema.sample(conditions, torch.Generator().manual_seed(1)).trajectories
+    b = model.sample(conditions, torch.Generator().manual_seed(1)).trajectories
+    assert torch.equal(a, b)
+    assert meta["kind"] == "diffuser" and meta["step"] == 60
+    assert meta["dataset"]["fingerprint"] == locomotion_like().fingerprint()
+    assert meta["normalizer"]["kind"] == "gaussian"
+    assert meta["version"] and "config" in meta
+    folder = tmp_path / "a" / "checkpoint"
+    assert sorted(p.name for p in folder.iterdir()) == [
+        "meta.json",
+        "trainer.json",
+        "trainer.safetensors",
+        "weights.safetensors",
+    ]
+    json.loads((folder / "meta.json").read_text())  # plain JSON, nothing to unpickle
+
+
+def test_resume_equals_an_uninterrupted_run(tmp_path):
+    full = _run(tmp_path, "full", _config(steps=60))
+    full.trainer.fit()
+    partial = _run(tmp_path, "resumed", _config(steps=40))
+    partial.trainer.fit()  # "interrupted" at step 40 (its last checkpoint)
+    resumed = _run(tmp_path, "resumed", _config(steps=60))
+    assert resumed.trainer.step == 40
+    resumed.trainer.fit()
+    for a, b in zip(full.model.state_dict().values(), resumed.model.state_dict().values(), strict=True):
+        assert torch.equal(a, b)
+    for a, b in zip(
+        full.trainer.ema.module.state_dict().values(), resumed.trainer.ema.module.state_dict().values(), strict=True
+    ):
+        assert torch.equal(a, b)
+    steps = [json.loads(line)["step"] for line in (tmp_path / "resumed" / "metrics.jsonl").read_text().splitlines()]
+    assert steps == [10, 20, 30, 40, 50, 60]
+
+
+def test_training_loss_falls_with_the_trainer(tmp_path):
+    run = _run(tmp_path, "loss", _config(steps=300, learning_rate=2e-3), data=straight_paths(n_paths=128))
+    losses = [metrics["loss"] for _, metrics in run.trainer.iterate()]
+    assert losses[-1] < 0.4 * losses[0]
+
+
+def test_gradient_accumulation_averages_batches(tmp_path):
+    run = _run(tmp_path, "accum", _config(steps=5, gradient_accumulation=3))
+    run.trainer.fit()
+    assert run.trainer.step == 5
+
+
+def test_ema_copies_then_averages():
+    model = torch.nn.Linear(2, 1)
+    ema = ExponentialMovingAverage(model, decay=0.5)
+    with torch.no_grad():
+        model.weight.fill_(1.0)
+    ema.update(model, copy_only=True)
+    assert torch.equal(ema.module.weight, model.weight)
+    with torch.no_grad():
+        model.weight.fill_(3.0)
+    ema.update(model, copy_only=False)
+    assert torch.allclose(ema.module.weight, torch.full_like(model.weight, 2.0))
+
+
+def test_another_config_in_the_same_folder_is_refused(tmp_path):
+    _run(tmp_path, "a", _config(steps=20)).trainer.fit()
+    with pytest.raises(CheckpointError, match="another config"):
+        _run(tmp_path, "a", apply_overrides(_config(steps=20), ["model.dim=8"]))
+    with pytest.raises(CheckpointError, match="another dataset"):
+        _run(tmp_path, "a", _config(steps=20), data=locomotion_like(seed=5))
+
+
+def test_checkpoint_used_with_the_wrong_dataset_is_refused(tmp_path):
+    _run(tmp_path, "a", _config(steps=20)).trainer.fit()
+    with pytest.raises(CheckpointError, match="trained on dataset 'toy'"):
+        load_diffusion_model(tmp_path / "a", fingerprint=locomotion_like(seed=9).fingerprint())
+    with pytest.raises(CheckpointError, match="'diffuser' checkpoint, but a 'value' one"):
+        load_value_model(tmp_path / "a")
+
+
+def test_value_model_must_pair_with_its_diffuser(tmp_path):
+    _run(tmp_path, "d", _config(steps=20)).trainer.fit()
+    value_config = apply_overrides(value_preset("hopper", "tiny"), ["train.steps=20"])
+    other = locomotion_like(seed=3)
+    with pytest.raises(CheckpointError, match="value model was trained on other data"):
+        prepare_value_run(other, "other", "hopper", value_config, tmp_path / "v", "cpu", None, tmp_path / "d", False)
+    run = prepare_value_run(
+        locomotion_like(), "toy", "hopper", value_config, tmp_path / "v", "cpu", None, tmp_path / "d", False
+    )
+    run.trainer.fit()
+    value, meta = load_value_model(tmp_path / "v")
+    x = torch.randn(2, 8, 7)
+    assert value(x, torch.zeros(2, dtype=torch.long)).shape == (2, 1)
+    diffuser_meta = load_checkpoint(tmp_path / "d").meta
+    require_compatible(diffuser_meta, meta)
+    meta["normalizer"] = {**meta["normalizer"], "kind": "limits"}
+    with pytest.raises(CheckpointError, match="another normalizer"):
+        require_compatible(diffuser_meta, meta)
+
+
+@pytest.mark.parametrize("damage", ["missing", "meta", "weights", "shape"])
+def test_corrupt_checkpoints_give_clear_errors(tmp_path, damage):
+    _run(tmp_path, "a", _config(steps=20)).trainer.fit()
+    folder = tmp_path / "a" / "checkpoint"
+    if damage == "missing":
+        path, expected = tmp_path / "nothing", "no checkpoint"
+    elif damage == "meta":
+        (folder / "meta.json").write_text("{not json")
+        path, expected = folder, "unreadable"
+    elif damage == "weights":
+        blob = (folder / "weights.safetensors").read_bytes()
+        (folder / "weights.safetensors").write_bytes(blob[:100])
+        path, expected = folder, "corrupt"
+    else:
+        meta = json.loads((folder / "meta.json").read_text())
+        meta["config"]["model"]["dim"] = 8
+        (folder / "meta.json").write_text(json.dumps(meta))
+        path, expected = folder, "does not fit"
+    with pytest.raises(CheckpointError, match=expected):
+        load_diffusion_model(path)
+
+
+def test_bad_train_options_are_clear_errors(tmp_path):
+    with pytest.raises(ConfigError, match="batch_size must be at least 1"):
+        _run(tmp_path, "a", _config(batch_size=0))
+    with pytest.raises(ConfigError, match="unknown config field"):
+        apply_overrides(_config(), ["train.nope=1"])
+    with pytest.raises(ConfigError, match="cannot read"):
+        apply_overrides(_config(), ["train.steps=many"])
+    assert pick_device("cpu").type == "cpu"
+
+
+def test_maze2d_windows_need_a_goal(tmp_path):
+    config = apply_overrides(diffuser_preset("maze2d-umaze", "tiny"), ["train.steps=2"])
+    with pytest.raises(ConfigError, match="goal position"):
+        prepare_diffuser_run(straight_paths(), "toy", "maze2d-umaze", config, tmp_path / "m", "cpu", progress=False)
