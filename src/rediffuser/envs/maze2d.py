@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 import re
+import warnings
 from collections.abc import Mapping, Sequence
 from functools import cache
 from typing import Any
@@ -268,7 +269,9 @@ _XML_TEMPLATE = """<mujoco model="maze2d-{maze}">
       <joint name="ball_x" type="slide" pos="0 0 0" axis="1 0 0"/>
       <joint name="ball_y" type="slide" pos="0 0 0" axis="0 1 0"/>
     </body>
-    <site name="target_site" pos="0 0 0" size="0.2" material="target"/>
+    <body name="target" mocap="true" pos="0 0 0">
+      <site name="target_site" pos="0 0 0" size="0.2" material="target"/>
+    </body>
 {walls}
   </worldbody>
   <actuator>
@@ -391,7 +394,7 @@ class Maze2DEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self.goal_cell = goal_cell(self.maze)
         self._reward = dense_reward if reward_type == "dense" else sparse_reward
         self._target = goal_xy(self.maze)
-        self._target_site = self.model.site("target_site").id
+        self._target_mocap = int(self.model.body("target").mocapid[0])
         self._renderer: Any = None
         self._mujoco_render_failed = False
         self.set_target(self._target)
@@ -413,7 +416,7 @@ class Maze2DEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         if not np.isfinite(target).all():
             raise ValueError(f"target must be finite, got {target}")
         self._target = target
-        self.model.site_pos[self._target_site] = (target[0] + BODY_OFFSET, target[1] + BODY_OFFSET, 0.0)
+        self.data.mocap_pos[self._target_mocap] = (target[0] + BODY_OFFSET, target[1] + BODY_OFFSET, 0.0)
 
     def set_state(self, qpos: Sequence[float] | np.ndarray, qvel: Sequence[float] | np.ndarray) -> None:
         """Place the ball at ``qpos`` with velocity ``qvel`` (observation coordinates, 2 values each)."""
@@ -475,11 +478,13 @@ class Maze2DEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         if self._mujoco_render_failed:
             return None
         try:
-            if self._renderer is None:
-                height, width = self.render_size
-                self._renderer = mujoco.Renderer(self.model, height=height, width=width)
-            self._renderer.update_scene(self.data, camera="topdown")
-            return self._renderer.render().copy()
+            with warnings.catch_warnings():  # GLFW warns before failing where there is no display
+                warnings.simplefilter("ignore")
+                if self._renderer is None:
+                    height, width = self.render_size
+                    self._renderer = mujoco.Renderer(self.model, height=height, width=width)
+                self._renderer.update_scene(self.data, camera="topdown")
+                return self._renderer.render().copy()
         except Exception:  # no OpenGL context available offscreen: fall back to the raster
             self._mujoco_render_failed = True
             self._renderer = None
