@@ -7,11 +7,12 @@ import sys
 
 import pytest
 import torch
-from synthetic import locomotion_like
 
 from rediffuser.cli import main
 from rediffuser.data.hdf5 import save_d4rl
 from rediffuser.training.runs import load_diffusion_model, load_value_model
+
+from synthetic import locomotion_like
 
 
 def _exit_code(argv: list[str]) -> int:

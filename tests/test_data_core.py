@@ -5,13 +5,14 @@ from __future__ import annotations
 import h5py
 import numpy as np
 import pytest
-from synthetic import locomotion_like, straight_paths
 
 from rediffuser.data.episodes import episode_bounds, leave_goal_timeouts
 from rediffuser.data.hdf5 import OfflineDataset, load_d4rl, save_d4rl
 from rediffuser.data.normalizers import GaussianNormalizer, LimitsNormalizer, normalizer_from_dict
 from rediffuser.data.windows import WindowDataset, discounted_returns
 from rediffuser.errors import ConfigError, DatasetError
+
+from synthetic import locomotion_like, straight_paths
 
 
 def _write_d4rl_like(path, n=50, rewards_shape=(50, 1), dtype=np.float64):

@@ -5,13 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from synthetic import straight_paths
 
 from rediffuser.config import DiffuserConfig, DiffusionConfig, ModelConfig
 from rediffuser.data.windows import WindowDataset
 from rediffuser.diffusion.factory import build_diffusion
 from rediffuser.diffusion.gaussian import GaussianDiffusion, Guide, cosine_beta_schedule, loss_weights
 from rediffuser.errors import ConfigError
+
+from synthetic import straight_paths
 
 
 def _tiny(horizon=16, steps=10, clip=True, dim=8) -> torch.nn.Module:
@@ -108,7 +109,9 @@ def test_value_guidance_raises_the_value_of_samples():
     guided = diffusion.sample(conditions, torch.Generator().manual_seed(0), guide=guide)
     assert value(guided.trajectories, None).mean() > value(unguided, None).mean() + 0.5
     assert torch.equal(guided.trajectories[:, 0, 2:], conditions[0])
-    assert (guided.values[:-1] >= guided.values[1:]).all()  # sorted best first
+    best = guided.best_per_group(4)
+    assert torch.equal(best, guided.values.reshape(4, 4).argmax(dim=1) + torch.tensor([0, 4, 8, 12]))
+    assert torch.allclose(guided.values, value(guided.trajectories, None).reshape(-1))
 
 
 def test_training_loss_falls_and_a_tiny_model_learns_straight_paths():

@@ -6,7 +6,6 @@ import json
 
 import pytest
 import torch
-from synthetic import locomotion_like, straight_paths
 
 from rediffuser.config import apply_overrides
 from rediffuser.errors import CheckpointError, ConfigError
@@ -14,6 +13,8 @@ from rediffuser.presets import diffuser_preset, value_preset
 from rediffuser.training.checkpoint import load_checkpoint, require_compatible
 from rediffuser.training.runs import load_diffusion_model, load_value_model, prepare_diffuser_run, prepare_value_run
 from rediffuser.training.trainer import ExponentialMovingAverage, pick_device
+
+from synthetic import locomotion_like, straight_paths
 
 
 def _config(steps=60, **train):

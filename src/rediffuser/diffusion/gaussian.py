@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal
 
 import torch
@@ -130,13 +130,25 @@ class Guide:
 
 @dataclass
 class SampleResult:
-    """The output of one sampling call: trajectories ``[B, H, C]`` (normalized), values ``[B]`` if guided
-    (sorted, best first), and the optional denoising chain ``[B, S + 1, H, C]``."""
+    """The output of one sampling call: trajectories ``[B, H, C]`` (normalized), their values ``[B]`` at t = 0
+    when guided, and the optional denoising chain ``[B, S + 1, H, C]``. Batch order is the conditions' order."""
 
     trajectories: torch.Tensor
     values: torch.Tensor | None = None
     chain: torch.Tensor | None = None
-    order: torch.Tensor | None = field(default=None)
+
+    def best_per_group(self, group_size: int) -> torch.Tensor:
+        """Index of the highest-value sample in each consecutive group of ``group_size`` candidates.
+
+        Without values (unguided), the first candidate of each group.
+        """
+        batch = self.trajectories.shape[0]
+        if group_size < 1 or batch % group_size:
+            raise ConfigError(f"a batch of {batch} samples cannot be split into groups of {group_size}")
+        offsets = torch.arange(0, batch, group_size, device=self.trajectories.device)
+        if self.values is None:
+            return offsets
+        return offsets + self.values.reshape(-1, group_size).argmax(dim=1)
 
 
 class GaussianDiffusion(nn.Module):
@@ -302,7 +314,8 @@ class GaussianDiffusion(nn.Module):
             batch_size: defaults to the conditions' batch size.
             horizon: defaults to the training horizon; any horizon the network accepts.
             sampler: ``"ddpm"`` (ancestral, all steps) or ``"ddim"`` (``steps`` of them, ``eta`` noise).
-            guide: optional value guidance; the candidates are then returned sorted by value, best first.
+            guide: optional value guidance; the samples' values are returned for ranking
+                (:meth:`SampleResult.best_per_group`).
             return_chain: also return the intermediate ``x_t``.
         """
         horizon = self.horizon if horizon is None else horizon
@@ -335,18 +348,10 @@ class GaussianDiffusion(nn.Module):
             x = apply_conditions(x, conditions, self.action_dim)
             if chain is not None:
                 chain.append(x)
-        result = SampleResult(trajectories=x, chain=None if chain is None else torch.stack(chain, dim=1))
+        values = None
         if guide is not None:
-            zero = torch.zeros(batch_size, dtype=torch.long, device=device)
-            values = guide.value(x, zero).reshape(-1)
-            order = torch.argsort(values, descending=True)
-            result = SampleResult(
-                trajectories=x[order],
-                values=values[order],
-                chain=None if result.chain is None else result.chain[order],
-                order=order,
-            )
-        return result
+            values = guide.value(x, torch.zeros(batch_size, dtype=torch.long, device=device)).reshape(-1)
+        return SampleResult(x, values, None if chain is None else torch.stack(chain, dim=1))
 
 
 class ValueDiffusion(nn.Module):
