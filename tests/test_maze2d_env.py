@@ -169,6 +169,9 @@ def test_reset_options_and_state_helpers() -> None:
     np.testing.assert_allclose(env.data.mocap_pos[0][:2], [2.2, 4.2])  # the target marker, world coordinates
     env.set_state([1.0, 2.0], [0.0, 0.0])
     np.testing.assert_array_equal(env.observation(), [1.0, 2.0, 0.0, 0.0])
+    env.set_target()  # D4RL's random multi-task target
+    offsets = np.abs(env.target - free_cells("umaze")).max(axis=1)
+    assert offsets.min() <= 0.1 and not np.array_equal(env.target, [1.0, 3.0])
     assert obs.dtype == np.float64
 
 

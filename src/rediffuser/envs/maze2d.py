@@ -26,6 +26,7 @@ D4RL's files do.
 
 from __future__ import annotations
 
+import copy
 import math
 import re
 import warnings
@@ -311,7 +312,7 @@ def _compiled_model(maze: str) -> mujoco.MjModel:
 
 def build_model(maze: str) -> mujoco.MjModel:
     """A fresh compiled ``MjModel`` for ``maze`` (compiled once per process, then copied)."""
-    return _compiled_model(check_maze(maze)).__copy__()
+    return copy.copy(_compiled_model(check_maze(maze)))
 
 
 def set_physics_state(model: mujoco.MjModel, data: mujoco.MjData, qpos: Any, qvel: Any) -> None:
@@ -410,8 +411,14 @@ class Maze2DEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         """D4RL's accessor for :attr:`target`."""
         return self.target
 
-    def set_target(self, xy: Sequence[float] | np.ndarray) -> None:
-        """Set the target ``(x, y)`` (observation coordinates) and move the target marker there."""
+    def set_target(self, xy: Sequence[float] | np.ndarray | None = None) -> None:
+        """Set the target ``(x, y)`` (observation coordinates) and move the target marker there.
+
+        Without ``xy``, draw a random multi-task target (free cell + ``U(-0.1, 0.1)``), as D4RL's
+        ``set_target()`` does.
+        """
+        if xy is None:
+            xy = sample_target(self.np_random, self.free_cells)
         target = np.asarray(xy, dtype=np.float64).reshape(2)
         if not np.isfinite(target).all():
             raise ValueError(f"target must be finite, got {target}")
@@ -543,7 +550,7 @@ def plot_maze(
 
     Args:
         ax: a Matplotlib Axes.
-        env_name: a Maze2D name (``maze2d-umaze-v1``, ``umaze`` layouts also accepted as ``maze2d-umaze``).
+        env_name: a Maze2D name (``maze2d-umaze-v1``, ``maze2d-large-dense-v1``, ...) or a layout (``umaze``).
         paths: arrays ``(T, >=2)`` of observations (``x``, ``y`` first); a mapping labels them in a legend.
         start: ``(x, y)`` marked with a circle. goal: ``(x, y)`` marked with a star and its 0.5 success radius.
         title: optional axes title.
@@ -553,7 +560,7 @@ def plot_maze(
     """
     from matplotlib.patches import Circle, Rectangle
 
-    maze, _ = parse_env_name(env_name)
+    maze = env_name if env_name in LAYOUTS else parse_env_name(env_name)[0]
     rows, cols = wall_mask(maze).shape
     low = WALL_SHIFT - 0.5
     ax.add_patch(Rectangle((low, low), cols, rows, facecolor="#ebebe1", edgecolor="none", zorder=0))
