@@ -52,13 +52,15 @@ def _maze2d(task: str, preset: str) -> DiffuserConfig:
             train=TrainConfig(steps=2_000_000),
         )
     if preset == "quick":
-        # Same horizon as the paper (the plan must reach the goal within it); fewer diffusion steps and a
-        # narrower U-Net so that training fits in well under an hour on 2 CPU cores.
+        # The paper's horizon, diffusion steps, windows and normalizer (sampling is cheap when every episode's
+        # plan comes from one batched call); a U-Net of width 16 instead of 32 (0.92M instead of 3.68M
+        # parameters, about 2.5x faster per step) trained for 25k steps of batch 32 instead of 2M steps of batch
+        # 2 x 32, so that training takes about 40 minutes on 2 CPU cores.
         return DiffuserConfig(
             model=ModelConfig(dim=16, dim_mults=(1, 4, 8)),
-            diffusion=DiffusionConfig(horizon, min(steps, 32), clip_denoised=True, action_weight=1.0),
+            diffusion=DiffusionConfig(horizon, steps, clip_denoised=True, action_weight=1.0),
             data=data,
-            train=TrainConfig(steps=20_000, gradient_accumulation=1, save_every=2_000, log_every=100),
+            train=TrainConfig(steps=25_000, gradient_accumulation=1, save_every=1_000, log_every=100),
         )
     return DiffuserConfig(
         model=ModelConfig(dim=16, dim_mults=(1, 2)),

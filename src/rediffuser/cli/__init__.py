@@ -10,18 +10,19 @@ import sys
 import typer
 
 from rediffuser.cli import data as _data
+from rediffuser.cli import evaluate as _evaluate
 from rediffuser.cli import train as _train
 from rediffuser.cli._app import app
 from rediffuser.errors import RediffuserError
 
 __all__ = ["app", "main"]
-_registered = (_data, _train)
+_registered = (_data, _evaluate, _train)
 
 
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the console script; turns user errors into one line on stderr and exit code 2."""
     try:
-        app(args=argv, standalone_mode=False)
+        code = app(args=argv, standalone_mode=False)
     except RediffuserError as error:
         print(f"error: {error}", file=sys.stderr)
         raise SystemExit(2) from None
@@ -37,3 +38,5 @@ def main(argv: list[str] | None = None) -> None:
             error.show()
             raise SystemExit(2) from None
         raise
+    if isinstance(code, int) and code:
+        raise SystemExit(code)

@@ -1,0 +1,57 @@
+"""``rediffuser eval``: evaluate a planner over seeds x episodes; table, JSON and plots."""
+
+from __future__ import annotations
+
+import platform
+from pathlib import Path
+from typing import Annotated
+
+import torch
+import typer
+
+from rediffuser._io import write_json_atomic
+from rediffuser.cli._app import app
+from rediffuser.evaluation.loading import PLANNERS, build_planner
+from rediffuser.evaluation.maze2d import evaluate_maze2d
+from rediffuser.evaluation.results import print_table
+from rediffuser.training.checkpoint import resolve_checkpoint_dir
+from rediffuser.training.trainer import pick_device
+
+
+def machine() -> dict[str, object]:
+    """What a result was measured on."""
+    return {
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "torch": torch.__version__,
+        "threads": torch.get_num_threads(),
+        "cuda": torch.cuda.get_device_name() if torch.cuda.is_available() else None,
+    }
+
+
+@app.command("eval")
+def evaluate(
+    checkpoint: Annotated[Path, typer.Option("--checkpoint", help="Diffuser run or checkpoint folder.")],
+    env: Annotated[str, typer.Option("--env", help="Environment, e.g. maze2d-umaze-v1.")],
+    planner: Annotated[str, typer.Option("--planner", help=f"Planner: {', '.join(PLANNERS)}.")] = "diffuser",
+    multi_task: Annotated[bool, typer.Option("--multi-task", help="A new random target every episode.")] = False,
+    episodes: Annotated[int, typer.Option("--episodes", help="Episodes per seed (run in lockstep).")] = 100,
+    seeds: Annotated[list[int] | None, typer.Option("--seeds", help="Evaluation seeds (repeat the option).")] = None,
+    out: Annotated[Path, typer.Option("--out", help="Result JSON file; plots go beside it.")] = Path("results.json"),
+    sampler: Annotated[str, typer.Option("--sampler", help="ddpm (all steps) or ddim (fewer steps).")] = "ddpm",
+    sampling_steps: Annotated[int | None, typer.Option("--sampling-steps", help="Steps of the ddim sampler.")] = None,
+    candidates: Annotated[int, typer.Option("--candidates", help="Samples per decision.")] = 1,
+    plot: Annotated[bool, typer.Option("--plot/--no-plot", help="Plot a few episodes beside the JSON.")] = True,
+    device: Annotated[str, typer.Option("--device", help="auto, cpu or cuda[:N].")] = "auto",
+    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show progress.")] = True,
+) -> None:
+    """Evaluate a planner: per-seed and overall normalized score, success rate and time per decision."""
+    seeds = seeds or [0]
+    built = build_planner(planner, checkpoint, env, pick_device(device), sampler, sampling_steps, candidates)  # type: ignore[arg-type]
+    plot_path = out.with_suffix(".png") if plot else None
+    result = evaluate_maze2d(built, env, episodes, seeds, multi_task, progress, plot_path)
+    result["checkpoint"] = str(resolve_checkpoint_dir(checkpoint))
+    result["machine"] = machine()
+    write_json_atomic(out, result)
+    print_table([result], title=f"{planner} on {result['env']}")
+    typer.echo(f"wrote {out}" + (f" and {plot_path}" if plot_path else ""))

@@ -1,0 +1,46 @@
+"""Build a planner from checkpoints for a given environment (with the checks that they belong together)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from rediffuser.data.normalizers import normalizer_from_dict
+from rediffuser.diffusion.gaussian import Sampler
+from rediffuser.errors import ConfigError
+from rediffuser.planning.diffuser import DiffuserPlanner
+from rediffuser.training.runs import load_diffusion_model
+
+PLANNERS = ("diffuser",)
+
+
+def env_task(env_name: str) -> str:
+    """The task family an environment belongs to (``maze2d-umaze-v1`` -> ``maze2d-umaze``)."""
+    from rediffuser.envs.maze2d import parse_env_name
+
+    maze, _ = parse_env_name(env_name)
+    return f"maze2d-{maze}"
+
+
+def build_planner(
+    planner: str,
+    checkpoint: str | Path,
+    env_name: str,
+    device: torch.device,
+    sampler: Sampler = "ddpm",
+    steps: int | None = None,
+    n_candidates: int = 1,
+) -> DiffuserPlanner:
+    """The named planner over the checkpoint's model; refuses a checkpoint trained for another task."""
+    if planner not in PLANNERS:
+        raise ConfigError(f"unknown planner '{planner}'; choose one of {', '.join(PLANNERS)}")
+    diffusion, meta = load_diffusion_model(checkpoint, device)
+    task = env_task(env_name)
+    if meta.get("task") != task:
+        raise ConfigError(
+            f"the checkpoint was trained for '{meta.get('task')}', not for {env_name} ({task}); "
+            "pass a checkpoint trained on this maze's dataset"
+        )
+    normalizer = normalizer_from_dict(meta["normalizer"])
+    return DiffuserPlanner(diffusion, normalizer, n_candidates=n_candidates, sampler=sampler, steps=steps)

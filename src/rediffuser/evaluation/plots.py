@@ -1,0 +1,58 @@
+"""Figures: Maze2D episodes with the planned and the executed path (as in the paper's Figure 4)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from rediffuser._io import atomic_path
+from rediffuser.envs.maze2d import plot_maze
+from rediffuser.planning.base import Plan
+
+
+def plot_episodes(
+    env_name: str,
+    plans: list[Plan],
+    paths: np.ndarray,
+    targets: np.ndarray,
+    out: str | Path,
+    n_plot: int = 6,
+    title: str = "",
+) -> Path:
+    """Save a grid of the first ``n_plot`` episodes: maze, planned path, executed path, start and goal."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    count = min(n_plot, len(plans))
+    cols = min(3, count)
+    rows = math.ceil(count / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 4 * rows), squeeze=False)
+    for i in range(rows * cols):
+        ax = axes[i // cols][i % cols]
+        if i >= count:
+            ax.axis("off")
+            continue
+        plan = plans[i]
+        subtitle = f"episode {i}, horizon {plan.horizon}"
+        if plan.confidence is not None:
+            subtitle += f", c = {plan.confidence:.3g}"
+        plot_maze(
+            ax,
+            env_name,
+            paths={"planned": plan.observations[:, :2], "executed": paths[i]},
+            start=paths[i, 0],
+            goal=targets[i],
+            title=subtitle,
+        )
+    if title:
+        fig.suptitle(f"{title} on {env_name}")
+    fig.tight_layout()
+    out = Path(out)
+    with atomic_path(out, suffix=out.suffix) as tmp:
+        fig.savefig(tmp, dpi=90, format=out.suffix.lstrip(".") or "png")
+    plt.close(fig)
+    return out

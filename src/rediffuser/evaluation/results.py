@@ -1,0 +1,59 @@
+"""Aggregating episode results into per-seed and overall scores, and showing them as a table."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+
+def summarize_seeds(per_seed_scores: Sequence[Sequence[float]]) -> dict[str, float]:
+    """Overall statistics of normalized scores grouped by seed.
+
+    ``mean`` is over all episodes; ``std_across_seeds`` is the standard deviation of the per-seed means (the
+    spread the paper's reliability claim is about); ``sem`` is the standard error of the mean over episodes;
+    ``std_episodes`` the spread over all episodes.
+    """
+    flat = np.concatenate([np.asarray(s, dtype=np.float64) for s in per_seed_scores])
+    seed_means = np.array([np.mean(s) for s in per_seed_scores])
+    return {
+        "mean": float(flat.mean()),
+        "std_episodes": float(flat.std(ddof=1)) if flat.size > 1 else 0.0,
+        "sem": float(flat.std(ddof=1) / math.sqrt(flat.size)) if flat.size > 1 else 0.0,
+        "std_across_seeds": float(seed_means.std(ddof=1)) if seed_means.size > 1 else 0.0,
+        "episodes": int(flat.size),
+        "seeds": int(seed_means.size),
+    }
+
+
+def strip_timing(result: Any) -> Any:
+    """A copy of a result payload without wall-clock fields (``timing`` keys), for comparing runs."""
+    if isinstance(result, dict):
+        return {k: strip_timing(v) for k, v in result.items() if k != "timing"}
+    if isinstance(result, list):
+        return [strip_timing(v) for v in result]
+    return result
+
+
+def print_table(results: Sequence[dict[str, Any]], title: str = "results") -> None:
+    """A terminal table: one row per result (planner on environment), scores with spread and time per decision."""
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=title)
+    for column in ("env", "planner", "seeds x episodes", "normalized score", "std (seeds)", "success", "ms / decision"):
+        table.add_column(column, justify="right" if column not in ("env", "planner") else "left")
+    for result in results:
+        overall = result["overall"]
+        table.add_row(
+            result["env"] + (" (multi)" if result.get("multi_task") else ""),
+            result["planner"]["planner"],
+            f"{overall['seeds']} x {result['episodes']}",
+            f"{overall['mean']:.1f} ± {overall['sem']:.1f}",
+            f"{overall['std_across_seeds']:.1f}",
+            f"{100 * overall['success_rate']:.0f}%",
+            f"{1000 * result['timing']['seconds_per_decision']:.0f}",
+        )
+    Console().print(table)

@@ -1,0 +1,124 @@
+"""The Diffuser planner (Janner et al., 2022): sample candidate trajectories that start at the observation (and
+end at the goal, for goal-reaching tasks), optionally value-guided, and pick one per episode."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+import torch
+
+from rediffuser.data.normalizers import Normalizer
+from rediffuser.diffusion.gaussian import GaussianDiffusion, Guide, Sampler, SampleResult
+from rediffuser.errors import ConfigError
+from rediffuser.planning.base import Plan
+
+
+class DiffuserPlanner:
+    """Plans by inpainting-conditioned sampling from a trained :class:`GaussianDiffusion`.
+
+    Args:
+        diffusion: the trained model (EMA weights).
+        normalizer: the normalizer of the model's ``[action, observation]`` rows.
+        n_candidates: samples per episode; with a guide the highest-value one is chosen, else the first.
+        sampler: ``"ddpm"`` or ``"ddim"``; ``steps`` for DDIM.
+        horizon: planning horizon (default: the training horizon).
+        guide: value guidance settings (locomotion).
+    """
+
+    name = "diffuser"
+
+    def __init__(
+        self,
+        diffusion: GaussianDiffusion,
+        normalizer: Normalizer,
+        n_candidates: int = 1,
+        sampler: Sampler = "ddpm",
+        steps: int | None = None,
+        horizon: int | None = None,
+        guide: Guide | None = None,
+    ) -> None:
+        if n_candidates < 1:
+            raise ConfigError(f"n_candidates must be at least 1, got {n_candidates}")
+        self.diffusion = diffusion
+        self.normalizer = normalizer
+        self.state_normalizer = normalizer.select(slice(diffusion.action_dim, None))
+        self.n_candidates = n_candidates
+        self.sampler = sampler
+        self.steps = steps
+        self.horizon = diffusion.horizon if horizon is None else horizon
+        self.guide = guide
+        diffusion.timesteps(sampler, steps)  # validate the sampler settings up front
+
+    @property
+    def device(self) -> torch.device:
+        return self.diffusion.betas.device
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "planner": self.name,
+            "n_candidates": self.n_candidates,
+            "sampler": self.sampler,
+            "steps": self.steps or self.diffusion.n_timesteps,
+            "horizon": self.horizon,
+            "guided": self.guide is not None,
+        }
+
+    def conditions(self, observations: np.ndarray, goals: np.ndarray | None, horizon: int) -> dict[int, torch.Tensor]:
+        """Normalized inpainting conditions ``{0: s, horizon - 1: goal}``, each row repeated per candidate."""
+
+        def prepare(states: np.ndarray) -> torch.Tensor:
+            normalized = np.asarray(self.state_normalizer.normalize(np.asarray(states, np.float32)), np.float32)
+            tensor = torch.from_numpy(normalized).to(self.device)
+            return tensor.repeat_interleave(self.n_candidates, dim=0)
+
+        conditions = {0: prepare(observations)}
+        if goals is not None:
+            conditions[horizon - 1] = prepare(goals)
+        return conditions
+
+    def sample(
+        self, observations: np.ndarray, goals: np.ndarray | None, generator: torch.Generator, horizon: int | None = None
+    ) -> SampleResult:
+        """Sample ``n_candidates`` normalized trajectories per episode (one batched model call)."""
+        horizon = self.horizon if horizon is None else horizon
+        return self.diffusion.sample(
+            self.conditions(observations, goals, horizon),
+            generator,
+            horizon=horizon,
+            sampler=self.sampler,
+            steps=self.steps,
+            guide=self.guide,
+        )
+
+    def unnormalize(self, trajectories: torch.Tensor) -> np.ndarray:
+        """Normalized ``[..., H, A + O]`` trajectories back to environment units, as numpy."""
+        return np.asarray(self.normalizer.unnormalize(trajectories.detach().cpu().float()).numpy())
+
+    def plan(self, observations: np.ndarray, goals: np.ndarray | None, generator: torch.Generator) -> list[Plan]:
+        """One plan per row of ``observations`` (``[N, O]``), towards ``goals`` when given."""
+        observations = np.atleast_2d(observations)
+        start = time.perf_counter()
+        result = self.sample(observations, goals, generator)
+        chosen = result.best_per_group(self.n_candidates).cpu().numpy()
+        trajectories = self.unnormalize(result.trajectories)
+        values = None if result.values is None else result.values.detach().cpu().numpy()
+        seconds = (time.perf_counter() - start) / len(observations)
+        plans = []
+        action_dim = self.diffusion.action_dim
+        for episode, index in enumerate(chosen):
+            group = slice(episode * self.n_candidates, (episode + 1) * self.n_candidates)
+            best = trajectories[index]
+            plans.append(
+                Plan(
+                    observations=best[:, action_dim:],
+                    actions=best[:, :action_dim],
+                    horizon=self.horizon,
+                    candidates=trajectories[group],
+                    chosen=int(index - group.start),
+                    values=None if values is None else values[group],
+                    seconds=seconds,
+                )
+            )
+        return plans

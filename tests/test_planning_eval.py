@@ -1,0 +1,155 @@
+"""Diffuser planner, Maze2D controller and the evaluation harness (with a tiny model trained here)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from rediffuser.cli import main
+from rediffuser.config import apply_overrides
+from rediffuser.data.hdf5 import save_d4rl
+from rediffuser.data.maze2d_generator import generate_maze2d
+from rediffuser.envs.maze2d import Maze2DEnv, goal_xy, normalized_score
+from rediffuser.evaluation.loading import build_planner
+from rediffuser.evaluation.maze2d import evaluate_maze2d
+from rediffuser.evaluation.results import strip_timing, summarize_seeds
+from rediffuser.planning.controllers import maze2d_follow_actions
+from rediffuser.presets import diffuser_preset
+from rediffuser.training.runs import prepare_diffuser_run
+
+
+@pytest.fixture(scope="module")
+def umaze_run(tmp_path_factory):
+    """A tiny Diffuser trained for a few steps on a small generated umaze dataset."""
+    folder = tmp_path_factory.mktemp("umaze")
+    data, _ = generate_maze2d("maze2d-umaze-v1", size=30_000, seed=0, progress=False)
+    save_d4rl(folder / "maze2d-umaze-v1.hdf5", data)
+    config = apply_overrides(diffuser_preset("maze2d-umaze", "tiny"), ["train.steps=40", "train.save_every=40"])
+    run = prepare_diffuser_run(
+        data, "maze2d-umaze-v1", "maze2d-umaze", config, folder / "run", "cpu", goal_xy("umaze"), progress=False
+    )
+    run.trainer.fit()
+    return folder
+
+
+def test_controller_follows_a_straight_plan_to_the_goal():
+    env = Maze2DEnv("umaze")
+    env.reset(seed=0, options={"qpos": [1.0, 3.0], "qvel": [0.0, 0.0]})
+    steps = 128
+    ys = np.linspace(3.0, 1.0, steps)
+    plan = np.stack([np.ones(steps), ys, np.zeros(steps), np.gradient(ys) / 0.01], axis=1)[None]
+    state = env.observation()[None]
+    total = 0.0
+    for t in range(env.max_episode_steps):
+        action = maze2d_follow_actions(plan, np.array([steps]), t, state)[0]
+        obs, reward, *_ = env.step(action)
+        state = obs[None]
+        total += reward
+    assert np.linalg.norm(state[0, :2] - goal_xy("umaze")) < 0.1
+    assert total > 200  # in the goal region for most of the 300 steps
+
+
+def test_controller_aims_at_the_last_state_with_zero_velocity_after_the_plan():
+    plan = np.array([[[0.0, 0.0, 0.0, 0.0], [1.0, 2.0, 3.0, 4.0]]])
+    action = maze2d_follow_actions(plan, np.array([2]), 5, np.array([[0.5, 0.5, 1.0, 1.0]]))
+    np.testing.assert_allclose(action, [[0.5 - 1.0, 1.5 - 1.0]])
+
+
+def test_plans_respect_start_and_goal_exactly(umaze_run):
+    planner = build_planner("diffuser", umaze_run / "run", "maze2d-umaze-v1", torch.device("cpu"))
+    starts = np.array([[3.0, 1.0, 0.5, -0.5], [1.0, 3.0, 0.0, 0.0], [3.0, 3.0, -1.0, 0.2]])
+    goals = np.array([[1.0, 1.0, 0.0, 0.0]] * 3)
+    plans = planner.plan(starts, goals, torch.Generator().manual_seed(0))
+    assert len(plans) == 3
+    for plan, start, goal in zip(plans, starts, goals, strict=True):
+        assert plan.observations.shape == (16, 4) and plan.actions.shape == (16, 2)
+        np.testing.assert_allclose(plan.observations[0], start, atol=1e-5)
+        np.testing.assert_allclose(plan.observations[-1], goal, atol=1e-5)
+        assert plan.candidates.shape == (1, 16, 6) and plan.seconds > 0
+
+
+def test_harness_is_deterministic_and_scores_with_d4rl_constants(umaze_run):
+    planner = build_planner("diffuser", umaze_run / "run", "maze2d-umaze-v1", torch.device("cpu"))
+    a = evaluate_maze2d(planner, "maze2d-umaze-v1", episodes=4, seeds=[0, 1], progress=False)
+    b = evaluate_maze2d(planner, "maze2d-umaze-v1", episodes=4, seeds=[0, 1], progress=False)
+    assert json.dumps(strip_timing(a)) == json.dumps(strip_timing(b))
+    for seed in a["per_seed"]:
+        raw = np.array(seed["raw_returns"])
+        np.testing.assert_allclose(seed["normalized_scores"], 100 * (raw - 23.85) / (161.86 - 23.85), atol=1e-3)
+        assert seed["targets"] == [[1.0, 1.0]] * 4  # single task: the G cell exactly
+    assert a["overall"]["episodes"] == 8 and a["timing"]["seconds_per_decision"] > 0
+    assert normalized_score("maze2d-umaze-v1", 161.86) == pytest.approx(100.0)
+
+
+def test_multi_task_draws_different_targets(umaze_run):
+    planner = build_planner("diffuser", umaze_run / "run", "maze2d-umaze-v1", torch.device("cpu"))
+    result = evaluate_maze2d(planner, "maze2d-umaze-v1", episodes=5, seeds=[0], multi_task=True, progress=False)
+    targets = np.array(result["per_seed"][0]["targets"])
+    assert len({tuple(t) for t in targets.round(6)}) == 5
+    assert result["multi_task"] is True
+
+
+def test_summary_statistics():
+    summary = summarize_seeds([[100.0, 120.0], [140.0, 160.0]])
+    assert summary["mean"] == 130.0
+    assert summary["std_across_seeds"] == pytest.approx(np.std([110.0, 150.0], ddof=1))
+    assert summary["sem"] == pytest.approx(np.std([100, 120, 140, 160], ddof=1) / 2)
+
+
+def test_eval_cli_writes_json_table_and_plot(umaze_run, tmp_path, capsys):
+    out = tmp_path / "res.json"
+    main(
+        [
+            "eval",
+            "--checkpoint",
+            str(umaze_run / "run"),
+            "--env",
+            "maze2d-umaze-v1",
+            "--episodes",
+            "3",
+            "--seeds",
+            "0",
+            "--out",
+            str(out),
+            "--no-progress",
+        ]
+    )
+    result = json.loads(out.read_text())
+    assert result["episodes"] == 3 and result["planner"]["planner"] == "diffuser"
+    assert out.with_suffix(".png").stat().st_size > 10_000
+    assert "maze2d-umaze-v1" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "extra,message",
+    [
+        (["--env", "maze2d-large-v1"], "trained for 'maze2d-umaze', not for maze2d-large-v1"),
+        (["--env", "maze2d-huge-v1"], "unknown Maze2D environment"),
+        (["--episodes", "0"], "--episodes must be at least 1"),
+        (["--checkpoint", "/nonexistent/run"], "no checkpoint at"),
+        (["--planner", "magic"], "unknown planner 'magic'"),
+    ],
+)
+def test_eval_bad_input_is_one_line_and_exit_2(umaze_run, tmp_path, capsys, extra, message):
+    argv = [
+        "eval",
+        "--checkpoint",
+        str(umaze_run / "run"),
+        "--env",
+        "maze2d-umaze-v1",
+        "--episodes",
+        "2",
+        "--out",
+        str(tmp_path / "r.json"),
+        "--no-progress",
+        *extra,
+    ]
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    assert info.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "r.json").exists()
