@@ -11,12 +11,13 @@ import typer
 
 from rediffuser.cli import data as _data
 from rediffuser.cli import evaluate as _evaluate
+from rediffuser.cli import quickstart as _quickstart
 from rediffuser.cli import train as _train
 from rediffuser.cli._app import app
 from rediffuser.errors import RediffuserError
 
 __all__ = ["app", "main"]
-_registered = (_data, _evaluate, _train)
+_registered = (_data, _evaluate, _quickstart, _train)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -55,3 +55,14 @@ def evaluate(
     write_json_atomic(out, result)
     print_table([result], title=f"{planner} on {result['env']}")
     typer.echo(f"wrote {out}" + (f" and {plot_path}" if plot_path else ""))
+
+
+@app.command("export")
+def export(
+    checkpoint: Annotated[Path, typer.Option("--checkpoint", help="Run or checkpoint folder to export.")],
+    out: Annotated[Path, typer.Option("--out", help="Destination folder of the planning-only checkpoint.")],
+) -> None:
+    """Write a planning-only copy of a checkpoint (EMA weights + metadata, no optimizer state)."""
+    from rediffuser.training.checkpoint import export_checkpoint
+
+    typer.echo(f"exported to {export_checkpoint(checkpoint, out)}")

@@ -27,7 +27,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from rediffuser import __version__
-from rediffuser._io import write_json_atomic
+from rediffuser._io import current_umask, write_json_atomic
 from rediffuser.data.normalizers import Normalizer, normalizer_from_dict
 from rediffuser.errors import CheckpointError
 
@@ -103,6 +103,7 @@ def save_checkpoint(
         if trainer_tensors is not None:
             save_file({k: v.contiguous().cpu() for k, v in trainer_tensors.items()}, str(tmp / "trainer.safetensors"))
             write_json_atomic(tmp / "trainer.json", trainer_state or {})
+        os.chmod(tmp, 0o777 & ~current_umask())
         old = folder.with_name(f".{folder.name}.old")
         if folder.exists():
             shutil.rmtree(old, ignore_errors=True)
@@ -195,3 +196,14 @@ def require_compatible(diffuser_meta: dict[str, Any], value_meta: dict[str, Any]
             "the value model was trained for another horizon or number of diffusion steps than the diffusion model; "
             "train it with the diffusion model's preset"
         )
+
+
+def export_checkpoint(source: str | os.PathLike[str], destination: str | os.PathLike[str]) -> Path:
+    """Write a planning-only copy of a checkpoint: the EMA weights and the metadata (no optimizer state)."""
+    checkpoint = load_checkpoint(source)
+    weights = {key: value for key, value in checkpoint.weights.items() if key.startswith("ema.")}
+    if not weights:
+        raise CheckpointError(f"{checkpoint.path} holds no EMA weights to export")
+    meta = {k: v for k, v in checkpoint.meta.items() if k not in ("format", "format_version")}
+    meta["exported_from"] = str(checkpoint.path)
+    return save_checkpoint(destination, weights, meta)
