@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
 from rediffuser.config import field_docs
@@ -12,12 +10,10 @@ from rediffuser.data.hdf5 import OfflineDataset, load_d4rl
 
 def open_dataset(spec: str) -> tuple[OfflineDataset, str]:
     """Load a dataset given as a file path or a known name (generated once and cached); return it and its name."""
-    path = Path(spec).expanduser()
-    if path.exists() or path.suffix in (".hdf5", ".h5"):
-        return load_d4rl(path), path.name
-    from rediffuser.data.registry import resolve_dataset
+    from rediffuser.data.registry import canonical_dataset_name, resolve_dataset
 
-    return load_d4rl(resolve_dataset(spec)), spec
+    path = resolve_dataset(spec)
+    return load_d4rl(path), canonical_dataset_name(spec) or path.name
 
 
 def task_goal(task: str) -> np.ndarray | None:
