@@ -9,6 +9,7 @@ import sys
 
 import typer
 
+from rediffuser.cli import confidence as _confidence
 from rediffuser.cli import data as _data
 from rediffuser.cli import evaluate as _evaluate
 from rediffuser.cli import quickstart as _quickstart
@@ -17,7 +18,7 @@ from rediffuser.cli._app import app
 from rediffuser.errors import RediffuserError
 
 __all__ = ["app", "main"]
-_registered = (_data, _evaluate, _quickstart, _train)
+_registered = (_confidence, _data, _evaluate, _quickstart, _train)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -1,0 +1,142 @@
+"""``rediffuser decisions collect|probe`` and ``rediffuser train confidence``: ReDiffuser's confidence function.
+
+1. ``decisions collect`` samples historical decisions from a trained Diffuser on random Maze2D tasks.
+2. ``train confidence`` trains the RND confidence function on them (truncation-augmented).
+3. ``decisions probe`` plans a few random tasks with adaptive horizons and prints what the confidence chose.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+import torch
+import typer
+
+from rediffuser.cli._app import decisions_app, train_app
+from rediffuser.cli._common import overrides_help
+from rediffuser.confidence.config import CONFIDENCE_PRESETS, ConfidenceConfig, confidence_preset
+from rediffuser.confidence.decisions import DecisionSet, collect_decisions, random_conditions, reference_box
+from rediffuser.confidence.identity import diffuser_identity, require_same_diffuser
+from rediffuser.config import apply_overrides
+from rediffuser.data.normalizers import normalizer_from_dict
+from rediffuser.errors import ConfigError
+from rediffuser.planning.diffuser import DiffuserPlanner
+from rediffuser.planning.rediffuser import PAPER_BETA, load_rediffuser_planner
+from rediffuser.planning.selection import SELECTIONS
+from rediffuser.training.runs import load_diffusion_model
+from rediffuser.training.trainer import pick_device
+
+CheckpointOption = Annotated[Path, typer.Option("--checkpoint", help="Diffuser run or checkpoint folder.")]
+SamplerOption = Annotated[str, typer.Option("--sampler", help="ddpm (all steps) or ddim (fewer steps).")]
+StepsOption = Annotated[int | None, typer.Option("--sampling-steps", help="Steps of the ddim sampler.")]
+SeedOption = Annotated[int, typer.Option("--seed", help="Seed of the random tasks and the diffusion noise.")]
+DeviceOption = Annotated[str, typer.Option("--device", help="auto (CUDA if available), cpu, or cuda[:N].")]
+ProgressOption = Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")]
+
+
+def _diffuser(
+    checkpoint: Path, device: str, sampler: str, steps: int | None
+) -> tuple[DiffuserPlanner, dict[str, Any]]:
+    """The unguided Diffuser planner of a checkpoint, and the checkpoint's metadata."""
+    diffusion, meta = load_diffusion_model(checkpoint, pick_device(device))
+    normalizer = normalizer_from_dict(meta["normalizer"])
+    return DiffuserPlanner(diffusion, normalizer, sampler=sampler, steps=steps), meta  # type: ignore[arg-type]
+
+
+@decisions_app.command("collect")
+def collect(
+    checkpoint: CheckpointOption,
+    out: Annotated[Path, typer.Option("--out", help="Decisions file to write (safetensors).")],
+    n: Annotated[
+        int, typer.Option("--n", help="Number of decisions (the paper: 262,144 / 524,288 / 1,048,576).")
+    ] = 4096,
+    samples_per_condition: Annotated[
+        int, typer.Option("--samples-per-condition", help="Plans per random (start, target) pair.")
+    ] = 16,
+    batch_conditions: Annotated[int, typer.Option("--batch-conditions", help="Conditions per model call.")] = 64,
+    seed: SeedOption = 0,
+    sampler: SamplerOption = "ddpm",
+    sampling_steps: StepsOption = None,
+    device: DeviceOption = "auto",
+    progress: ProgressOption = True,
+) -> None:
+    """Sample historical decisions of a Diffuser between random starts and targets of its maze (Sec. 3.3.1)."""
+    planner, meta = _diffuser(checkpoint, device, sampler, sampling_steps)
+    generator = torch.Generator().manual_seed(seed)
+    decisions = collect_decisions(
+        planner, meta["task"], n, samples_per_condition, batch_conditions, generator, progress, source_meta=meta
+    )
+    decisions.save(out)
+    typer.echo(f"collected {len(decisions)} decisions of horizon {decisions.horizon} for {decisions.task}: {out}")
+
+
+@train_app.command("confidence")
+def train_confidence_command(
+    decisions: Annotated[Path, typer.Option("--decisions", help="Decisions file from 'rediffuser decisions collect'.")],
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", help="Run folder (checkpoint/ goes in it). Default: runs/<task>-<preset>-confidence."),
+    ] = None,
+    preset: Annotated[
+        str, typer.Option("--preset", help=f"Named settings: {', '.join(CONFIDENCE_PRESETS)}.")
+    ] = "quick",
+    task: Annotated[str | None, typer.Option("--task", help="Require the decisions to be of this task.")] = None,
+    diffuser: Annotated[
+        Path | None, typer.Option("--diffuser", help="Require the decisions to come from this Diffuser checkpoint.")
+    ] = None,
+    overrides: Annotated[list[str] | None, typer.Option("--set", help=overrides_help(ConfidenceConfig))] = None,
+    device: DeviceOption = "auto",
+    progress: ProgressOption = True,
+) -> None:
+    """Train the RND confidence function c(tau) = -d(f_hat(tau), f(tau)) on historical decisions (Eq. 4-7)."""
+    from rediffuser.confidence.training import train_confidence
+
+    data = DecisionSet.load(decisions, task=task)
+    if diffuser is not None:
+        model, meta = load_diffusion_model(diffuser)
+        require_same_diffuser(data.source, diffuser_identity(model, meta), f"the decisions file {decisions}")
+    config = apply_overrides(confidence_preset(preset), overrides or [])
+    out = out or Path("runs") / f"{data.task}-{preset}-confidence"
+    _, history = train_confidence(data, config, out, pick_device(device), progress)
+    typer.echo(f"trained for {len(history)} epochs, last loss {history[-1]:.4g}; checkpoint: {out / 'checkpoint'}")
+
+
+@decisions_app.command("probe")
+def probe(
+    checkpoint: CheckpointOption,
+    confidence: Annotated[Path, typer.Option("--confidence", help="Confidence run or checkpoint folder.")],
+    episodes: Annotated[int, typer.Option("--episodes", help="Random tasks to plan (in one batch).")] = 4,
+    beta: Annotated[
+        float, typer.Option("--beta", help="Confidence proportion of Eq. 9 (>= 0; 0 = Diffuser).")
+    ] = PAPER_BETA,
+    p: Annotated[
+        float | None, typer.Option("--p", help="Confidence discount power in [0, 1] (default: the paper's).")
+    ] = None,
+    horizon_gap: Annotated[
+        int | None, typer.Option("--horizon-gap", help="Gap between horizons (default: the training gap).")
+    ] = None,
+    samples_per_horizon: Annotated[int, typer.Option("--samples-per-horizon", help="Candidates per horizon.")] = 16,
+    selection: Annotated[str, typer.Option("--selection", help=f"Rule: {', '.join(SELECTIONS)}.")] = "reference",
+    seed: SeedOption = 0,
+    sampler: SamplerOption = "ddpm",
+    sampling_steps: StepsOption = None,
+    device: DeviceOption = "auto",
+) -> None:
+    """Plan random start/target pairs with adaptive horizons; print each chosen horizon and its confidence."""
+    if episodes < 1:
+        raise ConfigError(f"--episodes must be at least 1, got {episodes}")
+    diffuser, meta = _diffuser(checkpoint, device, sampler, sampling_steps)
+    planner = load_rediffuser_planner(
+        diffuser, confidence, meta["task"], beta, p, horizon_gap, samples_per_horizon, selection
+    )
+    generator = torch.Generator().manual_seed(seed)
+    starts, targets = random_conditions(episodes, reference_box(meta["task"]), generator)
+    plans = planner.plan(starts, targets, generator)
+    horizons = plans[0].info["horizons"]
+    typer.echo("episode  start -> target            horizon  confidence  mean u per horizon " + str(horizons))
+    for i, plan in enumerate(plans):
+        route = f"({starts[i, 0]:.2f}, {starts[i, 1]:.2f}) -> ({targets[i, 0]:.2f}, {targets[i, 1]:.2f})"
+        mean_u = " ".join(f"{value:.3g}" for value in np.asarray(plan.info["mean_u"]))
+        typer.echo(f"{i:7d}  {route:26s}  {plan.horizon:7d}  {plan.confidence:10.4g}  {mean_u}")

@@ -1,0 +1,240 @@
+"""ReDiffuser's adaptive-horizon planner for goal-conditioned tasks (Sec. 3.3.1, Eq. 5 and 9).
+
+For every episode and every horizon ``h`` in ``H, H - gap, ..., gap`` the Diffuser samples ``K`` plans conditioned
+on ``{0: s_0, h - 1: goal}``; each is padded to ``H`` with its target and scored by the confidence function
+(target first, as in training); ``u = d / alpha(h)`` with ``alpha(h) = (h / H)^p``; a selection rule
+(:mod:`rediffuser.planning.selection`) picks one plan per episode. The chosen plan keeps its own ``h`` states
+(start ... goal), which the Maze2D controller follows; after it, the controller holds the goal.
+
+Batched: one model call per horizon plans for all N episodes at once.
+
+Random numbers: the calls use the generator in the order ``H, H - gap, ..., gap``, then the selection rule draws
+(only the softmax and guidance rules do). With ``beta = 0`` there is no confidence guidance, and the planner *is*
+the wrapped Diffuser: it returns exactly what ``DiffuserPlanner.plan`` returns for the same generator state (the
+horizon-H plan), only annotated with its confidence.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from rediffuser.confidence.decisions import decision_inputs, horizon_set
+from rediffuser.confidence.identity import diffuser_identity, require_same_diffuser
+from rediffuser.confidence.rnd import ConfidenceModel, load_confidence_model
+from rediffuser.diffusion.networks import check_horizon
+from rediffuser.errors import CheckpointError, ConfigError
+from rediffuser.planning.base import Plan
+from rediffuser.planning.diffuser import DiffuserPlanner
+from rediffuser.planning.selection import SELECTIONS, confidence_discount, make_selection
+
+# The paper's confidence discount power per maze (Sec. 4.2, Table 5).
+PAPER_P = {"maze2d-umaze": 0.2, "maze2d-medium": 0.4, "maze2d-large": 0.6}
+PAPER_BETA = 20.0
+
+
+def default_p(task: str) -> float:
+    """The paper's ``p`` for a maze (0.2 umaze, 0.4 medium, 0.6 large)."""
+    if task not in PAPER_P:
+        raise ConfigError(f"no published confidence discount p for '{task}'; pass p explicitly")
+    return PAPER_P[task]
+
+
+class ReDiffuserPlanner:
+    """Adaptive-horizon planning with a confidence-scored Diffuser.
+
+    Args:
+        diffuser: the Diffuser planner whose model samples (its sampler, steps and horizon ``H`` are used).
+        confidence: the confidence model trained on that Diffuser's historical decisions of horizon ``H``.
+        beta: the confidence proportion of Eq. 9 (``>= 0``; 0 = plain Diffuser).
+        p: the power of the confidence discount ``alpha(h) = (h / H)^p``, in [0, 1] (default: the paper's for the
+            confidence model's maze).
+        horizon_gap: the gap between horizons (must divide ``H``; default: the gap the confidence model was
+            trained with).
+        samples_per_horizon: K, candidates per horizon and episode (16 in the reference).
+        selection: the rule that picks the plan, one of :data:`rediffuser.planning.selection.SELECTIONS`.
+
+    Raises:
+        ConfigError: an impossible option. CheckpointError: a confidence model of another Diffuser or horizon.
+    """
+
+    name = "rediffuser"
+
+    def __init__(
+        self,
+        diffuser: DiffuserPlanner,
+        confidence: ConfidenceModel,
+        beta: float = PAPER_BETA,
+        p: float | None = None,
+        horizon_gap: int | None = None,
+        samples_per_horizon: int = 16,
+        selection: str = "reference",
+    ) -> None:
+        p = default_p(confidence.task) if p is None else p
+        horizon_gap = int(confidence.info.get("horizon_gap", 32)) if horizon_gap is None else horizon_gap
+        if not (math.isfinite(beta) and beta >= 0):
+            raise ConfigError(f"beta (the confidence proportion of Eq. 9) must be a number >= 0, got {beta}")
+        if not 0.0 <= p <= 1.0:
+            raise ConfigError(f"p (the power of the confidence discount alpha(h) = (h/H)^p) must be in [0, 1], got {p}")
+        if samples_per_horizon < 1:
+            raise ConfigError(f"samples_per_horizon must be at least 1, got {samples_per_horizon}")
+        if selection not in SELECTIONS:
+            raise ConfigError(f"unknown selection rule '{selection}'; choose one of {', '.join(SELECTIONS)}")
+        horizon = diffuser.horizon
+        if confidence.length != horizon:
+            raise CheckpointError(
+                f"the confidence model scores decisions of horizon {confidence.length}, but the Diffuser plans "
+                f"{horizon} steps; train it on decisions of this Diffuser"
+            )
+        require_same_diffuser(confidence.source, diffuser_identity(diffuser.diffusion), "the confidence model")
+        self.horizons = horizon_set(horizon, horizon_gap)[::-1]
+        dim_mults = getattr(diffuser.diffusion.model, "dim_mults", None)
+        for h in self.horizons if dim_mults is not None else ():
+            try:
+                check_horizon(h, dim_mults)
+            except ConfigError as error:
+                raise ConfigError(f"horizon gap {horizon_gap} gives horizons the U-Net cannot plan: {error}") from None
+        self.diffuser = diffuser
+        self.confidence = confidence
+        self.beta = float(beta)
+        self.p = float(p)
+        self.horizon = horizon
+        self.horizon_gap = horizon_gap
+        self.samples_per_horizon = samples_per_horizon
+        self.rule = make_selection(selection, self.beta)
+        self.alpha = confidence_discount(np.asarray(self.horizons), horizon, self.p)
+        self._sampler = DiffuserPlanner(
+            diffuser.diffusion,
+            diffuser.normalizer,
+            n_candidates=samples_per_horizon,
+            sampler=diffuser.sampler,
+            steps=diffuser.steps,
+            horizon=horizon,
+            guide=diffuser.guide,
+        )
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "planner": self.name,
+            "beta": self.beta,
+            "p": self.p,
+            "horizon": self.horizon,
+            "horizon_gap": self.horizon_gap,
+            "horizons": list(self.horizons),
+            "samples_per_horizon": self.samples_per_horizon,
+            "selection": self.rule.describe(),
+            "sampler": self.diffuser.sampler,
+            "steps": self.diffuser.steps or self.diffuser.diffusion.n_timesteps,
+            "diffuser": self.diffuser.describe(),
+            "confidence": self.confidence.describe(),
+        }
+
+    def distances(self, trajectories: np.ndarray) -> np.ndarray:
+        """RND distance of unnormalized trajectories ``[..., h, A + O]`` (padded to ``H``, target first)."""
+        states = trajectories[..., self.diffuser.diffusion.action_dim :]
+        inputs = decision_inputs(states, self.horizon).reshape(-1, self.horizon, states.shape[-1])
+        return self.confidence.distance(inputs).reshape(states.shape[:-2])
+
+    def plan(self, observations: np.ndarray, goals: np.ndarray | None, generator: torch.Generator) -> list[Plan]:
+        """One plan per row of ``observations`` ``[N, O]`` towards ``goals`` ``[N, O]`` (required)."""
+        if goals is None:
+            raise ConfigError("adaptive-horizon planning is goal-conditioned: give a goal state for every episode")
+        observations = np.atleast_2d(observations)
+        goals = np.atleast_2d(goals)
+        began = time.perf_counter()
+        if self.beta == 0:
+            return self._plain_diffuser(observations, goals, generator, began)
+        n, k = len(observations), self.samples_per_horizon
+        candidates, values, distances = [], [], []
+        scoring = 0.0
+        for h in self.horizons:
+            result = self._sampler.sample(observations, goals, generator, horizon=h)
+            trajectories = self._sampler.unnormalize(result.trajectories)
+            candidates.append(trajectories.reshape(n, k, h, -1))
+            values.append(None if result.values is None else result.values.detach().cpu().numpy().reshape(n, k))
+            scored = time.perf_counter()
+            distances.append(self.distances(candidates[-1]))
+            scoring += time.perf_counter() - scored
+        distance = np.stack(distances, axis=1)  # [N, n horizons, K]
+        u = distance / self.alpha[None, :, None]
+        choice = self.rule.select(u, generator)
+        seconds = (time.perf_counter() - began) / n
+        action_dim = self.diffuser.diffusion.action_dim
+        plans = []
+        for episode in range(n):
+            h_index = int(choice.horizon_index[episode])
+            chosen = int(choice.candidate_index[episode])
+            group = candidates[h_index][episode]
+            best = group[chosen]
+            group_values = values[h_index]
+            plans.append(
+                Plan(
+                    observations=best[:, action_dim:],
+                    actions=best[:, :action_dim],
+                    horizon=self.horizons[h_index],
+                    candidates=group,
+                    chosen=chosen,
+                    values=None if group_values is None else group_values[episode],
+                    confidence=float(-distance[episode, h_index, chosen]),
+                    candidate_confidences=-distance[episode, h_index],
+                    seconds=seconds,
+                    info={
+                        "horizons": list(self.horizons),
+                        "alpha": self.alpha.tolist(),
+                        "mean_u": u[episode].mean(axis=-1).tolist(),
+                        "min_u": u[episode].min(axis=-1).tolist(),
+                        "confidences": (-distance[episode]).tolist(),
+                        "selection": self.rule.name,
+                        "scoring_seconds": scoring / n,
+                    },
+                )
+            )
+        return plans
+
+    def _plain_diffuser(
+        self, observations: np.ndarray, goals: np.ndarray, generator: torch.Generator, began: float
+    ) -> list[Plan]:
+        """``beta = 0``: the wrapped Diffuser's plans, unchanged, with their confidence recorded."""
+        plans = self.diffuser.plan(observations, goals, generator)
+        distance = self.distances(np.stack([plan.candidates for plan in plans]))
+        seconds = (time.perf_counter() - began) / len(plans)
+        alpha = float(confidence_discount(self.horizon, self.horizon, self.p))
+        for plan, row in zip(plans, distance, strict=True):
+            plan.confidence = float(-row[plan.chosen])
+            plan.candidate_confidences = -row
+            plan.seconds = seconds
+            plan.info.update(
+                horizons=[self.horizon],
+                alpha=[alpha],
+                mean_u=[float(row.mean() / alpha)],
+                min_u=[float(row.min() / alpha)],
+                confidences=[(-row).tolist()],
+                selection="diffuser (beta = 0)",
+            )
+        return plans
+
+
+def load_rediffuser_planner(
+    diffuser: DiffuserPlanner,
+    confidence: str | Path,
+    task: str,
+    beta: float = PAPER_BETA,
+    p: float | None = None,
+    horizon_gap: int | None = None,
+    samples_per_horizon: int = 16,
+    selection: str = "reference",
+) -> ReDiffuserPlanner:
+    """A :class:`ReDiffuserPlanner` over ``diffuser`` with the confidence checkpoint at ``confidence``.
+
+    Refuses (:class:`CheckpointError`) a confidence model trained for another task than ``task`` or on another
+    Diffuser's decisions; options as in :class:`ReDiffuserPlanner`.
+    """
+    model = load_confidence_model(
+        confidence, diffuser.device, task=task, source=diffuser_identity(diffuser.diffusion)
+    )
+    return ReDiffuserPlanner(diffuser, model, beta, p, horizon_gap, samples_per_horizon, selection)

@@ -1,0 +1,156 @@
+"""Confidence guidance (ReDiffuser Eq. 5 and 9) and the pluggable rules that pick one decision per episode.
+
+For a candidate ``tau_h`` of horizon ``h`` with RND distance ``d`` (confidence ``c = -d``, Eq. 7):
+
+    alpha(h) = (h / h_N) ^ p                       confidence discount, p in [0, 1]        (Eq. 9)
+    u = d / alpha(h)                               the reference code's discounted uncertainty
+    g(tau_h | c) = exp(beta / alpha(h) * c) = exp(-beta u)                                  (Eq. 9)
+
+Eq. 5 samples from ``p_theta(tau) g(tau | c)``: candidates drawn from the Diffuser, one kept with probability
+proportional to ``g``. Every rule here reads the array ``u`` of shape ``[N episodes, n horizons, K candidates]``
+(horizons in the planner's order, longest first) and returns one (horizon, candidate) pair per episode.
+
+Rules (:func:`make_selection`):
+
+* ``reference`` -- the reference procedure: within each horizon the candidate with the lowest ``u``; across
+  horizons the horizon with the lowest *mean* ``u`` (ties: the longer horizon).
+* ``reference-softmax`` -- the same, but within a horizon a candidate is sampled with probability
+  ``softmax(-beta u)``, i.e. proportional to ``g`` (the reference's ``--prob_sample`` is ``beta = 1`` with the
+  Euclidean-norm distance; its KUKA planner uses ``beta = 20``).
+* ``guidance`` -- Eq. 5 literally: one candidate of any horizon sampled with probability proportional to ``g``.
+* ``guidance-argmax`` -- the candidate of any horizon with the highest ``g`` (lowest ``u``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+
+from rediffuser.errors import ConfigError
+
+SELECTIONS = ("reference", "reference-softmax", "guidance", "guidance-argmax")
+
+
+def confidence_discount(h: int | np.ndarray, longest: int, p: float) -> np.ndarray:
+    """``alpha(h) = (h / h_N) ^ p`` (Eq. 9): 1 at the longest horizon, smaller for shorter ones when ``p > 0``."""
+    return np.power(np.asarray(h, dtype=np.float64) / longest, p)
+
+
+def log_guidance(c: np.ndarray, h: int | np.ndarray, longest: int, beta: float, p: float) -> np.ndarray:
+    """``log g(tau_h | c) = beta / alpha(h) * c`` (Eq. 9), with ``c <= 0`` the confidence."""
+    return beta / confidence_discount(h, longest, p) * np.asarray(c, dtype=np.float64)
+
+
+def guidance(c: np.ndarray, h: int | np.ndarray, longest: int, beta: float, p: float) -> np.ndarray:
+    """The confidence guidance ``g(tau_h | c) = exp(beta / alpha(h) * c)`` in (0, 1] (Eq. 9)."""
+    return np.exp(log_guidance(c, h, longest, beta, p))
+
+
+def uniforms(generator: torch.Generator, shape: tuple[int, ...]) -> np.ndarray:
+    """Uniform draws in [0, 1) from ``generator`` (on its own device), as float64 numpy."""
+    return torch.rand(shape, generator=generator, device=generator.device, dtype=torch.float64).cpu().numpy()
+
+
+def sample_categorical(logits: np.ndarray, draws: np.ndarray) -> np.ndarray:
+    """Index sampled from ``softmax(logits)`` along the last axis, by inverting the CDF at ``draws`` (in [0, 1))."""
+    weights = np.exp(logits - logits.max(axis=-1, keepdims=True))
+    cdf = np.cumsum(weights, axis=-1)
+    cdf /= cdf[..., -1:]
+    index = (cdf <= draws[..., None]).sum(axis=-1)
+    return np.minimum(index, logits.shape[-1] - 1)
+
+
+@dataclass(frozen=True)
+class Selection:
+    """The chosen horizon (index into the planner's horizons) and candidate of every episode, both ``[N]``."""
+
+    horizon_index: np.ndarray
+    candidate_index: np.ndarray
+
+
+class SelectionRule(Protocol):
+    """Picks one candidate per episode from the discounted uncertainties ``u`` ``[N, n horizons, K]``."""
+
+    name: str
+
+    def select(self, u: np.ndarray, generator: torch.Generator) -> Selection:
+        """The choice for every episode; may draw from ``generator``."""
+        ...
+
+    def describe(self) -> dict[str, Any]:
+        """The rule's settings, for result files."""
+        ...
+
+
+@dataclass(frozen=True)
+class ReferenceSelection:
+    """The reference procedure: best candidate within each horizon, then the horizon with the lowest mean ``u``.
+
+    Args:
+        beta: the confidence proportion; only ``softmax`` uses it (probabilities ``softmax(-beta u)``).
+        softmax: sample within a horizon instead of taking the lowest ``u``. One uniform draw per
+            (episode, horizon) is taken from the generator either way it is used.
+    """
+
+    beta: float
+    softmax: bool = False
+
+    @property
+    def name(self) -> str:
+        return "reference-softmax" if self.softmax else "reference"
+
+    def select(self, u: np.ndarray, generator: torch.Generator) -> Selection:
+        episodes = np.arange(u.shape[0])
+        if self.softmax:
+            within = sample_categorical(-self.beta * u, uniforms(generator, u.shape[:2]))
+        else:
+            within = u.argmin(axis=-1)
+        horizon = u.mean(axis=-1).argmin(axis=-1)
+        return Selection(horizon, within[episodes, horizon])
+
+    def describe(self) -> dict[str, Any]:
+        return {"rule": self.name, "beta": self.beta}
+
+
+@dataclass(frozen=True)
+class GuidanceSelection:
+    """Eq. 5 over every candidate of every horizon: sample proportionally to ``g = exp(-beta u)`` or take its max.
+
+    Args:
+        beta: the confidence proportion of Eq. 9.
+        sample: draw one candidate per episode (one uniform each); otherwise take the highest ``g``.
+    """
+
+    beta: float
+    sample: bool = True
+
+    @property
+    def name(self) -> str:
+        return "guidance" if self.sample else "guidance-argmax"
+
+    def select(self, u: np.ndarray, generator: torch.Generator) -> Selection:
+        flat = u.reshape(u.shape[0], -1)
+        if self.sample:
+            index = sample_categorical(-self.beta * flat, uniforms(generator, (u.shape[0],)))
+        else:
+            index = flat.argmin(axis=-1)
+        return Selection(index // u.shape[2], index % u.shape[2])
+
+    def describe(self) -> dict[str, Any]:
+        return {"rule": self.name, "beta": self.beta}
+
+
+def make_selection(name: str, beta: float) -> SelectionRule:
+    """The rule called ``name`` (one of :data:`SELECTIONS`) with confidence proportion ``beta``."""
+    rules: dict[str, SelectionRule] = {
+        "reference": ReferenceSelection(beta),
+        "reference-softmax": ReferenceSelection(beta, softmax=True),
+        "guidance": GuidanceSelection(beta),
+        "guidance-argmax": GuidanceSelection(beta, sample=False),
+    }
+    if name not in rules:
+        raise ConfigError(f"unknown selection rule '{name}'; choose one of {', '.join(SELECTIONS)}")
+    return rules[name]
