@@ -167,3 +167,15 @@ def test_maze2d_windows_need_a_goal(tmp_path):
     config = apply_overrides(diffuser_preset("maze2d-umaze", "tiny"), ["train.steps=2"])
     with pytest.raises(ConfigError, match="goal position"):
         prepare_diffuser_run(straight_paths(), "toy", "maze2d-umaze", config, tmp_path / "m", "cpu", progress=False)
+
+
+def test_bf16_autocast_training_runs_and_old_checkpoints_without_the_field_resume(tmp_path):
+    run = _run(tmp_path, "bf16", _config(steps=10, bf16=True))
+    run.trainer.fit()
+    assert run.trainer.step == 10
+    folder = tmp_path / "plain" / "checkpoint"
+    _run(tmp_path, "plain", _config(steps=10)).trainer.fit()
+    meta = json.loads((folder / "meta.json").read_text())
+    del meta["config"]["train"]["bf16"]  # as written by a version without the field
+    (folder / "meta.json").write_text(json.dumps(meta))
+    assert _run(tmp_path, "plain", _config(steps=20)).trainer.step == 10

@@ -68,6 +68,7 @@ class TrainConfig:
     save_every: int = doc(10_000, "write a checkpoint every this many steps")
     log_every: int = doc(100, "log metrics every this many steps")
     seed: int = doc(0, "seed of the window sampling and the diffusion noise")
+    bf16: bool = doc(False, "compute the loss under bfloat16 autocast (faster on CPUs with AMX and on GPUs)")
 
 
 @dataclass

@@ -122,7 +122,7 @@ class Trainer:
             return
         checkpoint = load_checkpoint(self.out_dir, with_trainer=True)
         for key in ("kind", "config", "dataset"):
-            if _comparable(checkpoint.meta.get(key)) != _comparable(json.loads(json.dumps(self.meta.get(key)))):
+            if not _same_run_setting(checkpoint.meta.get(key), json.loads(json.dumps(self.meta.get(key)))):
                 raise CheckpointError(
                     f"{self.out_dir} holds a run with another {key}; choose a new --out folder to start afresh"
                 )
@@ -175,7 +175,8 @@ class Trainer:
         total = 0.0
         for _ in range(self.config.gradient_accumulation):
             batch = self.dataset.sample(self.config.batch_size, self.rng).to(self.device)
-            loss = self.loss_fn(batch, self.generator) / self.config.gradient_accumulation
+            with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.config.bf16):
+                loss = self.loss_fn(batch, self.generator).float() / self.config.gradient_accumulation
             if not torch.isfinite(loss):
                 raise ConfigError(
                     f"the training loss became {loss.item()} at step {self.step}; lower train.learning_rate"
@@ -237,12 +238,23 @@ class Trainer:
 _RESUMABLE_CHANGES = ("steps", "save_every", "log_every")
 
 
-def _comparable(value: Any) -> Any:
-    """Metadata with the freely changeable training settings removed (so ``--steps`` can extend a run)."""
-    if isinstance(value, dict) and isinstance(value.get("train"), dict):
-        train = {k: v for k, v in value["train"].items() if k not in _RESUMABLE_CHANGES}
-        return {**value, "train": train}
-    return value
+def _same_run_setting(stored: Any, current: Any) -> bool:
+    """Whether a stored run setting equals the current one for resuming.
+
+    ``train.steps`` / ``save_every`` / ``log_every`` may change (``--steps`` extends a run), and a field that a
+    newer version added with an off default (False, None, 0) matches a checkpoint that lacks it.
+    """
+    if isinstance(stored, dict) and isinstance(current, dict):
+        for key in set(stored) | set(current):
+            if key in _RESUMABLE_CHANGES:
+                continue
+            if key not in stored or key not in current:
+                if (stored.get(key) if key in stored else current.get(key)) not in (False, None, 0):
+                    return False
+            elif not _same_run_setting(stored[key], current[key]):
+                return False
+        return True
+    return stored == current
 
 
 def _tensorboard_writer(out_dir: Path) -> Any:
