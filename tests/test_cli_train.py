@@ -121,3 +121,20 @@ def test_console_script_help_lists_every_option():
     ).stdout
     for option in ("--dataset", "--preset", "--steps", "--seed", "--out", "--set", "--device", "train.batch_size"):
         assert option in out
+
+
+def test_multi_value_options_accept_space_separated_values():
+    from rediffuser.cli import expand_multi_value_options
+
+    assert expand_multi_value_options(["eval", "--seeds", "0", "1", "2", "--out", "x"]) == [
+        "eval",
+        "--seeds",
+        "0",
+        "--seeds",
+        "1",
+        "--seeds",
+        "2",
+        "--out",
+        "x",
+    ]
+    assert expand_multi_value_options(["--seeds", "3", "--seeds", "4"]) == ["--seeds", "3", "--seeds", "4"]

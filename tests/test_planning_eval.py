@@ -119,6 +119,7 @@ def test_eval_cli_writes_json_table_and_plot(umaze_run, tmp_path, capsys):
     )
     result = json.loads(out.read_text())
     assert result["episodes"] == 3 and result["planner"]["planner"] == "diffuser"
+    assert result["seeds"] == [0, 1] and len(result["per_seed"]) == 2
     assert out.with_suffix(".png").stat().st_size > 10_000
     assert "maze2d-umaze-v1" in capsys.readouterr().out
 

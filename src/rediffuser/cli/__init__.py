@@ -21,8 +21,29 @@ __all__ = ["app", "main"]
 _registered = (_confidence, _data, _evaluate, _quickstart, _train)
 
 
+# Options that take several values after one flag (``--seeds 0 1 2``); Click wants the flag repeated.
+MULTI_VALUE_OPTIONS = ("--seeds", "--betas", "--ps")
+
+
+def expand_multi_value_options(argv: list[str]) -> list[str]:
+    """Rewrite ``--seeds 0 1 2`` as ``--seeds 0 --seeds 1 --seeds 2`` (values run until the next ``-`` flag)."""
+    expanded: list[str] = []
+    option: str | None = None
+    for token in argv:
+        if token in MULTI_VALUE_OPTIONS:
+            option = token
+            continue
+        if option is not None and not token.startswith("--"):
+            expanded += [option, token]
+            continue
+        option = None
+        expanded.append(token)
+    return expanded
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the console script; turns user errors into one line on stderr and exit code 2."""
+    argv = expand_multi_value_options(sys.argv[1:] if argv is None else list(argv))
     try:
         code = app(args=argv, standalone_mode=False)
     except RediffuserError as error:
