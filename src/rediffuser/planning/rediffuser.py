@@ -59,6 +59,11 @@ class ReDiffuserPlanner:
         samples_per_horizon: K, candidates per horizon and episode (16 in the reference).
         selection: the rule that picks the plan, one of :data:`rediffuser.planning.selection.SELECTIONS`.
 
+    Every :class:`Plan` holds the chosen horizon ``h`` (``plan.horizon``), its ``h`` planned states and actions
+    (unpadded), the ``K`` candidates of that horizon ``[K, h, A + O]`` with their confidences
+    (``candidate_confidences``), the chosen one's confidence ``c = -d`` (Eq. 7, not discounted), and in ``info``
+    the horizons tried, ``alpha(h)``, the mean and minimum ``u`` per horizon and every candidate's confidence.
+
     Raises:
         ConfigError: an impossible option. CheckpointError: a confidence model of another Diffuser or horizon.
     """
