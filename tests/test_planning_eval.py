@@ -112,6 +112,7 @@ def test_eval_cli_writes_json_table_and_plot(umaze_run, tmp_path, capsys):
             "3",
             "--seeds",
             "0",
+            "1",
             "--out",
             str(out),
             "--no-progress",
