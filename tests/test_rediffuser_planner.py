@@ -101,10 +101,18 @@ def test_reference_softmax_samples_within_the_horizon_only():
 def test_sample_categorical_inverts_the_cdf_and_rules_have_names():
     logits = np.log(np.array([[0.25, 0.25, 0.5]]))
     assert [int(sample_categorical(logits, np.array([d]))[0]) for d in (0.0, 0.24, 0.26, 0.49, 0.51, 0.999)] == [
-        0, 0, 1, 1, 2, 2,
+        0,
+        0,
+        1,
+        1,
+        2,
+        2,
     ]
     assert [make_selection(n, 1.0).name for n in ("reference", "reference-softmax", "guidance", "guidance-argmax")] == [
-        "reference", "reference-softmax", "guidance", "guidance-argmax",
+        "reference",
+        "reference-softmax",
+        "guidance",
+        "guidance-argmax",
     ]
     with pytest.raises(ConfigError, match="unknown selection rule 'best'"):
         make_selection("best", 1.0)
@@ -217,3 +225,39 @@ def test_a_confidence_model_of_another_diffuser_or_horizon_is_refused(models):
         ReDiffuserPlanner(diffuser, mismatched)
     with pytest.raises(ConfigError, match="goal-conditioned"):
         ReDiffuserPlanner(diffuser, confidence).plan(STARTS, None, _generator())
+
+
+def test_eval_cli_runs_the_rediffuser_planner(models, tmp_path, capsys):
+    import json
+
+    from rediffuser.cli import main
+
+    run, _, _, confidence = models
+    out = tmp_path / "r.json"
+    base = [
+        "eval",
+        "--checkpoint",
+        str(run),
+        "--env",
+        "maze2d-umaze-v1",
+        "--episodes",
+        "2",
+        "--seeds",
+        "0",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--no-plot",
+        "--planner",
+        "rediffuser",
+    ]
+    main([*base, "--confidence", str(confidence), "--horizon-gap", "8", "--samples-per-horizon", "2"])
+    result = json.loads(out.read_text())
+    assert result["planner"]["planner"] == "rediffuser"
+    assert all(c is not None and c <= 0 for c in result["per_seed"][0]["confidences"])
+    assert set(result["per_seed"][0]["plan_horizons"]) <= {8, 16}
+    out.unlink()
+    with pytest.raises(SystemExit) as info:
+        main(base)
+    assert info.value.code == 2 and "pass --confidence" in capsys.readouterr().err
+    assert not out.exists()

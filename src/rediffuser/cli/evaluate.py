@@ -11,9 +11,10 @@ import typer
 
 from rediffuser._io import write_json_atomic
 from rediffuser.cli._app import app
-from rediffuser.evaluation.loading import PLANNERS, build_planner
+from rediffuser.evaluation.loading import PLANNERS, ConfidenceOptions, build_planner
 from rediffuser.evaluation.maze2d import evaluate_maze2d
 from rediffuser.evaluation.results import print_table
+from rediffuser.planning.selection import SELECTIONS
 from rediffuser.training.checkpoint import resolve_checkpoint_dir
 from rediffuser.training.trainer import pick_device
 
@@ -40,14 +41,40 @@ def evaluate(
     out: Annotated[Path, typer.Option("--out", help="Result JSON file; plots go beside it.")] = Path("results.json"),
     sampler: Annotated[str, typer.Option("--sampler", help="ddpm (all steps) or ddim (fewer steps).")] = "ddpm",
     sampling_steps: Annotated[int | None, typer.Option("--sampling-steps", help="Steps of the ddim sampler.")] = None,
-    candidates: Annotated[int, typer.Option("--candidates", help="Samples per decision.")] = 1,
+    candidates: Annotated[int, typer.Option("--candidates", help="Samples per decision (diffuser).")] = 1,
+    confidence: Annotated[
+        Path | None, typer.Option("--confidence", help="Confidence (RND) checkpoint for --planner rediffuser.")
+    ] = None,
+    beta: Annotated[float, typer.Option("--beta", help="Confidence weight beta >= 0 (0 = plain Diffuser).")] = 20.0,
+    p: Annotated[
+        float | None, typer.Option("--p", help="Horizon discount power p in [0, 1]; default 0.2 / 0.4 / 0.6 by maze.")
+    ] = None,
+    horizon_gap: Annotated[
+        int | None, typer.Option("--horizon-gap", help="Gap between candidate horizons (default: the model's).")
+    ] = None,
+    samples_per_horizon: Annotated[
+        int, typer.Option("--samples-per-horizon", help="Candidates sampled at each horizon.")
+    ] = 16,
+    selection: Annotated[
+        str, typer.Option("--selection", help=f"Selection rule: {', '.join(SELECTIONS)}.")
+    ] = "reference",
     plot: Annotated[bool, typer.Option("--plot/--no-plot", help="Plot a few episodes beside the JSON.")] = True,
     device: Annotated[str, typer.Option("--device", help="auto, cpu or cuda[:N].")] = "auto",
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show progress.")] = True,
 ) -> None:
     """Evaluate a planner: per-seed and overall normalized score, success rate and time per decision."""
     seeds = seeds or [0]
-    built = build_planner(planner, checkpoint, env, pick_device(device), sampler, sampling_steps, candidates)  # type: ignore[arg-type]
+    options = ConfidenceOptions(confidence, beta, p, horizon_gap, samples_per_horizon, selection)
+    built = build_planner(
+        planner,
+        checkpoint,
+        env,
+        pick_device(device),
+        sampler,
+        sampling_steps,
+        candidates,
+        options,  # type: ignore[arg-type]
+    )
     plot_path = out.with_suffix(".png") if plot else None
     result = evaluate_maze2d(built, env, episodes, seeds, multi_task, progress, plot_path)
     result["checkpoint"] = str(resolve_checkpoint_dir(checkpoint))

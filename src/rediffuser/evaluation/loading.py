@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -9,10 +10,24 @@ import torch
 from rediffuser.data.normalizers import normalizer_from_dict
 from rediffuser.diffusion.gaussian import Sampler
 from rediffuser.errors import ConfigError
+from rediffuser.planning.base import Planner
 from rediffuser.planning.diffuser import DiffuserPlanner
+from rediffuser.planning.rediffuser import load_rediffuser_planner
 from rediffuser.training.runs import load_diffusion_model
 
-PLANNERS = ("diffuser",)
+PLANNERS = ("diffuser", "rediffuser")
+
+
+@dataclass
+class ConfidenceOptions:
+    """How the ``rediffuser`` planner uses its confidence model (see :class:`ReDiffuserPlanner`)."""
+
+    checkpoint: str | Path | None = None
+    beta: float = 20.0
+    p: float | None = None
+    horizon_gap: int | None = None
+    samples_per_horizon: int = 16
+    selection: str = "reference"
 
 
 def env_task(env_name: str) -> str:
@@ -31,8 +46,12 @@ def build_planner(
     sampler: Sampler = "ddpm",
     steps: int | None = None,
     n_candidates: int = 1,
-) -> DiffuserPlanner:
-    """The named planner over the checkpoint's model; refuses a checkpoint trained for another task."""
+    confidence: ConfidenceOptions | None = None,
+) -> Planner:
+    """The named planner over the checkpoint's model; refuses a checkpoint trained for another task.
+
+    ``rediffuser`` wraps the Diffuser planner with the confidence model ``confidence.checkpoint``.
+    """
     if planner not in PLANNERS:
         raise ConfigError(f"unknown planner '{planner}'; choose one of {', '.join(PLANNERS)}")
     diffusion, meta = load_diffusion_model(checkpoint, device)
@@ -43,4 +62,19 @@ def build_planner(
             "pass a checkpoint trained on this maze's dataset"
         )
     normalizer = normalizer_from_dict(meta["normalizer"])
-    return DiffuserPlanner(diffusion, normalizer, n_candidates=n_candidates, sampler=sampler, steps=steps)
+    diffuser = DiffuserPlanner(diffusion, normalizer, n_candidates=n_candidates, sampler=sampler, steps=steps)
+    if planner == "diffuser":
+        return diffuser
+    options = confidence or ConfidenceOptions()
+    if options.checkpoint is None:
+        raise ConfigError("the rediffuser planner needs a confidence model: pass --confidence DIR")
+    return load_rediffuser_planner(
+        diffuser,
+        options.checkpoint,
+        task,
+        beta=options.beta,
+        p=options.p,
+        horizon_gap=options.horizon_gap,
+        samples_per_horizon=options.samples_per_horizon,
+        selection=options.selection,
+    )
