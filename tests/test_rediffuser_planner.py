@@ -261,3 +261,19 @@ def test_eval_cli_runs_the_rediffuser_planner(models, tmp_path, capsys):
         main(base)
     assert info.value.code == 2 and "pass --confidence" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_one_set_of_proposals_serves_many_selection_settings(models):
+    _, diffuser, confidence, _ = models
+    planner = ReDiffuserPlanner(diffuser, confidence, beta=20.0, p=0.2, horizon_gap=4, samples_per_horizon=4)
+    direct = planner.plan(STARTS, GOALS, _generator(3))
+    generator = _generator(3)
+    proposals = planner.propose(STARTS, GOALS, generator)
+    reused = planner.choose(proposals, generator)
+    for a, b in zip(direct, reused, strict=True):
+        assert np.array_equal(a.observations, b.observations) and a.horizon == b.horizon
+    assert proposals.distances.shape == (3, 4, 4)
+    flat = planner.choose(proposals, _generator(0), p=0.0, selection="guidance-argmax")
+    best = proposals.distances.reshape(3, -1).argmin(axis=1)  # p = 0: no discount, lowest distance overall
+    for episode, plan in enumerate(flat):
+        assert planner.horizons.index(plan.horizon) * 4 + plan.chosen == best[episode]

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +44,24 @@ def default_p(task: str) -> float:
     if task not in PAPER_P:
         raise ConfigError(f"no published confidence discount p for '{task}'; pass p explicitly")
     return PAPER_P[task]
+
+
+@dataclass
+class Proposals:
+    """Scored candidates of every horizon for a batch of episodes (the input of a selection rule).
+
+    Attributes:
+        candidates: per horizon (in :attr:`ReDiffuserPlanner.horizons` order) ``[N, K, h, A + O]``, unnormalized.
+        values: per horizon ``[N, K]`` values when value-guided, else None.
+        distances: RND distances ``d = -c`` ``[N, n horizons, K]``.
+        seconds: sampling and scoring time per episode; scoring_seconds: the scoring part.
+    """
+
+    candidates: list[np.ndarray]
+    values: list[np.ndarray | None]
+    distances: np.ndarray
+    seconds: float
+    scoring_seconds: float
 
 
 class ReDiffuserPlanner:
@@ -151,9 +170,18 @@ class ReDiffuserPlanner:
             raise ConfigError("adaptive-horizon planning is goal-conditioned: give a goal state for every episode")
         observations = np.atleast_2d(observations)
         goals = np.atleast_2d(goals)
-        began = time.perf_counter()
         if self.beta == 0:
-            return self._plain_diffuser(observations, goals, generator, began)
+            return self._plain_diffuser(observations, goals, generator, time.perf_counter())
+        return self.choose(self.propose(observations, goals, generator), generator)
+
+    def propose(self, observations: np.ndarray, goals: np.ndarray, generator: torch.Generator) -> Proposals:
+        """Sample and score ``K`` candidates at every horizon for every episode (one model call per horizon).
+
+        Selection settings (beta, p, rule) do not enter here, so one set of proposals can be chosen from under
+        many settings (:meth:`choose`), which is how the ablations compare settings on the same samples.
+        """
+        began = time.perf_counter()
+        observations, goals = np.atleast_2d(observations), np.atleast_2d(goals)
         n, k = len(observations), self.samples_per_horizon
         candidates, values, distances = [], [], []
         scoring = 0.0
@@ -165,18 +193,42 @@ class ReDiffuserPlanner:
             scored = time.perf_counter()
             distances.append(self.distances(candidates[-1]))
             scoring += time.perf_counter() - scored
-        distance = np.stack(distances, axis=1)  # [N, n horizons, K]
-        u = distance / self.alpha[None, :, None]
-        choice = self.rule.select(u, generator)
-        seconds = (time.perf_counter() - began) / n
+        return Proposals(
+            candidates=candidates,
+            values=values,
+            distances=np.stack(distances, axis=1),
+            seconds=(time.perf_counter() - began) / n,
+            scoring_seconds=scoring / n,
+        )
+
+    def choose(
+        self,
+        proposals: Proposals,
+        generator: torch.Generator,
+        beta: float | None = None,
+        p: float | None = None,
+        selection: str | None = None,
+    ) -> list[Plan]:
+        """Pick one candidate per episode from ``proposals`` (defaults: this planner's beta, p and rule)."""
+        began = time.perf_counter()
+        beta = self.beta if beta is None else beta
+        p = self.p if p is None else p
+        rule = (
+            self.rule if beta == self.beta and selection is None else make_selection(selection or self.rule.name, beta)
+        )
+        alpha = confidence_discount(np.asarray(self.horizons), self.horizon, p)
+        distance = proposals.distances  # [N, n horizons, K]
+        u = distance / alpha[None, :, None]
+        choice = rule.select(u, generator)
+        seconds = proposals.seconds + (time.perf_counter() - began) / len(distance)
         action_dim = self.diffuser.diffusion.action_dim
         plans = []
-        for episode in range(n):
+        for episode in range(len(distance)):
             h_index = int(choice.horizon_index[episode])
             chosen = int(choice.candidate_index[episode])
-            group = candidates[h_index][episode]
+            group = proposals.candidates[h_index][episode]
             best = group[chosen]
-            group_values = values[h_index]
+            group_values = proposals.values[h_index]
             plans.append(
                 Plan(
                     observations=best[:, action_dim:],
@@ -190,12 +242,12 @@ class ReDiffuserPlanner:
                     seconds=seconds,
                     info={
                         "horizons": list(self.horizons),
-                        "alpha": self.alpha.tolist(),
+                        "alpha": alpha.tolist(),
                         "mean_u": u[episode].mean(axis=-1).tolist(),
                         "min_u": u[episode].min(axis=-1).tolist(),
                         "confidences": (-distance[episode]).tolist(),
-                        "selection": self.rule.name,
-                        "scoring_seconds": scoring / n,
+                        "selection": rule.name,
+                        "scoring_seconds": proposals.scoring_seconds,
                     },
                 )
             )
@@ -239,7 +291,5 @@ def load_rediffuser_planner(
     Refuses (:class:`CheckpointError`) a confidence model trained for another task than ``task`` or on another
     Diffuser's decisions; options as in :class:`ReDiffuserPlanner`.
     """
-    model = load_confidence_model(
-        confidence, diffuser.device, task=task, source=diffuser_identity(diffuser.diffusion)
-    )
+    model = load_confidence_model(confidence, diffuser.device, task=task, source=diffuser_identity(diffuser.diffusion))
     return ReDiffuserPlanner(diffuser, model, beta, p, horizon_gap, samples_per_horizon, selection)
