@@ -277,3 +277,39 @@ def test_one_set_of_proposals_serves_many_selection_settings(models):
     best = proposals.distances.reshape(3, -1).argmin(axis=1)  # p = 0: no discount, lowest distance overall
     for episode, plan in enumerate(flat):
         assert planner.horizons.index(plan.horizon) * 4 + plan.chosen == best[episode]
+
+
+def test_fallback_adds_candidates_only_for_low_confidence_decisions(models):
+    from rediffuser.planning.fallback import ConfidenceFallback
+
+    _, diffuser, confidence, _ = models
+    planner = ReDiffuserPlanner(diffuser, confidence, beta=20.0, p=0.2, horizon_gap=8, samples_per_horizon=2)
+    never = ConfidenceFallback(planner, threshold=-np.inf, max_rounds=2).plan(STARTS, GOALS, _generator(4))
+    plain = planner.plan(STARTS, GOALS, _generator(4))
+    for a, b in zip(never, plain, strict=True):
+        assert np.array_equal(a.observations, b.observations) and a.info["fallback_rounds"] == 0
+        assert not a.info["low_confidence"]
+    always = ConfidenceFallback(planner, threshold=1.0, max_rounds=2).plan(STARTS, GOALS, _generator(4))
+    for plan in always:  # every c <= 0 < 1: two extra rounds, 3 x 2 candidates per horizon, still flagged
+        assert plan.info["fallback_rounds"] == 2 and plan.info["low_confidence"]
+        assert plan.candidates.shape[0] == 6
+    middle = float(np.median([p.confidence for p in plain]))
+    some = ConfidenceFallback(planner, threshold=middle, max_rounds=1).plan(STARTS, GOALS, _generator(4))
+    for first, plan in zip(plain, some, strict=True):
+        assert plan.info["fallback_rounds"] == int(first.confidence < middle)
+        if first.confidence < middle:
+            assert plan.confidence >= first.confidence - 1e-9 or plan.horizon != first.horizon
+
+
+def test_auroc_and_reliability():
+    from rediffuser.evaluation.calibration import auroc, calibration_report
+
+    labels = np.array([0, 0, 1, 1], dtype=bool)
+    assert auroc(np.array([0.1, 0.2, 0.8, 0.9]), labels) == 1.0
+    assert auroc(np.array([0.9, 0.8, 0.2, 0.1]), labels) == 0.0
+    assert auroc(np.array([0.5, 0.5, 0.5, 0.5]), labels) == 0.5
+    assert auroc(np.array([0.1, 0.4, 0.35, 0.8]), labels) == 0.75
+    assert auroc(np.ones(3), np.ones(3, dtype=bool)) is None
+    report = calibration_report(np.linspace(-1, 0, 100), np.linspace(-1, 0, 100) > -0.3, n_bins=5)
+    rates = [row["success_rate"] for row in report["bins"]]
+    assert rates[0] == 0.0 and rates[-1] == 1.0 and sum(r["count"] for r in report["bins"]) == 100

@@ -27,25 +27,36 @@ def episode_seed(seed: int, episode: int) -> int:
     return 1_000_000_007 + 100_003 * seed + episode
 
 
-def _goal_states(targets: np.ndarray) -> np.ndarray:
+def goal_states(targets: np.ndarray) -> np.ndarray:
+    """Goal conditions ``(target x, target y, 0, 0)`` of the plan's last state."""
     return np.concatenate([targets, np.zeros_like(targets)], axis=1)
 
 
-def rollout_seed(
-    planner: Planner, env_name: str, episodes: int, seed: int, multi_task: bool
-) -> tuple[dict[str, Any], list[Plan], np.ndarray, np.ndarray]:
-    """Run ``episodes`` episodes of one seed in lockstep; return the seed's results, plans, paths and targets."""
+def make_episodes(
+    env_name: str, episodes: int, seed: int, multi_task: bool
+) -> tuple[list[Maze2DEnv], np.ndarray, np.ndarray]:
+    """Fresh environments reset for ``episodes`` episodes of ``seed``: the envs, start states and targets.
+
+    The same arguments always give the same starts and targets, so planners can be compared on paired episodes.
+    """
     maze, reward_type = parse_env_name(env_name)
     envs = [Maze2DEnv(maze, reward_type=reward_type, multi_task=multi_task) for _ in range(episodes)]
     starts = np.stack([env.reset(seed=episode_seed(seed, i))[0] for i, env in enumerate(envs)])
     targets = np.stack([env.target for env in envs])
-    generator = torch.Generator().manual_seed(seed)
-    began = time.perf_counter()
-    plans = planner.plan(starts, _goal_states(targets), generator)
-    plan_seconds = time.perf_counter() - began
-    width = max(p.observations.shape[0] for p in plans)
-    planned = np.zeros((episodes, width, starts.shape[1]))
+    return envs, starts, targets
+
+
+def execute_plans(env_name: str, envs: list[Maze2DEnv], starts: np.ndarray, plans: list[Plan]) -> dict[str, Any]:
+    """Follow each plan with the open-loop controller for the full episode, all episodes in lockstep.
+
+    Returns the per-episode raw returns, normalized scores, success (within the goal radius at the end),
+    reached (within it at any step), final distances, targets, plan horizons and confidences, and the executed
+    paths ``[N, T + 1, 2]`` (under ``"paths"``, not meant for JSON).
+    """
+    episodes = len(envs)
+    targets = np.stack([env.target for env in envs])
     lengths = np.array([p.observations.shape[0] for p in plans])
+    planned = np.zeros((episodes, lengths.max(), starts.shape[1]))
     for i, p in enumerate(plans):
         planned[i, : lengths[i]] = p.observations
     steps = envs[0].max_episode_steps
@@ -62,25 +73,39 @@ def rollout_seed(
             returns[i] += reward
             reached[i] |= info["distance"] <= GOAL_RADIUS
         paths[:, t + 1] = states[:, :2]
-    total_seconds = time.perf_counter() - began
     final_distance = np.linalg.norm(states[:, :2] - targets, axis=1)
     scores = np.asarray(normalized_score(canonical_env_name(env_name), returns), dtype=np.float64)
-    result = {
-        "seed": seed,
+    success = final_distance <= GOAL_RADIUS
+    return {
         "normalized_mean": float(scores.mean()),
         "normalized_scores": scores.round(4).tolist(),
         "raw_returns": returns.tolist(),
-        "success_rate": float((final_distance <= GOAL_RADIUS).mean()),
+        "success_rate": float(success.mean()),
         "reached_rate": float(reached.mean()),
+        "success": success.tolist(),
         "final_distance": final_distance.round(6).tolist(),
         "targets": targets.round(6).tolist(),
         "plan_horizons": lengths.tolist(),
         "confidences": [p.confidence for p in plans],
-        "timing": {
-            "plan_seconds": plan_seconds,
-            "seconds_per_decision": plan_seconds / episodes,
-            "seconds_per_episode": total_seconds / episodes,
-        },
+        "paths": paths,
+    }
+
+
+def rollout_seed(
+    planner: Planner, env_name: str, episodes: int, seed: int, multi_task: bool
+) -> tuple[dict[str, Any], list[Plan], np.ndarray, np.ndarray]:
+    """Run ``episodes`` episodes of one seed in lockstep; return the seed's results, plans, paths and targets."""
+    envs, starts, targets = make_episodes(env_name, episodes, seed, multi_task)
+    generator = torch.Generator().manual_seed(seed)
+    began = time.perf_counter()
+    plans = planner.plan(starts, goal_states(targets), generator)
+    plan_seconds = time.perf_counter() - began
+    result = {"seed": seed, **execute_plans(env_name, envs, starts, plans)}
+    paths = result.pop("paths")
+    result["timing"] = {
+        "plan_seconds": plan_seconds,
+        "seconds_per_decision": plan_seconds / episodes,
+        "seconds_per_episode": (time.perf_counter() - began) / episodes,
     }
     return result, plans, paths, targets
 
