@@ -138,3 +138,9 @@ def test_multi_value_options_accept_space_separated_values():
         "x",
     ]
     assert expand_multi_value_options(["--seeds", "3", "--seeds", "4"]) == ["--seeds", "3", "--seeds", "4"]
+
+
+def test_unknown_option_is_a_usage_error_with_exit_2(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["train", "diffuser", "--bogus"])
+    assert info.value.code == 2 and "--bogus" in capsys.readouterr().err

@@ -12,17 +12,18 @@ import typer
 from rediffuser.cli import confidence as _confidence
 from rediffuser.cli import data as _data
 from rediffuser.cli import evaluate as _evaluate
+from rediffuser.cli import experiment as _experiment
 from rediffuser.cli import quickstart as _quickstart
 from rediffuser.cli import train as _train
 from rediffuser.cli._app import app
 from rediffuser.errors import RediffuserError
 
 __all__ = ["app", "main"]
-_registered = (_confidence, _data, _evaluate, _quickstart, _train)
+_registered = (_confidence, _data, _evaluate, _experiment, _quickstart, _train)
 
 
 # Options that take several values after one flag (``--seeds 0 1 2``); Click wants the flag repeated.
-MULTI_VALUE_OPTIONS = ("--seeds", "--betas", "--ps")
+MULTI_VALUE_OPTIONS = ("--seeds", "--betas", "--ps", "--mazes", "--modes")
 
 
 def expand_multi_value_options(argv: list[str]) -> list[str]:
@@ -54,12 +55,11 @@ def main(argv: list[str] | None = None) -> None:
     except typer.Abort:
         print("aborted", file=sys.stderr)
         raise SystemExit(130) from None
-    except Exception as error:  # click usage errors
-        import click
-
-        if isinstance(error, click.ClickException):
-            error.show()
-            raise SystemExit(2) from None
-        raise
+    except typer.TyperException as error:  # usage errors: unknown option, missing value, ...
+        show = getattr(error, "show", None)
+        if show is None:
+            raise
+        show()
+        raise SystemExit(getattr(error, "exit_code", 2) or 2) from None
     if isinstance(code, int) and code:
         raise SystemExit(code)

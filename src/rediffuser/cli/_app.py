@@ -17,3 +17,5 @@ decisions_app = typer.Typer(help="Historical decisions for ReDiffuser's confiden
 app.add_typer(train_app, name="train")
 app.add_typer(data_app, name="data")
 app.add_typer(decisions_app, name="decisions")
+experiment_app = typer.Typer(help="Reproduce the paper's experiments end to end.", no_args_is_help=True)
+app.add_typer(experiment_app, name="experiment")

@@ -36,9 +36,7 @@ DeviceOption = Annotated[str, typer.Option("--device", help="auto (CUDA if avail
 ProgressOption = Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")]
 
 
-def _diffuser(
-    checkpoint: Path, device: str, sampler: str, steps: int | None
-) -> tuple[DiffuserPlanner, dict[str, Any]]:
+def _diffuser(checkpoint: Path, device: str, sampler: str, steps: int | None) -> tuple[DiffuserPlanner, dict[str, Any]]:
     """The unguided Diffuser planner of a checkpoint, and the checkpoint's metadata."""
     diffusion, meta = load_diffusion_model(checkpoint, pick_device(device))
     normalizer = normalizer_from_dict(meta["normalizer"])

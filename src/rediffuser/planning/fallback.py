@@ -66,7 +66,22 @@ class ConfidenceFallback:
         began = time.perf_counter()
         observations, goals = np.atleast_2d(observations), np.atleast_2d(goals)
         current = self.planner.propose(observations, goals, generator)
-        plans = self.planner.choose(current, generator)
+        plans = self.improve(observations, goals, current, self.planner.choose(current, generator), generator)
+        seconds = (time.perf_counter() - began) / len(plans)
+        for plan in plans:
+            plan.seconds = seconds
+        return plans
+
+    def improve(
+        self,
+        observations: np.ndarray,
+        goals: np.ndarray,
+        current: Proposals,
+        plans: list[Plan],
+        generator: torch.Generator,
+    ) -> list[Plan]:
+        """Give the low-confidence ``plans`` (chosen from ``current``) extra rounds of candidates; flag the rest."""
+        plans = list(plans)
         rounds = np.zeros(len(plans), dtype=int)
         active = np.arange(len(plans))  # the episodes ``current`` holds proposals for, in its row order
         for _ in range(self.max_rounds):
@@ -79,9 +94,7 @@ class ConfidenceFallback:
             for episode, plan in zip(active, self.planner.choose(current, generator), strict=True):
                 plans[episode] = plan
                 rounds[episode] += 1
-        seconds = (time.perf_counter() - began) / len(plans)
         for plan, used in zip(plans, rounds, strict=True):
-            plan.seconds = seconds
             plan.info["fallback_rounds"] = int(used)
             plan.info["low_confidence"] = bool((plan.confidence or 0.0) < self.threshold)
         return plans

@@ -1,0 +1,40 @@
+"""``rediffuser experiment maze2d``: the paper's Maze2D experiment set, resumable."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from rediffuser.cli._app import experiment_app
+from rediffuser.experiments.maze2d import experiment_preset, run_experiment
+from rediffuser.training.trainer import pick_device
+
+
+@experiment_app.command("maze2d")
+def maze2d(
+    preset: Annotated[str, typer.Option("--preset", help="quick (this machine), paper, or tiny (tests).")] = "quick",
+    mazes: Annotated[list[str] | None, typer.Option("--mazes", help="Mazes to run (default all).")] = None,
+    seeds: Annotated[list[int] | None, typer.Option("--seeds", help="Evaluation seeds (default the preset's).")] = None,
+    episodes: Annotated[int | None, typer.Option("--episodes", help="Episodes per seed and mode.")] = None,
+    modes: Annotated[list[str] | None, typer.Option("--modes", help="single and/or multi (default both).")] = None,
+    out: Annotated[Path, typer.Option("--out", help="Results folder (per-seed JSON, tables, figures).")] = Path(
+        "results/maze2d"
+    ),
+    runs: Annotated[Path, typer.Option("--runs", help="Folder of the model runs (reused when present).")] = Path(
+        "runs"
+    ),
+    device: Annotated[str, typer.Option("--device", help="auto, cpu or cuda[:N].")] = "auto",
+    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show progress.")] = True,
+) -> None:
+    """Diffuser vs ReDiffuser (paired), the beta and p ablations, Figure 4, calibration and the fallback rule."""
+    config = experiment_preset(preset)
+    changes = {"mazes": mazes, "seeds": seeds, "episodes": episodes, "modes": modes}
+    config = dataclasses.replace(
+        config, **{k: (tuple(v) if isinstance(v, list) else v) for k, v in changes.items() if v}
+    )
+    run_experiment(preset, out, runs, pick_device(device), config, progress)
+    typer.echo((out / "tables.md").read_text())
+    typer.echo(f"wrote {out / 'summary.json'}, {out / 'tables.md'} and the figures under {out}")

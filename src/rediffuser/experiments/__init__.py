@@ -1,0 +1,1 @@
+"""Experiment pipelines that reproduce the paper's tables and figures end to end."""

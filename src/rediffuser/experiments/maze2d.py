@@ -1,0 +1,459 @@
+"""ReDiffuser on Maze2D: the paper's Tables 2, 4 and 5 and Figure 4, plus calibration and the fallback rule.
+
+For every maze: train (or reuse) the Diffuser of the preset, collect its historical decisions, train the
+confidence model, then for every task mode (single, multi) and seed run *paired* episodes (the same starts and
+targets) with
+
+* ``diffuser``: the Diffuser planner (one sample at horizon H), its decisions scored by the confidence model;
+* ``rediffuser``: adaptive-horizon planning (beta 20, the paper's p, the reference selection rule);
+* ``beta=b``: the beta ablation, sampling with probability proportional to g = exp(beta / alpha(h) c) (Eq. 9);
+* ``p=x``: the p ablation with the reference rule;
+* ``fallback``: ReDiffuser plus extra candidates for decisions whose confidence is below a low percentile of the
+  historical decisions' confidence.
+
+All ReDiffuser variants of a seed choose from the *same* proposals (candidates of every horizon), so they differ
+only in the selection. Each seed's results are written as soon as they exist and are reused when the experiment is
+run again (an interrupted experiment resumes).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from rediffuser._io import atomic_path, write_json_atomic
+from rediffuser.confidence import DecisionSet, collect_decisions, confidence_preset, train_confidence
+from rediffuser.confidence.decisions import decision_inputs
+from rediffuser.config import apply_overrides, doc
+from rediffuser.data.hdf5 import load_d4rl
+from rediffuser.data.maze2d_generator import write_maze2d
+from rediffuser.data.registry import resolve_dataset
+from rediffuser.envs.maze2d import env_name_for, goal_xy
+from rediffuser.errors import ConfigError
+from rediffuser.evaluation.calibration import calibration_report, plot_reliability
+from rediffuser.evaluation.loading import build_planner
+from rediffuser.evaluation.maze2d import execute_plans, goal_states, make_episodes
+from rediffuser.evaluation.results import summarize_seeds
+from rediffuser.planning.base import Plan
+from rediffuser.planning.diffuser import DiffuserPlanner
+from rediffuser.planning.fallback import ConfidenceFallback
+from rediffuser.planning.rediffuser import ReDiffuserPlanner, load_rediffuser_planner
+from rediffuser.presets import diffuser_preset
+from rediffuser.training.checkpoint import CHECKPOINT_DIR, load_checkpoint
+from rediffuser.training.runs import load_diffusion_model, prepare_diffuser_run
+
+MAZES = ("umaze", "medium", "large")
+MODES = ("single", "multi")
+
+
+@dataclass
+class Maze2DExperimentConfig:
+    """Settings of the Maze2D experiment set."""
+
+    mazes: tuple[str, ...] = doc(MAZES, "mazes to run")
+    modes: tuple[str, ...] = doc(MODES, "task modes: single (fixed G goal) and multi (random target)")
+    seeds: tuple[int, ...] = doc((0, 1, 2), "evaluation seeds")
+    episodes: int = doc(100, "episodes per seed and mode")
+    decisions: int = doc(8192, "historical decisions collected from the Diffuser")
+    samples_per_condition: int = doc(16, "plans per (start, target) condition when collecting decisions")
+    confidence_preset: str = doc("quick", "preset of the confidence model")
+    samples_per_horizon: int = doc(16, "ReDiffuser candidates per horizon")
+    betas: tuple[float, ...] = doc((0.0, 1.0, 2.0, 4.0, 10.0, 20.0), "beta ablation values (0 = Diffuser)")
+    ps: tuple[float, ...] = doc((0.0, 0.2, 0.4, 0.6, 0.8, 1.0), "p ablation values")
+    beta_selection: str = doc("guidance", "selection rule of the beta ablation (sampling by g)")
+    fallback_percentile: float = doc(10.0, "fallback threshold: this percentile of the historical confidences")
+    fallback_rounds: int = doc(2, "extra candidate rounds of the fallback")
+    diffuser_overrides: tuple[str, ...] = field(default=(), metadata={"help": "overrides of the Diffuser preset"})
+    dataset_size: int | None = doc(None, "transitions of the training dataset (default: D4RL's size, cached)")
+
+
+def experiment_preset(preset: str) -> Maze2DExperimentConfig:
+    """``quick`` (this machine), ``paper`` (the published protocol sizes) or ``tiny`` (tests)."""
+    if preset == "quick":
+        return Maze2DExperimentConfig()
+    if preset == "paper":
+        return Maze2DExperimentConfig(
+            seeds=tuple(range(5)), episodes=1000, decisions=262_144, confidence_preset="paper"
+        )
+    if preset == "tiny":
+        return Maze2DExperimentConfig(
+            mazes=("umaze",),
+            seeds=(0,),
+            episodes=3,
+            decisions=32,
+            samples_per_condition=4,
+            confidence_preset="tiny",
+            samples_per_horizon=2,
+            betas=(0.0, 20.0),
+            ps=(0.2, 1.0),
+            diffuser_overrides=("train.steps=30", "train.save_every=30"),
+            dataset_size=30_000,
+        )
+    raise ConfigError(f"unknown experiment preset '{preset}'; choose quick, paper or tiny")
+
+
+@dataclass
+class MazeModels:
+    """What the planners of one maze are built from."""
+
+    diffuser_dir: Path
+    confidence_dir: Path
+    decisions: DecisionSet
+    threshold: float
+
+
+def _log(message: str) -> None:
+    print(message, flush=True)
+
+
+def ensure_diffuser(
+    maze: str, preset: str, config: Maze2DExperimentConfig, runs: Path, device: torch.device, progress: bool
+) -> Path:
+    """The maze's Diffuser run folder; trains (or finishes training) the preset when needed."""
+    folder = runs / f"maze2d-{maze}-{preset}-diffuser"
+    train_config = apply_overrides(diffuser_preset(f"maze2d-{maze}", preset), list(config.diffuser_overrides))
+    meta_path = folder / CHECKPOINT_DIR / "meta.json"
+    if meta_path.exists() and load_checkpoint(folder).meta.get("step", 0) >= train_config.train.steps:
+        return folder
+    _log(f"[{maze}] training the {preset} Diffuser in {folder}")
+    env_name = env_name_for(maze)
+    if config.dataset_size is None:
+        path = resolve_dataset(env_name, progress=progress)
+    else:
+        path = runs / f"{env_name}-{config.dataset_size}.hdf5"
+        if not path.exists():
+            write_maze2d(path, env_name, size=config.dataset_size, seed=0, progress=progress)
+    data = load_d4rl(path)
+    run = prepare_diffuser_run(data, env_name, f"maze2d-{maze}", train_config, folder, device, goal_xy(maze), progress)
+    run.trainer.fit()
+    return folder
+
+
+def ensure_confidence(
+    maze: str,
+    preset: str,
+    config: Maze2DExperimentConfig,
+    diffuser_dir: Path,
+    out: Path,
+    runs: Path,
+    device: torch.device,
+    progress: bool,
+) -> MazeModels:
+    """Collect the historical decisions and train the confidence model, unless their files exist."""
+    task = f"maze2d-{maze}"
+    decisions_path = out / maze / "decisions.safetensors"
+    if decisions_path.exists():
+        decisions = DecisionSet.load(decisions_path, task=task)
+    else:
+        _log(f"[{maze}] collecting {config.decisions} historical decisions")
+        planner = build_planner("diffuser", diffuser_dir, env_name_for(maze), device)
+        _, meta = load_diffusion_model(diffuser_dir, device)
+        decisions = collect_decisions(
+            planner,
+            task,
+            config.decisions,
+            config.samples_per_condition,
+            64,
+            torch.Generator().manual_seed(12345),
+            progress=progress,
+            source_meta=meta,
+        )
+        decisions.save(decisions_path)
+    confidence_dir = runs / f"maze2d-{maze}-{preset}-confidence"
+    if not (confidence_dir / CHECKPOINT_DIR / "meta.json").exists():
+        _log(f"[{maze}] training the confidence model in {confidence_dir}")
+        train_confidence(decisions, confidence_preset(config.confidence_preset), confidence_dir, device, progress)
+    planner = load_rediffuser_planner(
+        build_planner("diffuser", diffuser_dir, env_name_for(maze), device), confidence_dir / CHECKPOINT_DIR, task
+    )
+    history = -planner.confidence.distance(decision_inputs(decisions.states, decisions.horizon))
+    threshold = float(np.percentile(history, config.fallback_percentile))
+    return MazeModels(diffuser_dir, confidence_dir / CHECKPOINT_DIR, decisions, threshold)
+
+
+def _variant(env_name: str, episodes: int, seed: int, multi: bool, plans: list[Plan], seconds: float) -> dict:
+    envs, starts, _ = make_episodes(env_name, episodes, seed, multi)
+    result = execute_plans(env_name, envs, starts, plans)
+    result["seconds_per_decision"] = seconds
+    return result
+
+
+def run_seed(
+    maze: str,
+    mode: str,
+    seed: int,
+    config: Maze2DExperimentConfig,
+    diffuser: DiffuserPlanner,
+    rediffuser: ReDiffuserPlanner,
+    threshold: float,
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Every variant on the paired episodes of one seed; returns (JSON-ready results, paths and plans)."""
+    env_name, multi = env_name_for(maze), mode == "multi"
+    episodes = config.episodes
+    _, starts, targets = make_episodes(env_name, episodes, seed, multi)
+    goals = goal_states(targets)
+    variants: dict[str, dict[str, Any]] = {}
+    extras: dict[str, Any] = {}
+
+    def record(name: str, plans: list[Plan], seconds: float) -> None:
+        result = _variant(env_name, episodes, seed, multi, plans, seconds)
+        extras[name] = {"paths": result.pop("paths"), "plans": plans}
+        variants[name] = result
+
+    began = time.perf_counter()
+    scored_diffuser = ReDiffuserPlanner(
+        diffuser,
+        rediffuser.confidence,
+        beta=0.0,
+        p=rediffuser.p,
+        horizon_gap=rediffuser.horizon_gap,
+        samples_per_horizon=rediffuser.samples_per_horizon,
+    )
+    record(
+        "diffuser",
+        scored_diffuser.plan(starts, goals, torch.Generator().manual_seed(seed)),
+        (time.perf_counter() - began) / episodes,
+    )
+
+    began = time.perf_counter()
+    generator = torch.Generator().manual_seed(seed)
+    proposals = rediffuser.propose(starts, goals, generator)
+    main_plans = rediffuser.choose(proposals, generator)
+    main_seconds = (time.perf_counter() - began) / episodes
+    record("rediffuser", main_plans, main_seconds)
+
+    for beta in config.betas:
+        if beta > 0:
+            plans = rediffuser.choose(
+                proposals, torch.Generator().manual_seed(1000 + seed), beta=beta, selection=config.beta_selection
+            )
+            record(f"beta={beta:g}", plans, main_seconds)
+    for p in config.ps:
+        record(f"p={p:g}", rediffuser.choose(proposals, torch.Generator().manual_seed(2000 + seed), p=p), main_seconds)
+
+    began = time.perf_counter()
+    fallback = ConfidenceFallback(rediffuser, threshold, config.fallback_rounds)
+    fallback_plans = fallback.improve(starts, goals, proposals, main_plans, torch.Generator().manual_seed(3000 + seed))
+    record("fallback", fallback_plans, main_seconds + (time.perf_counter() - began) / episodes)
+    variants["fallback"]["rounds"] = [p.info["fallback_rounds"] for p in fallback_plans]
+    variants["fallback"]["low_confidence"] = [p.info["low_confidence"] for p in fallback_plans]
+    payload = {
+        "maze": maze,
+        "env": env_name,
+        "mode": mode,
+        "seed": seed,
+        "episodes": episodes,
+        "threshold": threshold,
+        "scoring_seconds_per_decision": proposals.scoring_seconds,
+        "proposal_seconds_per_decision": proposals.seconds,
+        "variants": variants,
+    }
+    return payload, extras
+
+
+def plot_paired_paths(env_name: str, extras: dict[str, Any], out: Path, count: int = 4) -> Path:
+    """Figure 4: Diffuser's and ReDiffuser's planned and executed paths from the same starts."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from rediffuser.envs.maze2d import plot_maze
+
+    count = min(count, len(extras["diffuser"]["plans"]))
+    fig, axes = plt.subplots(2, count, figsize=(3.6 * count, 7.2), squeeze=False)
+    for row, name in enumerate(("diffuser", "rediffuser")):
+        paths, plans = extras[name]["paths"], extras[name]["plans"]
+        for i in range(count):
+            plan = plans[i]
+            title = f"{name}: h = {plan.horizon}, c = {plan.confidence:.3g}"
+            plot_maze(
+                axes[row][i],
+                env_name,
+                paths={"planned": plan.observations[:, :2], "executed": paths[i]},
+                start=paths[i, 0],
+                goal=plan.observations[-1, :2],
+                title=title,
+            )
+    fig.tight_layout()
+    with atomic_path(out, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=80, format="png")
+    plt.close(fig)
+    return out
+
+
+def summarize(results: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per (maze, mode): every variant's score over seeds, paired gains over Diffuser, calibration, timing."""
+    summary: dict[str, Any] = {}
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for result in results:
+        groups.setdefault((result["maze"], result["mode"]), []).append(result)
+    for (maze, mode), seeds in groups.items():
+        names = list(seeds[0]["variants"])
+        entry: dict[str, Any] = {"seeds": [r["seed"] for r in seeds], "episodes": seeds[0]["episodes"], "variants": {}}
+        base = [np.array(r["variants"]["diffuser"]["normalized_scores"]) for r in seeds]
+        for name in names:
+            scores = [np.array(r["variants"][name]["normalized_scores"]) for r in seeds]
+            stats = summarize_seeds(scores)
+            gains = np.concatenate([s - b for s, b in zip(scores, base, strict=True)])
+            stats["gain_over_diffuser"] = float(gains.mean())
+            stats["gain_sem"] = float(gains.std(ddof=1) / np.sqrt(gains.size)) if gains.size > 1 else 0.0
+            stats["success_rate"] = float(np.mean([np.mean(r["variants"][name]["success"]) for r in seeds]))
+            stats["seconds_per_decision"] = float(np.mean([r["variants"][name]["seconds_per_decision"] for r in seeds]))
+            stats["horizon_counts"] = {
+                str(h): int(c)
+                for h, c in zip(
+                    *np.unique(
+                        np.concatenate([r["variants"][name]["plan_horizons"] for r in seeds]), return_counts=True
+                    ),
+                    strict=True,
+                )
+            }
+            entry["variants"][name] = stats
+        calibration = {}
+        for name in ("diffuser", "rediffuser"):
+            confidences = np.concatenate([r["variants"][name]["confidences"] for r in seeds])
+            success = np.concatenate([r["variants"][name]["success"] for r in seeds])
+            calibration[name] = calibration_report(confidences, success)
+        entry["calibration"] = calibration
+        entry["scoring_fraction_of_decision"] = float(
+            np.mean([r["scoring_seconds_per_decision"] / r["proposal_seconds_per_decision"] for r in seeds])
+        )
+        entry["fallback"] = {
+            "threshold": seeds[0]["threshold"],
+            "decisions_with_extra_rounds": float(
+                np.mean([np.mean(np.array(r["variants"]["fallback"]["rounds"]) > 0) for r in seeds])
+            ),
+            "still_low_confidence": float(
+                np.mean([np.mean(r["variants"]["fallback"]["low_confidence"]) for r in seeds])
+            ),
+        }
+        summary[f"{maze}/{mode}"] = entry
+    return summary
+
+
+def tables_markdown(summary: dict[str, Any], config: Maze2DExperimentConfig, preset: str) -> str:
+    """The paper-shaped tables (2, 4, 5), calibration and fallback, as Markdown."""
+    lines = [f"# Maze2D experiments, preset `{preset}`", ""]
+    lines += [
+        "## Table 2: Diffuser vs ReDiffuser (normalized score, mean ± s.e. over all episodes; spread = std of",
+        "per-seed means; gain = paired per-episode difference)",
+        "",
+        "| maze | mode | seeds x episodes | Diffuser | spread | ReDiffuser | spread | gain | ms/decision D / R |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for key, entry in summary.items():
+        maze, mode = key.split("/")
+        d, r = entry["variants"]["diffuser"], entry["variants"]["rediffuser"]
+        lines.append(
+            f"| {maze} | {mode} | {len(entry['seeds'])} x {entry['episodes']} | {d['mean']:.1f} ± {d['sem']:.1f} | "
+            f"{d['std_across_seeds']:.1f} | {r['mean']:.1f} ± {r['sem']:.1f} | {r['std_across_seeds']:.1f} | "
+            f"{r['gain_over_diffuser']:+.1f} ± {r['gain_sem']:.1f} | "
+            f"{1000 * d['seconds_per_decision']:.0f} / {1000 * r['seconds_per_decision']:.0f} |"
+        )
+
+    def ablation(title: str, prefix: str, values: tuple[float, ...], zero_is_diffuser: bool) -> None:
+        lines.extend(
+            [
+                "",
+                f"## {title}",
+                "",
+                "| maze | mode | " + " | ".join(f"{prefix}={v:g}" for v in values) + " |",
+                "|---|---|" + "---|" * len(values),
+            ]
+        )
+        for key, entry in summary.items():
+            maze, mode = key.split("/")
+            cells = []
+            for v in values:
+                name = "diffuser" if zero_is_diffuser and v == 0 else f"{prefix}={v:g}"
+                stats = entry["variants"][name]
+                cells.append(f"{stats['mean']:.1f} ± {stats['sem']:.1f}")
+            lines.append(f"| {maze} | {mode} | " + " | ".join(cells) + " |")
+
+    ablation(
+        f"Table 4: beta ablation (selection '{config.beta_selection}'; beta = 0 is Diffuser)",
+        "beta",
+        config.betas,
+        True,
+    )
+    ablation("Table 5: p ablation (beta 20, reference selection)", "p", config.ps, False)
+    lines += [
+        "",
+        "## Confidence as a failure predictor and the fallback rule",
+        "",
+        "| maze | mode | AUROC Diffuser | AUROC ReDiffuser | ReDiffuser | + fallback | ms/decision R / R+fallback |"
+        " decisions with extra rounds | scoring share of a decision |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for key, entry in summary.items():
+        maze, mode = key.split("/")
+        cal = entry["calibration"]
+        r, f = entry["variants"]["rediffuser"], entry["variants"]["fallback"]
+
+        def fmt(value: float | None) -> str:
+            return "n/a" if value is None else f"{value:.2f}"
+
+        lines.append(
+            f"| {maze} | {mode} | {fmt(cal['diffuser']['auroc'])} | {fmt(cal['rediffuser']['auroc'])} | "
+            f"{r['mean']:.1f} | {f['mean']:.1f} | {1000 * r['seconds_per_decision']:.0f} / "
+            f"{1000 * f['seconds_per_decision']:.0f} | {100 * entry['fallback']['decisions_with_extra_rounds']:.0f}% | "
+            f"{100 * entry['scoring_fraction_of_decision']:.1f}% |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def run_experiment(
+    preset: str,
+    out: Path,
+    runs: Path,
+    device: torch.device,
+    config: Maze2DExperimentConfig | None = None,
+    progress: bool = True,
+    report: Callable[[str], None] = _log,
+) -> dict[str, Any]:
+    """Run (or resume) the whole experiment set and write per-seed JSON, summary.json, tables.md and figures."""
+    config = config or experiment_preset(preset)
+    for maze in config.mazes:
+        if maze not in MAZES:
+            raise ConfigError(f"unknown maze '{maze}'; choose from {', '.join(MAZES)}")
+    for mode in config.modes:
+        if mode not in MODES:
+            raise ConfigError(f"unknown mode '{mode}'; choose single or multi")
+    results = []
+    for maze in config.mazes:
+        diffuser_dir = ensure_diffuser(maze, preset, config, runs, device, progress)
+        models = ensure_confidence(maze, preset, config, diffuser_dir, out, runs, device, progress)
+        diffuser = build_planner("diffuser", diffuser_dir, env_name_for(maze), device)
+        rediffuser = load_rediffuser_planner(
+            diffuser, models.confidence_dir, f"maze2d-{maze}", samples_per_horizon=config.samples_per_horizon
+        )
+        for mode in config.modes:
+            for seed in config.seeds:
+                path = out / maze / mode / f"seed{seed}.json"
+                if path.exists():
+                    result = json.loads(path.read_text())
+                    if result.get("episodes") == config.episodes:
+                        results.append(result)
+                        continue
+                report(f"[{maze}/{mode}] seed {seed}: {config.episodes} paired episodes")
+                result, extras = run_seed(maze, mode, seed, config, diffuser, rediffuser, models.threshold)
+                write_json_atomic(path, result)
+                if seed == config.seeds[0]:
+                    plot_paired_paths(env_name_for(maze), extras, out / maze / f"figure4-{mode}.png")
+                results.append(result)
+    summary = summarize(results)
+    write_json_atomic(out / "summary.json", {"preset": preset, "config": config.__dict__, "summary": summary})
+    with atomic_path(out / "tables.md") as tmp:
+        tmp.write_text(tables_markdown(summary, config, preset))
+    for key, entry in summary.items():
+        maze, mode = key.split("/")
+        plot_reliability(entry["calibration"], out / maze / f"reliability-{mode}.png", title=f"{maze} ({mode})")
+    return summary

@@ -1,0 +1,41 @@
+"""The Maze2D experiment pipeline end to end on the tiny preset (and its resumption)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from rediffuser.cli import main
+
+
+def test_tiny_experiment_writes_tables_figures_and_resumes(tmp_path, capsys, monkeypatch):
+    out, runs = tmp_path / "results", tmp_path / "runs"
+    argv = ["experiment", "maze2d", "--preset", "tiny", "--out", str(out), "--runs", str(runs), "--no-progress"]
+    main(argv)
+    summary = json.loads((out / "summary.json").read_text())["summary"]
+    assert set(summary) == {"umaze/single", "umaze/multi"}
+    variants = summary["umaze/single"]["variants"]
+    assert {"diffuser", "rediffuser", "beta=20", "p=0.2", "p=1", "fallback"} <= set(variants)
+    seed = json.loads((out / "umaze" / "single" / "seed0.json").read_text())
+    assert len(seed["variants"]["rediffuser"]["normalized_scores"]) == 3
+    assert all(c <= 0 for c in seed["variants"]["diffuser"]["confidences"])  # Diffuser decisions scored too
+    assert (out / "umaze" / "figure4-single.png").stat().st_size > 10_000
+    assert (out / "umaze" / "reliability-single.png").exists()
+    tables = (out / "tables.md").read_text()
+    assert "Table 2" in tables and "Table 4" in tables and "Table 5" in tables and "AUROC" in tables
+    # a second run reuses every stage's output instead of recomputing it
+    import rediffuser.experiments.maze2d as experiment
+
+    def fail(*args, **kwargs):
+        raise AssertionError("recomputed a finished seed")
+
+    monkeypatch.setattr(experiment, "run_seed", fail)
+    main(argv)
+    assert "Table 2" in capsys.readouterr().out
+
+
+def test_bad_experiment_options(tmp_path, capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["experiment", "maze2d", "--preset", "tiny", "--mazes", "moon", "--out", str(tmp_path)])
+    assert info.value.code == 2 and "unknown maze 'moon'" in capsys.readouterr().err
