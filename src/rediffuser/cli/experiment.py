@@ -20,6 +20,9 @@ def maze2d(
     seeds: Annotated[list[int] | None, typer.Option("--seeds", help="Evaluation seeds (default the preset's).")] = None,
     episodes: Annotated[int | None, typer.Option("--episodes", help="Episodes per seed and mode.")] = None,
     modes: Annotated[list[str] | None, typer.Option("--modes", help="single and/or multi (default both).")] = None,
+    sampler: Annotated[str | None, typer.Option("--sampler", help="ddpm or ddim (default the preset's).")] = None,
+    sampling_steps: Annotated[int | None, typer.Option("--sampling-steps", help="Steps of the ddim sampler.")] = None,
+    decisions: Annotated[int | None, typer.Option("--decisions", help="Historical decisions to collect.")] = None,
     out: Annotated[Path, typer.Option("--out", help="Results folder (per-seed JSON, tables, figures).")] = Path(
         "results/maze2d"
     ),
@@ -31,7 +34,15 @@ def maze2d(
 ) -> None:
     """Diffuser vs ReDiffuser (paired), the beta and p ablations, Figure 4, calibration and the fallback rule."""
     config = experiment_preset(preset)
-    changes = {"mazes": mazes, "seeds": seeds, "episodes": episodes, "modes": modes}
+    changes = {
+        "mazes": mazes,
+        "seeds": seeds,
+        "episodes": episodes,
+        "modes": modes,
+        "sampler": sampler,
+        "sampling_steps": sampling_steps,
+        "decisions": decisions,
+    }
     config = dataclasses.replace(
         config, **{k: (tuple(v) if isinstance(v, list) else v) for k, v in changes.items() if v}
     )

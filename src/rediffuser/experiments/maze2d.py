@@ -71,6 +71,8 @@ class Maze2DExperimentConfig:
     fallback_percentile: float = doc(10.0, "fallback threshold: this percentile of the historical confidences")
     fallback_rounds: int = doc(2, "extra candidate rounds of the fallback")
     diffuser_overrides: tuple[str, ...] = field(default=(), metadata={"help": "overrides of the Diffuser preset"})
+    sampler: str = doc("ddpm", "sampler of every planner and of the decision collection: ddpm or ddim")
+    sampling_steps: int | None = doc(None, "steps of the ddim sampler")
     dataset_size: int | None = doc(None, "transitions of the training dataset (default: D4RL's size, cached)")
 
 
@@ -113,6 +115,21 @@ def _log(message: str) -> None:
     print(message, flush=True)
 
 
+def _diffuser_planner(
+    diffuser_dir: Path, maze: str, config: Maze2DExperimentConfig, device: torch.device
+) -> DiffuserPlanner:
+    planner = build_planner(
+        "diffuser",
+        diffuser_dir,
+        env_name_for(maze),
+        device,
+        config.sampler,
+        config.sampling_steps,  # type: ignore[arg-type]
+    )
+    assert isinstance(planner, DiffuserPlanner)
+    return planner
+
+
 def ensure_diffuser(
     maze: str, preset: str, config: Maze2DExperimentConfig, runs: Path, device: torch.device, progress: bool
 ) -> Path:
@@ -153,7 +170,7 @@ def ensure_confidence(
         decisions = DecisionSet.load(decisions_path, task=task)
     else:
         _log(f"[{maze}] collecting {config.decisions} historical decisions")
-        planner = build_planner("diffuser", diffuser_dir, env_name_for(maze), device)
+        planner = _diffuser_planner(diffuser_dir, maze, config, device)
         _, meta = load_diffusion_model(diffuser_dir, device)
         decisions = collect_decisions(
             planner,
@@ -171,7 +188,7 @@ def ensure_confidence(
         _log(f"[{maze}] training the confidence model in {confidence_dir}")
         train_confidence(decisions, confidence_preset(config.confidence_preset), confidence_dir, device, progress)
     planner = load_rediffuser_planner(
-        build_planner("diffuser", diffuser_dir, env_name_for(maze), device), confidence_dir / CHECKPOINT_DIR, task
+        _diffuser_planner(diffuser_dir, maze, config, device), confidence_dir / CHECKPOINT_DIR, task
     )
     history = -planner.confidence.distance(decision_inputs(decisions.states, decisions.horizon))
     threshold = float(np.percentile(history, config.fallback_percentile))
@@ -431,7 +448,7 @@ def run_experiment(
     for maze in config.mazes:
         diffuser_dir = ensure_diffuser(maze, preset, config, runs, device, progress)
         models = ensure_confidence(maze, preset, config, diffuser_dir, out, runs, device, progress)
-        diffuser = build_planner("diffuser", diffuser_dir, env_name_for(maze), device)
+        diffuser = _diffuser_planner(diffuser_dir, maze, config, device)
         rediffuser = load_rediffuser_planner(
             diffuser, models.confidence_dir, f"maze2d-{maze}", samples_per_horizon=config.samples_per_horizon
         )
