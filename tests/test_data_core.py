@@ -144,7 +144,10 @@ def test_padded_windows_run_past_the_episode_end_with_padding():
     data = locomotion_like()
     windows = WindowDataset(data, horizon=8, kind="padded")
     bounds = episode_bounds(data.terminals, data.timeouts)
-    assert len(windows) == int((bounds[:, 1] - bounds[:, 0]).sum())  # every real step starts a window
+    lengths = bounds[:, 1] - bounds[:, 0]
+    assert len(windows) == int((lengths - 1).sum())  # the reference: starts 0 .. min(L - 1, 1000 - H) - 1
+    capped = WindowDataset(data, horizon=8, kind="padded", max_path_length=40)
+    assert len(capped) == int(np.minimum(lengths - 1, 40 - 8).sum()) < len(windows)
     last = int(np.flatnonzero(windows.starts == bounds[0, 1] - 2)[0])  # two real steps, six padded
     batch = windows.windows(np.array([last]))
     assert batch.trajectories.shape == (1, 8, 7)

@@ -105,4 +105,3 @@ def check_confidence_config(config: ConfidenceConfig) -> None:
         raise ConfigError(f"train.learning_rate must be positive, got {config.train.learning_rate}")
     if config.model.output_dim < 0:
         raise ConfigError(f"model.output_dim must be 0 (the paper's) or positive, got {config.model.output_dim}")
-

@@ -200,9 +200,7 @@ class DecisionSet:
         return path
 
     @classmethod
-    def load(
-        cls, path: str | os.PathLike[str], task: str | None = None, horizon: int | None = None
-    ) -> DecisionSet:
+    def load(cls, path: str | os.PathLike[str], task: str | None = None, horizon: int | None = None) -> DecisionSet:
         """Read a decisions file; optionally require its ``task`` and ``horizon`` (:class:`DatasetError` if not)."""
         path = Path(path).expanduser()
         if not path.exists():
@@ -223,7 +221,11 @@ class DecisionSet:
             raise DatasetError(f"{path} lacks the arrays {', '.join(sorted(missing))}; collect the decisions again")
         _check_layout(arrays["states"], arrays["starts"], arrays["targets"], header.get("task"), str(path))
         decisions = cls(
-            arrays["states"], arrays["starts"], arrays["targets"], header["task"], header.get("source", {}),
+            arrays["states"],
+            arrays["starts"],
+            arrays["targets"],
+            header["task"],
+            header.get("source", {}),
             header.get("info", {}),
         )
         if task is not None and decisions.task != task:
@@ -318,8 +320,11 @@ def collect_decisions(
         source_meta: the Diffuser checkpoint's metadata, recorded (task, dataset) in the set's identity.
     """
     box = reference_box(task)
-    for name, value in (("n", n), ("samples_per_condition", samples_per_condition), ("batch_conditions",
-                                                                                       batch_conditions)):
+    for name, value in (
+        ("n", n),
+        ("samples_per_condition", samples_per_condition),
+        ("batch_conditions", batch_conditions),
+    ):
         if value < 1:
             raise ConfigError(f"{name} must be at least 1, got {value}")
     if n % samples_per_condition:

@@ -65,7 +65,11 @@ def train_confidence(
     model.fit_normalization(rnd_layout(decisions.states))
     model.to(device)
     source, cut = augmentation_index(
-        len(decisions), horizon, config.data.horizon_gap, config.data.augmentation, generator  # type: ignore[arg-type]
+        len(decisions),
+        horizon,
+        config.data.horizon_gap,
+        config.data.augmentation,
+        generator,  # type: ignore[arg-type]
     )
     optimizer = torch.optim.Adam(model.predictor.parameters(), lr=config.train.learning_rate)
     batch_size = config.train.batch_size

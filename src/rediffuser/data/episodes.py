@@ -25,10 +25,10 @@ def episode_bounds(terminals: np.ndarray, timeouts: np.ndarray) -> np.ndarray:
 def leave_goal_timeouts(observations: np.ndarray, goal: np.ndarray, radius: float = 0.5) -> np.ndarray:
     """Maze2D re-segmentation used by Diffuser: a path ends where the agent leaves the goal region.
 
-    ``timeouts[t] = at_goal[t] and not at_goal[t + 1]`` with ``at_goal`` = distance of (x, y) to ``goal`` at most
-    ``radius``. The stored goal-switch timeouts of the dataset are ignored.
+    ``timeouts[t] = at_goal[t] and not at_goal[t + 1]`` with ``at_goal`` = distance of (x, y) to ``goal`` below
+    ``radius`` (strictly, as the reference). The stored goal-switch timeouts of the dataset are ignored.
     """
-    at_goal = np.linalg.norm(observations[:, :2] - np.asarray(goal)[None, :2], axis=-1) <= radius
+    at_goal = np.linalg.norm(observations[:, :2] - np.asarray(goal)[None, :2], axis=-1) < radius
     timeouts = np.zeros(len(observations), dtype=bool)
     timeouts[:-1] = at_goal[:-1] & ~at_goal[1:]
     return timeouts

@@ -87,9 +87,7 @@ def relabel_rewards(observations: np.ndarray, goal: np.ndarray) -> np.ndarray:
     return (distance <= GOAL_RADIUS).astype(np.float32)
 
 
-def _rollout(
-    maze: str, size: int, seed: int, progress: bool
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _rollout(maze: str, size: int, seed: int, progress: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Run the recipe's single trajectory; return observations (N, 4), actions (N, 2), goals (N, 2) as float32
     and the goal-switch flags (N,)."""
     env_rng, expert_rng, noise_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3))

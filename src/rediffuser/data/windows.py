@@ -2,8 +2,9 @@
 
 Three kinds, as the reference Diffuser uses them:
 
-* ``padded`` (locomotion): windows start anywhere in an episode and may run past its end; the missing rows are
-  raw zeros (the reference's padding), normalized like real rows. Conditioned on the first state.
+* ``padded`` (locomotion): windows start at ``0 .. min(L - 1, max_path_length - H) - 1`` of an episode of length
+  L (the reference's rule), so short (terminated) episodes give windows that run past their end, filled with
+  raw zeros (the reference's padding) normalized like real rows. Conditioned on the first state.
 * ``goal`` (Maze2D): windows lie fully inside a path (no padding) and are conditioned on their first and last
   state, which is how the planner is later asked to go from the current state to the target.
 * value targets (for either kind, ``with_values=True``): the discounted return from the window's first step to
@@ -86,6 +87,7 @@ class WindowDataset:
             raise ConfigError(f"unknown window kind '{kind}'; choose 'padded' or 'goal'")
         self.horizon = horizon
         self.kind = kind
+        self.max_path_length = max_path_length
         self.action_dim = data.action_dim
         self.observation_dim = data.observation_dim
         stored_timeouts = data.timeouts if timeouts is None else np.asarray(timeouts, dtype=bool)
@@ -113,10 +115,13 @@ class WindowDataset:
     def _window_starts(self, bounds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         starts, ends = [], []
         for start, end in bounds:
-            last = end - 1 if self.kind == "padded" else end - self.horizon
-            if last < start:
+            if self.kind == "padded":  # the reference: starts below min(L - 1, max_path_length - H)
+                count = min(end - start - 1, self.max_path_length - self.horizon)
+            else:  # every window that lies inside the path
+                count = end - start - self.horizon + 1
+            if count < 1:
                 continue
-            window_starts = np.arange(start, last + 1)
+            window_starts = np.arange(start, start + count)
             starts.append(window_starts)
             ends.append(np.full_like(window_starts, end))
         if not starts:

@@ -197,9 +197,7 @@ def wall_boxes(maze: str) -> np.ndarray:
     """
     centres = wall_cells(maze).astype(np.float64) + WALL_SHIFT
     half = WALL_HALF_SIZE[0]
-    return np.stack(
-        [centres[:, 0] - half, centres[:, 0] + half, centres[:, 1] - half, centres[:, 1] + half], axis=1
-    )
+    return np.stack([centres[:, 0] - half, centres[:, 0] + half, centres[:, 1] - half, centres[:, 1] + half], axis=1)
 
 
 def distance_to_walls(maze: str, xy: np.ndarray) -> np.ndarray:

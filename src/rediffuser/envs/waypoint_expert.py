@@ -202,8 +202,12 @@ class WaypointExpert:
     ) -> tuple[np.ndarray, bool]:
         """D4RL's ``get_action(position, velocity, target)``: the action ``(2,)`` and whether the task is done."""
         ax, ay, done = self.act_xy(
-            float(position[0]), float(position[1]), float(velocity[0]), float(velocity[1]),
-            float(target[0]), float(target[1]),
+            float(position[0]),
+            float(position[1]),
+            float(velocity[0]),
+            float(velocity[1]),
+            float(target[0]),
+            float(target[1]),
         )
         return np.array([ax, ay]), done
 

@@ -18,6 +18,7 @@ run again (an interrupted experiment resumes).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from collections.abc import Callable
@@ -30,7 +31,8 @@ import torch
 
 from rediffuser._io import atomic_path, write_json_atomic
 from rediffuser.confidence import DecisionSet, collect_decisions, confidence_preset, train_confidence
-from rediffuser.confidence.decisions import decision_inputs
+from rediffuser.confidence.decisions import PAPER_DECISIONS, decision_inputs
+from rediffuser.confidence.identity import diffuser_identity
 from rediffuser.config import apply_overrides, doc
 from rediffuser.data.hdf5 import load_d4rl
 from rediffuser.data.maze2d_generator import write_maze2d
@@ -61,7 +63,7 @@ class Maze2DExperimentConfig:
     modes: tuple[str, ...] = doc(MODES, "task modes: single (fixed G goal) and multi (random target)")
     seeds: tuple[int, ...] = doc((0, 1, 2), "evaluation seeds")
     episodes: int = doc(100, "episodes per seed and mode")
-    decisions: int = doc(8192, "historical decisions collected from the Diffuser")
+    decisions: int | None = doc(8192, "historical decisions collected from the Diffuser (None: the paper's)")
     samples_per_condition: int = doc(16, "plans per (start, target) condition when collecting decisions")
     confidence_preset: str = doc("quick", "preset of the confidence model")
     samples_per_horizon: int = doc(16, "ReDiffuser candidates per horizon")
@@ -81,9 +83,7 @@ def experiment_preset(preset: str) -> Maze2DExperimentConfig:
     if preset == "quick":
         return Maze2DExperimentConfig()
     if preset == "paper":
-        return Maze2DExperimentConfig(
-            seeds=tuple(range(5)), episodes=1000, decisions=262_144, confidence_preset="paper"
-        )
+        return Maze2DExperimentConfig(seeds=tuple(range(5)), episodes=1000, decisions=None, confidence_preset="paper")
     if preset == "tiny":
         return Maze2DExperimentConfig(
             mazes=("umaze",),
@@ -165,17 +165,21 @@ def ensure_confidence(
 ) -> MazeModels:
     """Collect the historical decisions and train the confidence model, unless their files exist."""
     task = f"maze2d-{maze}"
+    wanted = config.decisions or PAPER_DECISIONS[task]
     decisions_path = out / maze / "decisions.safetensors"
-    if decisions_path.exists():
-        decisions = DecisionSet.load(decisions_path, task=task)
-    else:
-        _log(f"[{maze}] collecting {config.decisions} historical decisions")
+    model, meta = load_diffusion_model(diffuser_dir, device)
+    identity = diffuser_identity(model, meta)
+    decisions = DecisionSet.load(decisions_path, task=task) if decisions_path.exists() else None
+    if decisions is not None and not _decisions_fit(decisions, wanted, config, identity):
+        _log(f"[{maze}] {decisions_path} was collected with other settings or another Diffuser; collecting anew")
+        decisions = None
+    if decisions is None:
+        _log(f"[{maze}] collecting {wanted} historical decisions")
         planner = _diffuser_planner(diffuser_dir, maze, config, device)
-        _, meta = load_diffusion_model(diffuser_dir, device)
         decisions = collect_decisions(
             planner,
             task,
-            config.decisions,
+            wanted,
             config.samples_per_condition,
             64,
             torch.Generator().manual_seed(12345),
@@ -184,7 +188,9 @@ def ensure_confidence(
         )
         decisions.save(decisions_path)
     confidence_dir = runs / f"maze2d-{maze}-{preset}-confidence"
-    if not (confidence_dir / CHECKPOINT_DIR / "meta.json").exists():
+    meta_path = confidence_dir / CHECKPOINT_DIR / "meta.json"
+    trained_on = json.loads(meta_path.read_text()).get("info", {}).get("decisions", {}) if meta_path.exists() else {}
+    if trained_on.get("fingerprint") != decisions.fingerprint():
         _log(f"[{maze}] training the confidence model in {confidence_dir}")
         train_confidence(decisions, confidence_preset(config.confidence_preset), confidence_dir, device, progress)
     planner = load_rediffuser_planner(
@@ -193,6 +199,35 @@ def ensure_confidence(
     history = -planner.confidence.distance(decision_inputs(decisions.states, decisions.horizon))
     threshold = float(np.percentile(history, config.fallback_percentile))
     return MazeModels(diffuser_dir, confidence_dir / CHECKPOINT_DIR, decisions, threshold)
+
+
+def _decisions_fit(decisions: DecisionSet, wanted: int, config: Maze2DExperimentConfig, identity: dict) -> bool:
+    """Whether stored decisions are the ones this configuration would collect (count, samples, Diffuser)."""
+    return (
+        len(decisions) == wanted
+        and decisions.samples_per_condition == config.samples_per_condition
+        and decisions.source.get("weights_sha256") == identity["weights_sha256"]
+    )
+
+
+def seed_settings(config: Maze2DExperimentConfig, models: MazeModels) -> dict[str, Any]:
+    """Everything a seed's results depend on besides the seed; stored results are reused only when it matches."""
+    keys = (
+        "episodes",
+        "samples_per_horizon",
+        "betas",
+        "ps",
+        "beta_selection",
+        "fallback_percentile",
+        "fallback_rounds",
+        "sampler",
+        "sampling_steps",
+    )
+    settings: dict[str, Any] = {key: getattr(config, key) for key in keys}
+    settings["decisions"] = models.decisions.fingerprint()
+    weights = (models.confidence_dir / "weights.safetensors").read_bytes()
+    settings["confidence"] = hashlib.sha256(weights).hexdigest()[:16]
+    return json.loads(json.dumps(settings))
 
 
 def _variant(env_name: str, episodes: int, seed: int, multi: bool, plans: list[Plan], seconds: float) -> dict:
@@ -455,13 +490,15 @@ def run_experiment(
         for mode in config.modes:
             for seed in config.seeds:
                 path = out / maze / mode / f"seed{seed}.json"
+                settings = seed_settings(config, models)
                 if path.exists():
                     result = json.loads(path.read_text())
-                    if result.get("episodes") == config.episodes:
+                    if result.get("settings") == settings:
                         results.append(result)
                         continue
                 report(f"[{maze}/{mode}] seed {seed}: {config.episodes} paired episodes")
                 result, extras = run_seed(maze, mode, seed, config, diffuser, rediffuser, models.threshold)
+                result["settings"] = settings
                 write_json_atomic(path, result)
                 if seed == config.seeds[0]:
                     plot_paired_paths(env_name_for(maze), extras, out / maze / f"figure4-{mode}.png")

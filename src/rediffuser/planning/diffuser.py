@@ -99,6 +99,7 @@ class DiffuserPlanner:
     def plan(self, observations: np.ndarray, goals: np.ndarray | None, generator: torch.Generator) -> list[Plan]:
         """One plan per row of ``observations`` (``[N, O]``), towards ``goals`` when given."""
         observations = np.atleast_2d(observations)
+        goals = None if goals is None else np.atleast_2d(goals)
         start = time.perf_counter()
         result = self.sample(observations, goals, generator)
         chosen = result.best_per_group(self.n_candidates).cpu().numpy()

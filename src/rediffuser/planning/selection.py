@@ -90,9 +90,11 @@ class ReferenceSelection:
     """The reference procedure: best candidate within each horizon, then the horizon with the lowest mean ``u``.
 
     Args:
-        beta: the confidence proportion; only ``softmax`` uses it (probabilities ``softmax(-beta u)``).
-        softmax: sample within a horizon instead of taking the lowest ``u``. One uniform draw per
-            (episode, horizon) is taken from the generator either way it is used.
+        beta: the confidence proportion; only ``softmax`` uses it (probabilities ``softmax(-beta u)``, i.e.
+            proportional to g of Eq. 9; the reference code's ``--prob_sample`` is ``softmax(-u)``, i.e. beta = 1).
+            Without softmax the choice is an argmin, which any beta > 0 leaves unchanged.
+        softmax: sample within a horizon instead of taking the lowest ``u``; then one uniform draw per
+            (episode, horizon) is taken from the generator (none otherwise).
     """
 
     beta: float
