@@ -103,7 +103,10 @@ def save_checkpoint(
         if trainer_tensors is not None:
             save_file({k: v.contiguous().cpu() for k, v in trainer_tensors.items()}, str(tmp / "trainer.safetensors"))
             write_json_atomic(tmp / "trainer.json", trainer_state or {})
-        os.chmod(tmp, 0o777 & ~current_umask())
+        mask = current_umask()
+        for item in tmp.iterdir():
+            os.chmod(item, 0o666 & ~mask)
+        os.chmod(tmp, 0o777 & ~mask)
         old = folder.with_name(f".{folder.name}.old")
         if folder.exists():
             shutil.rmtree(old, ignore_errors=True)
