@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Sequence
 from typing import Any
 
@@ -52,8 +53,8 @@ def print_table(results: Sequence[dict[str, Any]], title: str = "results") -> No
             result["planner"]["planner"],
             f"{overall['seeds']} x {result['episodes']}",
             f"{overall['mean']:.1f} ± {overall['sem']:.1f}",
-            f"{overall['std_across_seeds']:.1f}",
+            f"{overall['std_across_seeds']:.2f}",
             f"{100 * overall['success_rate']:.0f}%",
             f"{1000 * result['timing']['seconds_per_decision']:.0f}",
         )
-    Console().print(table)
+    Console(width=None if sys.stdout.isatty() else 160).print(table)

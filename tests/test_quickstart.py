@@ -1,0 +1,40 @@
+"""The main job with the shipped checkpoint (a few episodes) and the shipped checkpoint itself."""
+
+from __future__ import annotations
+
+import json
+
+import torch
+
+import rediffuser.cli.quickstart as quickstart
+from rediffuser.assets import shipped_checkpoint
+from rediffuser.cli import main
+from rediffuser.training.checkpoint import load_checkpoint
+from rediffuser.training.runs import load_diffusion_model
+
+
+def test_shipped_checkpoint_describes_itself_and_loads():
+    folder = shipped_checkpoint("maze2d-umaze-quick-diffuser")
+    checkpoint = load_checkpoint(folder)
+    assert checkpoint.kind == "diffuser" and checkpoint.meta["task"] == "maze2d-umaze"
+    assert checkpoint.meta["dataset"]["name"] == "maze2d-umaze-v1" and checkpoint.meta["step"] == 25_000
+    assert all(key.startswith("ema.") for key in checkpoint.weights)  # planning copy only
+    model, _ = load_diffusion_model(folder)
+    assert model.horizon == 128 and model.n_timesteps == 64
+    assert (folder / "README.md").exists()
+    plans = model.sample(
+        {0: torch.zeros(2, 4), 127: torch.zeros(2, 4)}, torch.Generator().manual_seed(0), sampler="ddim", steps=2
+    )
+    assert plans.trajectories.shape == (2, 128, 6)
+
+
+def test_quickstart_with_the_shipped_checkpoint(tmp_path, monkeypatch, capsys):
+    asked = []
+    monkeypatch.setattr(quickstart, "resolve_dataset", lambda name, progress=True: asked.append(name) or "x.hdf5")
+    out = tmp_path / "qs"
+    main(["quickstart", "--episodes", "2", "--seeds", "0", "--out", str(out), "--no-progress"])
+    assert asked == ["maze2d-umaze-v1"]  # the dataset is generated when missing (here: stubbed)
+    result = json.loads((out / "diffuser.json").read_text())
+    assert result["checkpoint"].endswith("maze2d-umaze-quick-diffuser") and result["episodes"] == 2
+    assert (out / "diffuser.png").exists()
+    assert "quickstart" in capsys.readouterr().out
