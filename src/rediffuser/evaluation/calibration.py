@@ -7,7 +7,6 @@ from typing import Any
 
 import numpy as np
 
-from rediffuser._io import atomic_path
 from rediffuser.errors import ConfigError
 
 
@@ -68,12 +67,9 @@ def calibration_report(confidences: np.ndarray, success: np.ndarray, n_bins: int
 
 def plot_reliability(reports: dict[str, dict[str, Any]], out: str | Path, title: str = "") -> Path:
     """Success rate by confidence bin, one line per labelled report."""
-    import matplotlib
+    from rediffuser.evaluation.plots import pyplot, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5.5, 4))
+    fig, ax = pyplot().subplots(figsize=(5.5, 4))
     for label, report in reports.items():
         x = [row["mean_confidence"] for row in report["bins"]]
         y = [row["success_rate"] for row in report["bins"]]
@@ -87,8 +83,4 @@ def plot_reliability(reports: dict[str, dict[str, Any]], out: str | Path, title:
     if title:
         ax.set_title(title)
     fig.tight_layout()
-    out = Path(out)
-    with atomic_path(out, suffix=out.suffix) as tmp:
-        fig.savefig(tmp, dpi=100, format=out.suffix.lstrip(".") or "png")
-    plt.close(fig)
-    return out
+    return save_figure(fig, out, dpi=100)

@@ -4,12 +4,32 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from rediffuser._io import atomic_path
 from rediffuser.envs.maze2d import plot_maze
 from rediffuser.planning.base import Plan
+
+
+def pyplot() -> Any:
+    """Matplotlib's pyplot on the non-interactive Agg backend (no display needed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def save_figure(fig: Any, out: str | Path, dpi: int = 90) -> Path:
+    """Save ``fig`` atomically (format from the suffix, PNG by default) and close it."""
+    out = Path(out)
+    with atomic_path(out, suffix=out.suffix) as tmp:
+        fig.savefig(tmp, dpi=dpi, format=out.suffix.lstrip(".") or "png")
+    pyplot().close(fig)
+    return out
 
 
 def plot_episodes(
@@ -22,11 +42,7 @@ def plot_episodes(
     title: str = "",
 ) -> Path:
     """Save a grid of the first ``n_plot`` episodes: maze, planned path, executed path, start and goal."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     count = min(n_plot, len(plans))
     cols = min(3, count)
     rows = math.ceil(count / cols)
@@ -51,8 +67,4 @@ def plot_episodes(
     if title:
         fig.suptitle(f"{title} on {env_name}")
     fig.tight_layout()
-    out = Path(out)
-    with atomic_path(out, suffix=out.suffix) as tmp:
-        fig.savefig(tmp, dpi=90, format=out.suffix.lstrip(".") or "png")
-    plt.close(fig)
-    return out
+    return save_figure(fig, out, dpi=90)

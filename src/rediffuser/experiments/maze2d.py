@@ -312,12 +312,10 @@ def run_seed(
 
 def plot_paired_paths(env_name: str, extras: dict[str, Any], out: Path, count: int = 4) -> Path:
     """Figure 4: Diffuser's and ReDiffuser's planned and executed paths from the same starts."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from rediffuser.envs.maze2d import plot_maze
+    from rediffuser.evaluation.plots import pyplot, save_figure
+
+    plt = pyplot()
 
     count = min(count, len(extras["diffuser"]["plans"]))
     fig, axes = plt.subplots(2, count, figsize=(3.6 * count, 7.2), squeeze=False)
@@ -335,10 +333,7 @@ def plot_paired_paths(env_name: str, extras: dict[str, Any], out: Path, count: i
                 title=title,
             )
     fig.tight_layout()
-    with atomic_path(out, suffix=".png") as tmp:
-        fig.savefig(tmp, dpi=80, format="png")
-    plt.close(fig)
-    return out
+    return save_figure(fig, out, dpi=80)
 
 
 def summarize(results: list[dict[str, Any]]) -> dict[str, Any]:
