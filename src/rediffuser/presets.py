@@ -18,6 +18,8 @@ TASKS = ("maze2d-umaze", "maze2d-medium", "maze2d-large", "hopper", "walker2d", 
 
 # Published Maze2D settings per maze: (horizon, diffusion steps).
 _MAZE2D_PAPER = {"maze2d-umaze": (128, 64), "maze2d-medium": (256, 256), "maze2d-large": (384, 256)}
+# Quick-preset training steps per maze: a step costs about 2x (medium) and 3x (large) an umaze step.
+_MAZE2D_QUICK_STEPS = {"maze2d-umaze": 25_000, "maze2d-medium": 20_000, "maze2d-large": 15_000}
 
 
 def task_of(dataset: str | Path) -> str:
@@ -54,13 +56,16 @@ def _maze2d(task: str, preset: str) -> DiffuserConfig:
     if preset == "quick":
         # The paper's horizon, diffusion steps, windows and normalizer (sampling is cheap when every episode's
         # plan comes from one batched call); a U-Net of width 16 instead of 32 (0.92M instead of 3.68M
-        # parameters, about 2.5x faster per step) trained for 25k steps of batch 32 instead of 2M steps of batch
-        # 2 x 32, so that training takes about 40 minutes on 2 CPU cores.
+        # parameters, about 2.5x faster per step) trained with batch 32 and no accumulation for 25k (umaze),
+        # 20k (medium) or 15k (large) steps instead of 2M steps of batch 2 x 32: about 40 minutes (umaze,
+        # measured: 47 minutes with the cores partly shared) to an hour and a quarter on 2 CPU cores.
         return DiffuserConfig(
             model=ModelConfig(dim=16, dim_mults=(1, 4, 8)),
             diffusion=DiffusionConfig(horizon, steps, clip_denoised=True, action_weight=1.0),
             data=data,
-            train=TrainConfig(steps=25_000, gradient_accumulation=1, save_every=1_000, log_every=100),
+            train=TrainConfig(
+                steps=_MAZE2D_QUICK_STEPS[task], gradient_accumulation=1, save_every=1_000, log_every=100
+            ),
         )
     return DiffuserConfig(
         model=ModelConfig(dim=16, dim_mults=(1, 2)),
