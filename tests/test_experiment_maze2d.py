@@ -24,6 +24,10 @@ def test_tiny_experiment_writes_tables_figures_and_resumes(tmp_path, capsys, mon
     assert (out / "umaze" / "reliability-single.png").exists()
     tables = (out / "tables.md").read_text()
     assert "Table 2" in tables and "Table 4" in tables and "Table 5" in tables and "AUROC" in tables
+    assert "Acting on confidence" in tables
+    escalation = summary["umaze/single"]["escalation"]
+    assert list(escalation) == ["p10", "p25", "p50", "p75"]
+    assert all(0.0 <= row["escalated"] <= 1.0 for row in escalation.values())
     # a second run reuses every stage's output instead of recomputing it
     import rediffuser.experiments.maze2d as experiment
 

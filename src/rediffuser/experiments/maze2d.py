@@ -109,6 +109,7 @@ class MazeModels:
     confidence_dir: Path
     decisions: DecisionSet
     threshold: float
+    history: np.ndarray  # confidences c(tau) of the historical decisions
 
 
 def _log(message: str) -> None:
@@ -198,7 +199,7 @@ def ensure_confidence(
     )
     history = -planner.confidence.distance(decision_inputs(decisions.states, decisions.horizon))
     threshold = float(np.percentile(history, config.fallback_percentile))
-    return MazeModels(diffuser_dir, confidence_dir / CHECKPOINT_DIR, decisions, threshold)
+    return MazeModels(diffuser_dir, confidence_dir / CHECKPOINT_DIR, decisions, threshold, history)
 
 
 def _decisions_fit(decisions: DecisionSet, wanted: int, config: Maze2DExperimentConfig, identity: dict) -> bool:
@@ -336,7 +337,36 @@ def plot_paired_paths(env_name: str, extras: dict[str, Any], out: Path, count: i
     return save_figure(fig, out, dpi=80)
 
 
-def summarize(results: list[dict[str, Any]]) -> dict[str, Any]:
+# Escalation thresholds: these percentiles of the historical decisions' confidences.
+ESCALATION_PERCENTILES = (10, 25, 50, 75)
+
+
+def escalation(seeds: list[dict[str, Any]], history: np.ndarray) -> dict[str, Any]:
+    """Acting on confidence: plan with the (cheap) Diffuser and escalate to ReDiffuser only when the Diffuser's
+    decision has confidence below a threshold. Computed exactly from the paired episodes: an escalated episode
+    gets ReDiffuser's result, the cost is the Diffuser's time plus ReDiffuser's for the escalated fraction."""
+    rows = {}
+    for percentile in ESCALATION_PERCENTILES:
+        threshold = float(np.percentile(history, percentile))
+        scores, triggered, success, seconds = [], [], [], []
+        for r in seeds:
+            d, f = r["variants"]["diffuser"], r["variants"]["rediffuser"]
+            low = np.array(d["confidences"]) < threshold
+            scores.append(np.where(low, f["normalized_scores"], d["normalized_scores"]))
+            success.append(np.where(low, f["success"], d["success"]).mean())
+            triggered.append(low.mean())
+            seconds.append(d["seconds_per_decision"] + low.mean() * f["seconds_per_decision"])
+        rows[f"p{percentile}"] = {
+            **summarize_seeds(scores),
+            "threshold": threshold,
+            "escalated": float(np.mean(triggered)),
+            "success_rate": float(np.mean(success)),
+            "seconds_per_decision": float(np.mean(seconds)),
+        }
+    return rows
+
+
+def summarize(results: list[dict[str, Any]], history: dict[str, np.ndarray] | None = None) -> dict[str, Any]:
     """Per (maze, mode): every variant's score over seeds, paired gains over Diffuser, calibration, timing."""
     summary: dict[str, Any] = {}
     groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
@@ -382,6 +412,8 @@ def summarize(results: list[dict[str, Any]]) -> dict[str, Any]:
                 np.mean([np.mean(r["variants"]["fallback"]["low_confidence"]) for r in seeds])
             ),
         }
+        if history is not None and maze in history:
+            entry["escalation"] = escalation(seeds, history[maze])
         summary[f"{maze}/{mode}"] = entry
     return summary
 
@@ -454,6 +486,22 @@ def tables_markdown(summary: dict[str, Any], config: Maze2DExperimentConfig, pre
             f"{1000 * f['seconds_per_decision']:.0f} | {100 * entry['fallback']['decisions_with_extra_rounds']:.0f}% | "
             f"{100 * entry['scoring_fraction_of_decision']:.1f}% |"
         )
+    lines += [
+        "",
+        "## Acting on confidence: Diffuser first, ReDiffuser only when the Diffuser's decision has c below a "
+        "percentile of the historical decisions' confidences",
+        "",
+        "| maze | mode | percentile | threshold c | escalated | score | success | ms/decision |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for key, entry in summary.items():
+        maze, mode = key.split("/")
+        for name, row in entry.get("escalation", {}).items():
+            lines.append(
+                f"| {maze} | {mode} | {name[1:]} | {row['threshold']:.3g} | {100 * row['escalated']:.0f}% | "
+                f"{row['mean']:.1f} ± {row['sem']:.1f} | {100 * row['success_rate']:.0f}% | "
+                f"{1000 * row['seconds_per_decision']:.0f} |"
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -475,9 +523,11 @@ def run_experiment(
         if mode not in MODES:
             raise ConfigError(f"unknown mode '{mode}'; choose single or multi")
     results = []
+    history: dict[str, np.ndarray] = {}
     for maze in config.mazes:
         diffuser_dir = ensure_diffuser(maze, preset, config, runs, device, progress)
         models = ensure_confidence(maze, preset, config, diffuser_dir, out, runs, device, progress)
+        history[maze] = models.history
         diffuser = _diffuser_planner(diffuser_dir, maze, config, device)
         rediffuser = load_rediffuser_planner(
             diffuser, models.confidence_dir, f"maze2d-{maze}", samples_per_horizon=config.samples_per_horizon
@@ -498,7 +548,7 @@ def run_experiment(
                 if seed == config.seeds[0]:
                     plot_paired_paths(env_name_for(maze), extras, out / maze / f"figure4-{mode}.png")
                 results.append(result)
-    summary = summarize(results)
+    summary = summarize(results, history)
     write_json_atomic(out / "summary.json", {"preset": preset, "config": config.__dict__, "summary": summary})
     with atomic_path(out / "tables.md") as tmp:
         tmp.write_text(tables_markdown(summary, config, preset))
