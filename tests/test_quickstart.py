@@ -13,6 +13,17 @@ from rediffuser.training.checkpoint import load_checkpoint
 from rediffuser.training.runs import load_diffusion_model
 
 
+def test_shipped_confidence_model_belongs_to_the_shipped_diffuser():
+    from rediffuser.confidence import load_confidence_model
+    from rediffuser.confidence.identity import diffuser_identity
+
+    model, _ = load_diffusion_model(shipped_checkpoint("maze2d-umaze-quick-diffuser"))
+    confidence = load_confidence_model(
+        shipped_checkpoint("maze2d-umaze-quick-confidence"), task="maze2d-umaze", source=diffuser_identity(model)
+    )
+    assert confidence.length == 128
+
+
 def test_shipped_checkpoint_describes_itself_and_loads():
     folder = shipped_checkpoint("maze2d-umaze-quick-diffuser")
     checkpoint = load_checkpoint(folder)
@@ -36,5 +47,9 @@ def test_quickstart_with_the_shipped_checkpoint(tmp_path, monkeypatch, capsys):
     assert asked == ["maze2d-umaze-v1"]  # the dataset is generated when missing (here: stubbed)
     result = json.loads((out / "diffuser.json").read_text())
     assert result["checkpoint"].endswith("maze2d-umaze-quick-diffuser") and result["episodes"] == 2
-    assert (out / "diffuser.png").exists()
-    assert "quickstart" in capsys.readouterr().out
+    paired = json.loads((out / "rediffuser.json").read_text())
+    assert paired["per_seed"][0]["targets"] == result["per_seed"][0]["targets"]
+    assert all(c <= 0 for c in paired["per_seed"][0]["confidences"])
+    assert (out / "diffuser.png").exists() and (out / "rediffuser.png").exists()
+    printed = capsys.readouterr().out
+    assert "quickstart" in printed and "ReDiffuser - Diffuser" in printed

@@ -7,7 +7,10 @@ from pathlib import Path
 
 from rediffuser.errors import CheckpointError
 
-SHIPPED = {"maze2d-umaze-quick-diffuser": "checkpoints/maze2d-umaze-quick-diffuser"}
+SHIPPED = {
+    "maze2d-umaze-quick-diffuser": "checkpoints/maze2d-umaze-quick-diffuser",
+    "maze2d-umaze-quick-confidence": "checkpoints/maze2d-umaze-quick-confidence",
+}
 
 
 def shipped_checkpoint(name: str) -> Path:

@@ -8,11 +8,11 @@ from rediffuser.config import field_docs
 from rediffuser.data.hdf5 import OfflineDataset, load_d4rl
 
 
-def open_dataset(spec: str) -> tuple[OfflineDataset, str]:
+def open_dataset(spec: str, progress: bool = True) -> tuple[OfflineDataset, str]:
     """Load a dataset given as a file path or a known name (generated once and cached); return it and its name."""
     from rediffuser.data.registry import canonical_dataset_name, resolve_dataset
 
-    path = resolve_dataset(spec)
+    path = resolve_dataset(spec, progress=progress)
     return load_d4rl(path), canonical_dataset_name(spec) or path.name
 
 

@@ -56,7 +56,7 @@ def train_diffuser(
     """Train the Diffuser trajectory model (temporal U-Net, cosine-schedule Gaussian diffusion, EMA)."""
     task = task or task_of(dataset)
     config = _configure(diffuser_preset(task, preset), steps, seed, overrides or [])
-    data, name = open_dataset(dataset)
+    data, name = open_dataset(dataset, progress)
     out = out or Path("runs") / f"{task}-{preset}-diffuser"
     run = prepare_diffuser_run(
         data, name, task, config, out, pick_device(device), task_goal(task), progress, tensorboard
@@ -83,7 +83,7 @@ def train_value(
     """Train the value function J(x_t, t) on noisy trajectories (for value-guided sampling)."""
     task = task or task_of(dataset)
     config = _configure(value_preset(task, preset), steps, seed, overrides or [])
-    data, name = open_dataset(dataset)
+    data, name = open_dataset(dataset, progress)
     out = out or Path("runs") / f"{task}-{preset}-value"
     run = prepare_value_run(
         data, name, task, config, out, pick_device(device), task_goal(task), diffuser, progress, tensorboard
