@@ -11,7 +11,7 @@ from rediffuser.cli._app import train_app
 from rediffuser.cli._common import open_dataset, overrides_help, task_goal
 from rediffuser.config import DiffuserConfig, ValueConfig, apply_overrides
 from rediffuser.presets import PRESETS, TASKS, diffuser_preset, task_of, value_preset
-from rediffuser.training.runs import prepare_diffuser_run, prepare_value_run
+from rediffuser.training.runs import TrainingRun, prepare_diffuser_run, prepare_value_run
 from rediffuser.training.trainer import pick_device
 
 DatasetOption = Annotated[
@@ -58,10 +58,9 @@ def train_diffuser(
     config = _configure(diffuser_preset(task, preset), steps, seed, overrides or [])
     data, name = open_dataset(dataset, progress)
     out = out or Path("runs") / f"{task}-{preset}-diffuser"
-    run = prepare_diffuser_run(
-        data, name, task, config, out, pick_device(device), task_goal(task), progress, tensorboard
+    _fit(
+        prepare_diffuser_run(data, name, task, config, out, pick_device(device), task_goal(task), progress, tensorboard)
     )
-    _report(run.trainer.fit(), run.trainer.checkpoint_dir, run.trainer.step)
 
 
 @train_app.command("value")
@@ -85,12 +84,12 @@ def train_value(
     config = _configure(value_preset(task, preset), steps, seed, overrides or [])
     data, name = open_dataset(dataset, progress)
     out = out or Path("runs") / f"{task}-{preset}-value"
-    run = prepare_value_run(
-        data, name, task, config, out, pick_device(device), task_goal(task), diffuser, progress, tensorboard
-    )
-    _report(run.trainer.fit(), run.trainer.checkpoint_dir, run.trainer.step)
+    goal = task_goal(task)
+    _fit(prepare_value_run(data, name, task, config, out, pick_device(device), goal, diffuser, progress, tensorboard))
 
 
-def _report(metrics: dict[str, float], checkpoint: Path, step: int) -> None:
+def _fit(run: TrainingRun) -> None:
+    """Train to the end (resuming when the folder holds an interrupted run) and say where the checkpoint is."""
+    metrics = run.trainer.fit()
     loss = f", last loss {metrics['loss']:.4f}" if metrics else ""
-    typer.echo(f"trained to step {step}{loss}; checkpoint: {checkpoint}")
+    typer.echo(f"trained to step {run.trainer.step}{loss}; checkpoint: {run.trainer.checkpoint_dir}")
