@@ -110,6 +110,7 @@ class MazeModels:
     decisions: DecisionSet
     threshold: float
     history: np.ndarray  # confidences c(tau) of the historical decisions
+    rediffuser: ReDiffuserPlanner  # over the maze's Diffuser planner (``rediffuser.diffuser``)
 
 
 def _log(message: str) -> None:
@@ -195,11 +196,14 @@ def ensure_confidence(
         _log(f"[{maze}] training the confidence model in {confidence_dir}")
         train_confidence(decisions, confidence_preset(config.confidence_preset), confidence_dir, device, progress)
     planner = load_rediffuser_planner(
-        _diffuser_planner(diffuser_dir, maze, config, device), confidence_dir / CHECKPOINT_DIR, task
+        _diffuser_planner(diffuser_dir, maze, config, device),
+        confidence_dir / CHECKPOINT_DIR,
+        task,
+        samples_per_horizon=config.samples_per_horizon,
     )
     history = -planner.confidence.distance(decision_inputs(decisions.states, decisions.horizon))
     threshold = float(np.percentile(history, config.fallback_percentile))
-    return MazeModels(diffuser_dir, confidence_dir / CHECKPOINT_DIR, decisions, threshold, history)
+    return MazeModels(diffuser_dir, confidence_dir / CHECKPOINT_DIR, decisions, threshold, history, planner)
 
 
 def _decisions_fit(decisions: DecisionSet, wanted: int, config: Maze2DExperimentConfig, identity: dict) -> bool:
@@ -528,10 +532,8 @@ def run_experiment(
         diffuser_dir = ensure_diffuser(maze, preset, config, runs, device, progress)
         models = ensure_confidence(maze, preset, config, diffuser_dir, out, runs, device, progress)
         history[maze] = models.history
-        diffuser = _diffuser_planner(diffuser_dir, maze, config, device)
-        rediffuser = load_rediffuser_planner(
-            diffuser, models.confidence_dir, f"maze2d-{maze}", samples_per_horizon=config.samples_per_horizon
-        )
+        rediffuser = models.rediffuser
+        diffuser = rediffuser.diffuser
         for mode in config.modes:
             for seed in config.seeds:
                 path = out / maze / mode / f"seed{seed}.json"
