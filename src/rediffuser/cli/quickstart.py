@@ -53,7 +53,7 @@ def train_from_scratch(out: Path, device: torch.device, progress: bool) -> tuple
 def quickstart(
     out: Annotated[
         Path, typer.Option("--out", help="Folder for results, plots and (with --from-scratch) the runs.")
-    ] = (Path("quickstart")),
+    ] = Path("quickstart"),
     from_scratch: Annotated[
         bool, typer.Option("--from-scratch", help="Train everything here (~50 min) instead of the shipped models.")
     ] = False,
@@ -78,8 +78,8 @@ def quickstart(
         confidence_dir = shipped_checkpoint("maze2d-umaze-quick-confidence")
     typer.echo(f"dataset: {dataset_path}\ndiffuser: {diffuser_dir}\nconfidence: {confidence_dir}")
     results = []
+    options = ConfidenceOptions(checkpoint=confidence_dir)
     for name in ("diffuser",) if diffuser_only else ("diffuser", "rediffuser"):
-        options = ConfidenceOptions(checkpoint=confidence_dir)
         planner = build_planner(name, diffuser_dir, ENV, torch_device, sampler, steps, confidence=options)  # type: ignore[arg-type]
         result = evaluate_maze2d(planner, ENV, episodes, seeds, progress=progress, plot_path=out / f"{name}.png")
         result.update(checkpoint=str(diffuser_dir), confidence=str(confidence_dir), machine=machine())

@@ -353,13 +353,13 @@ def escalation(seeds: list[dict[str, Any]], history: np.ndarray) -> dict[str, An
     for percentile in ESCALATION_PERCENTILES:
         threshold = float(np.percentile(history, percentile))
         scores, triggered, success, seconds = [], [], [], []
-        for r in seeds:
-            d, f = r["variants"]["diffuser"], r["variants"]["rediffuser"]
-            low = np.array(d["confidences"]) < threshold
-            scores.append(np.where(low, f["normalized_scores"], d["normalized_scores"]))
-            success.append(np.where(low, f["success"], d["success"]).mean())
+        for result in seeds:
+            first, escalated = result["variants"]["diffuser"], result["variants"]["rediffuser"]
+            low = np.array(first["confidences"]) < threshold
+            scores.append(np.where(low, escalated["normalized_scores"], first["normalized_scores"]))
+            success.append(np.where(low, escalated["success"], first["success"]).mean())
             triggered.append(low.mean())
-            seconds.append(d["seconds_per_decision"] + low.mean() * f["seconds_per_decision"])
+            seconds.append(first["seconds_per_decision"] + low.mean() * escalated["seconds_per_decision"])
         rows[f"p{percentile}"] = {
             **summarize_seeds(scores),
             "threshold": threshold,
