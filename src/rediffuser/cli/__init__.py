@@ -9,6 +9,7 @@ import sys
 
 import typer
 
+from rediffuser.cli import behaviour as _behaviour
 from rediffuser.cli import confidence as _confidence
 from rediffuser.cli import data as _data
 from rediffuser.cli import evaluate as _evaluate
@@ -19,7 +20,7 @@ from rediffuser.cli._app import app
 from rediffuser.errors import RediffuserError
 
 __all__ = ["app", "main"]
-_registered = (_confidence, _data, _evaluate, _experiment, _quickstart, _train)
+_registered = (_behaviour, _confidence, _data, _evaluate, _experiment, _quickstart, _train)
 
 
 # Options that take several values after one flag (``--seeds 0 1 2``); Click wants the flag repeated.

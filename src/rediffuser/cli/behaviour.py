@@ -1,0 +1,92 @@
+"""``rediffuser behaviour train|evaluate``: SAC behaviour policies for the locomotion datasets."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from rediffuser.cli._app import behaviour_app
+from rediffuser.errors import ConfigError
+
+
+def _eta(seconds: float) -> str:
+    minutes = int(seconds // 60)
+    return f"{minutes // 60}h{minutes % 60:02d}m"
+
+
+@behaviour_app.command("train")
+def train(
+    env: Annotated[str, typer.Option("--env", help="hopper, walker2d or halfcheetah (Gymnasium *-v4).")],
+    out: Annotated[Path, typer.Option("--out", help="Run folder; an interrupted run in it is resumed.")],
+    steps: Annotated[int, typer.Option("--steps", help="Environment steps in total.")] = 1_000_000,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of networks, exploration and environment.")] = 0,
+    snapshot_every: Annotated[
+        int, typer.Option("--snapshot-every", help="Save, export the actor and evaluate every this many steps.")
+    ] = 10_000,
+    eval_episodes: Annotated[int, typer.Option("--eval-episodes", help="Evaluation episodes per snapshot.")] = 10,
+    learning_starts: Annotated[
+        int, typer.Option("--learning-starts", help="Random-action steps before the first update.")
+    ] = 10_000,
+    updates_every: Annotated[
+        int, typer.Option("--updates-every", help="Collect this many steps, then run as many updates at once.")
+    ] = 8,
+) -> None:
+    """Train a Soft Actor-Critic behaviour policy (sbx-rl) that checkpoints, evaluates and exports its actor."""
+    from rediffuser.behaviour.sac import BehaviourConfig, BehaviourRun
+
+    config = BehaviourConfig(
+        env=env,
+        steps=steps,
+        seed=seed,
+        snapshot_every=snapshot_every,
+        eval_episodes=eval_episodes,
+        learning_starts=learning_starts,
+        updates_every=updates_every,
+    )
+    run = BehaviourRun(config, out.expanduser())
+    run.check_config()
+    start = run.completed_step()
+    if start:
+        typer.echo(f"resuming {out} from step {start}")
+    began = time.perf_counter()
+
+    def report(row: dict[str, Any]) -> None:
+        done = row["step"] - start
+        eta = (time.perf_counter() - began) / max(done, 1) * (config.steps - row["step"])
+        typer.echo(
+            f"step {row['step']:>8d}/{config.steps}  return {row['return_mean']:8.1f} ± {row['return_std']:6.1f}"
+            f"  normalized {row['normalized_mean']:5.1f}  speed {row['forward_speed']:5.2f} m/s"
+            f"  falls {row['falls']}/{config.eval_episodes}  {row['steps_per_second']:.0f} steps/s  ETA {_eta(eta)}"
+        )
+
+    run.train(progress=report)
+    typer.echo(f"done: {config.steps} steps; actors in {run.out / 'snapshots'}, curve in {run.out / 'curve.jsonl'}")
+
+
+@behaviour_app.command("evaluate")
+def evaluate(
+    actor: Annotated[Path, typer.Option("--actor", help="An exported actor (.safetensors).")],
+    episodes: Annotated[int, typer.Option("--episodes", help="Episodes to roll out.")] = 10,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the resets and the action noise.")] = 0,
+    deterministic: Annotated[
+        bool, typer.Option("--deterministic/--sampled", help="Mean actions instead of sampled ones.")
+    ] = False,
+) -> None:
+    """Roll out an exported actor and print its return, normalized score, falls and forward speed."""
+    from rediffuser.behaviour.actor import load_actor
+    from rediffuser.behaviour.sac import evaluate_actor
+
+    if episodes <= 0:
+        raise ConfigError(f"--episodes must be positive, got {episodes}")
+    policy = load_actor(actor)
+    env = str(policy.metadata.get("env", ""))
+    if not env:
+        raise ConfigError(f"{actor} does not name its environment in its metadata; re-export it")
+    result = evaluate_actor(policy, env, episodes, seed, deterministic=deterministic)
+    typer.echo(
+        f"{env}: return {result['return_mean']:.1f} ± {result['return_std']:.1f}, normalized "
+        f"{result['normalized_mean']:.1f}, falls {result['falls']}/{episodes}, speed {result['forward_speed']:.2f} m/s"
+    )
