@@ -31,8 +31,11 @@ def straight_paths(n_paths: int = 64, length: int = 24, seed: int = 0) -> Offlin
     )
 
 
-def locomotion_like(n_episodes: int = 12, max_length: int = 40, obs_dim: int = 5, act_dim: int = 2, seed: int = 0):
-    """Random-walk episodes of varying length; some end by termination, some by time-out; a trailing partial one."""
+def locomotion_like(n_episodes: int = 12, max_length: int = 40, obs_dim: int = 11, act_dim: int = 3, seed: int = 0):
+    """Random-walk episodes of varying length; some end by termination, some by time-out; a trailing partial one.
+
+    Hopper-sized by default (11 / 3), so training under the hopper task accepts it.
+    """
     rng = np.random.default_rng(seed)
     observations, actions, rewards, terminals, timeouts = [], [], [], [], []
     for episode in range(n_episodes + 1):

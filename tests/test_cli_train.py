@@ -48,8 +48,8 @@ def test_train_diffuser_tiny_produces_a_checkpoint_that_loads_and_samples(tmp_pa
     assert "trained to step 30" in capsys.readouterr().out
     model, meta = load_diffusion_model(out)
     assert meta["task"] == "hopper" and meta["dataset"]["name"] == "hopper_toy-v2.hdf5"
-    plans = model.sample({0: torch.zeros(2, 5)}, torch.Generator().manual_seed(0)).trajectories
-    assert plans.shape == (2, 8, 7) and torch.isfinite(plans).all()
+    plans = model.sample({0: torch.zeros(2, 11)}, torch.Generator().manual_seed(0)).trajectories
+    assert plans.shape == (2, 8, 14) and torch.isfinite(plans).all()
     main(
         [
             "train",

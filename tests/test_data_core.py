@@ -141,7 +141,7 @@ def test_normalizer_ignores_padding_and_partial_episode():
 
 
 def test_padded_windows_run_past_the_episode_end_with_padding():
-    data = locomotion_like()
+    data = locomotion_like(obs_dim=5, act_dim=2)
     windows = WindowDataset(data, horizon=8, kind="padded")
     bounds = episode_bounds(data.terminals, data.timeouts)
     lengths = bounds[:, 1] - bounds[:, 0]

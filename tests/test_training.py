@@ -24,16 +24,16 @@ def _config(steps=60, **train):
     return apply_overrides(config, overrides)
 
 
-def _run(tmp_path, name, config, data=None):
+def _run(tmp_path, name, config, data=None, task="hopper"):
     data = locomotion_like() if data is None else data
-    return prepare_diffuser_run(data, "toy", "hopper", config, tmp_path / name, torch.device("cpu"), progress=False)
+    return prepare_diffuser_run(data, "toy", task, config, tmp_path / name, torch.device("cpu"), progress=False)
 
 
 def test_checkpoint_round_trip_gives_bit_identical_samples(tmp_path):
     run = _run(tmp_path, "a", _config())
     run.trainer.fit()
     model, meta = load_diffusion_model(tmp_path / "a")
-    conditions = {0: torch.randn(3, 5, generator=torch.Generator().manual_seed(0))}
+    conditions = {0: torch.randn(3, 11, generator=torch.Generator().manual_seed(0))}
     ema = run.trainer.ema.module.eval()
     a = ema.sample(conditions, torch.Generator().manual_seed(1)).trajectories
     b = model.sample(conditions, torch.Generator().manual_seed(1)).trajectories
@@ -71,7 +71,8 @@ def test_resume_equals_an_uninterrupted_run(tmp_path):
 
 
 def test_training_loss_falls_with_the_trainer(tmp_path):
-    run = _run(tmp_path, "loss", _config(steps=300, learning_rate=2e-3), data=straight_paths(n_paths=128))
+    config = _config(steps=300, learning_rate=2e-3)
+    run = _run(tmp_path, "loss", config, data=straight_paths(n_paths=128), task="maze2d-umaze")
     losses = [metrics["loss"] for _, metrics in run.trainer.iterate()]
     assert losses[-1] < 0.4 * losses[0]
 
@@ -122,7 +123,7 @@ def test_value_model_must_pair_with_its_diffuser(tmp_path):
     )
     run.trainer.fit()
     value, meta = load_value_model(tmp_path / "v")
-    x = torch.randn(2, 8, 7)
+    x = torch.randn(2, 8, 14)
     assert value(x, torch.zeros(2, dtype=torch.long)).shape == (2, 1)
     diffuser_meta = load_checkpoint(tmp_path / "d").meta
     require_compatible(diffuser_meta, meta)

@@ -7,6 +7,7 @@ overrides as ``--set section.field=value`` (e.g. ``--set train.batch_size=64``).
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 from dataclasses import dataclass, field, fields
 from typing import Any, get_type_hints
@@ -135,9 +136,15 @@ def _parse_value(text: str, kind: Any, name: str) -> Any:
             if text.lower() in ("0", "false", "no", "off"):
                 return False
             raise ValueError(text)
-        if kind in (int, float, str):
+        if kind is float:
+            value = float(text)
+            if not math.isfinite(value):
+                raise ConfigError(f"{name} must be a finite number, got '{text}'")
+            return value
+        if kind in (int, str):
             return kind(float(text)) if kind is int and re.fullmatch(r"\d+(\.0*)?e\d+", text) else kind(text)
-        return tuple(int(part) for part in text.strip("()[] ").split(",") if part.strip())
+        parts = [part.strip() for part in text.strip("()[] ").split(",") if part.strip()]
+        return tuple(int(part) if re.fullmatch(r"-?\d+", part) else float(part) for part in parts)
     except ValueError:
         raise ConfigError(f"cannot read '{text}' as the value of {name}") from None
 

@@ -22,3 +22,7 @@ class ConfigError(RediffuserError):
 
 class CheckpointError(RediffuserError):
     """A checkpoint is missing, corrupt, or incompatible with what it is used with."""
+
+
+class DivergenceError(RediffuserError):
+    """Training produced a NaN or infinite loss (the settings, not the code, are the usual cause)."""

@@ -36,6 +36,26 @@ def task_of(dataset: str | Path) -> str:
     )
 
 
+def task_dims(task: str) -> tuple[int, int]:
+    """(observation, action) sizes of a task family: Maze2D (x, y, vx, vy) / (ax, ay); locomotion as D4RL."""
+    if task.startswith("maze2d-"):
+        return 4, 2
+    from rediffuser.envs.locomotion import locomotion_spec
+
+    spec = locomotion_spec(task)
+    return spec.observation_dim, spec.action_dim
+
+
+def require_task_dims(task: str, observation_dim: int, action_dim: int, what: str) -> None:
+    """Refuse data or a model whose observation / action sizes are not the task's."""
+    expected = task_dims(task)
+    if (observation_dim, action_dim) != expected:
+        raise ConfigError(
+            f"{what} has {observation_dim}-wide observations and {action_dim}-wide actions, but {task} needs "
+            f"{expected[0]} and {expected[1]}; use a dataset of this task or pass the right --task"
+        )
+
+
 def _check(task: str, preset: str) -> None:
     if task not in TASKS:
         raise ConfigError(f"unknown task '{task}'; choose one of {', '.join(TASKS)}")

@@ -43,6 +43,14 @@ def expand_multi_value_options(argv: list[str]) -> list[str]:
     return expanded
 
 
+def _say_interrupted() -> None:
+    print(
+        "interrupted: files are written atomically, so nothing is half-written; run the same command again to "
+        "resume (training and experiments continue from their last checkpoint)",
+        file=sys.stderr,
+    )
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the console script; turns user errors into one line on stderr and exit code 2."""
     argv = expand_multi_value_options(sys.argv[1:] if argv is None else list(argv))
@@ -52,9 +60,11 @@ def main(argv: list[str] | None = None) -> None:
         print(f"error: {error}", file=sys.stderr)
         raise SystemExit(2) from None
     except typer.Exit as done:
+        if done.exit_code == 130:  # Typer's translation of Ctrl-C (SIGINT)
+            _say_interrupted()
         raise SystemExit(done.exit_code) from None
-    except typer.Abort:
-        print("aborted", file=sys.stderr)
+    except (typer.Abort, KeyboardInterrupt):
+        _say_interrupted()
         raise SystemExit(130) from None
     except typer.TyperException as error:  # usage errors: unknown option, missing value, ...
         show = getattr(error, "show", None)

@@ -6,6 +6,7 @@ import numpy as np
 
 from rediffuser.config import field_docs
 from rediffuser.data.hdf5 import OfflineDataset, load_d4rl
+from rediffuser.errors import ConfigError
 
 
 def open_dataset(spec: str, progress: bool = True) -> tuple[OfflineDataset, str]:
@@ -23,6 +24,14 @@ def task_goal(task: str) -> np.ndarray | None:
     from rediffuser.envs.maze2d import goal_xy
 
     return np.asarray(goal_xy(task.split("-", 1)[1]), dtype=np.float64)
+
+
+def unique_seeds(seeds: list[int], option: str = "--seeds") -> list[int]:
+    """The seeds as given; a seed named twice would count one run as two, so it is refused."""
+    repeated = sorted({seed for seed in seeds if seeds.count(seed) > 1})
+    if repeated:
+        raise ConfigError(f"{option} names seed {', '.join(map(str, repeated))} more than once; list each seed once")
+    return list(seeds)
 
 
 def overrides_help(config_cls: type) -> str:

@@ -22,6 +22,7 @@ from rediffuser.confidence.identity import diffuser_identity, require_same_diffu
 from rediffuser.config import apply_overrides
 from rediffuser.data.normalizers import normalizer_from_dict
 from rediffuser.errors import ConfigError
+from rediffuser.outputs import DECISIONS, TRAINING_RUN, claim_output
 from rediffuser.planning.diffuser import DiffuserPlanner
 from rediffuser.planning.rediffuser import PAPER_BETA, load_rediffuser_planner
 from rediffuser.planning.selection import SELECTIONS
@@ -61,6 +62,7 @@ def collect(
     progress: ProgressOption = True,
 ) -> None:
     """Sample historical decisions of a Diffuser between random starts and targets of its maze (Sec. 3.3.1)."""
+    out = claim_output(out, DECISIONS)
     planner, meta = _diffuser(checkpoint, device, sampler, sampling_steps)
     generator = torch.Generator().manual_seed(seed)
     decisions = collect_decisions(
@@ -96,7 +98,7 @@ def train_confidence_command(
         model, meta = load_diffusion_model(diffuser)
         require_same_diffuser(data.source, diffuser_identity(model, meta), f"the decisions file {decisions}")
     config = apply_overrides(confidence_preset(preset), overrides or [])
-    out = out or Path("runs") / f"{data.task}-{preset}-confidence"
+    out = claim_output(out or Path("runs") / f"{data.task}-{preset}-confidence", TRAINING_RUN)
     _, history = train_confidence(data, config, out, pick_device(device), progress)
     typer.echo(f"trained for {len(history)} epochs, last loss {history[-1]:.4g}; checkpoint: {out / 'checkpoint'}")
 

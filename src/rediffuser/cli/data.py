@@ -7,36 +7,16 @@ no partial file behind.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
 from rediffuser.cli._app import data_app
-from rediffuser.errors import ConfigError, DatasetError
+from rediffuser.errors import DatasetError
+from rediffuser.outputs import DATASET, claim_output
 
 _OBS_NAMES = {4: ("x", "y", "vx", "vy")}
-
-
-def _check_writable(path: Path) -> Path:
-    """Fail fast, before a long generation, when ``path`` cannot be written; return it expanded."""
-    path = path.expanduser()
-    blocker = next((p for p in path.parents if p.exists() and not p.is_dir()), None)
-    if blocker is not None:
-        raise ConfigError(f"cannot write --out {path}: {blocker} is a file, not a folder; choose another --out")
-    if path.is_dir():
-        raise ConfigError(f"--out {path} is a folder; give a file name, e.g. --out {path / 'dataset.hdf5'}")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, probe = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".probe", dir=path.parent)
-        os.close(fd)
-        os.unlink(probe)
-    except OSError as error:
-        reason = error.strerror or str(error)
-        raise ConfigError(f"cannot write --out {path}: {reason}; choose a writable location") from None
-    return path
 
 
 def _default_out(name: str, size: int, seed: int) -> Path:
@@ -76,12 +56,13 @@ def generate(
 ) -> None:
     """Generate a Maze2D dataset with D4RL's recipe (waypoint expert + N(0, 0.5^2) action noise)."""
     from rediffuser.data.maze2d_generator import check_size, write_maze2d
-    from rediffuser.data.registry import recipe
+    from rediffuser.data.registry import recipe, record_checksum
 
     known = recipe(name)
     size = check_size(known.size if size is None else size)
-    target = _check_writable(out if out is not None else _default_out(known.name, size, seed))
+    target = claim_output(out if out is not None else _default_out(known.name, size, seed), DATASET)
     path, stats = write_maze2d(target, known.name, size=size, seed=seed, progress=progress)
+    record_checksum(path)
     megabytes = path.stat().st_size / 2**20
     typer.echo(
         f"wrote {path} ({size:,} transitions, {megabytes:.1f} MB) in {stats.seconds:.1f} s "

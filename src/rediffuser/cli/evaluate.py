@@ -11,9 +11,11 @@ import typer
 
 from rediffuser._io import write_json_atomic
 from rediffuser.cli._app import app
+from rediffuser.cli._common import unique_seeds
 from rediffuser.evaluation.loading import PLANNERS, ConfidenceOptions, build_planner
 from rediffuser.evaluation.maze2d import evaluate_maze2d
 from rediffuser.evaluation.results import print_table
+from rediffuser.outputs import PLOT, RESULT_JSON, claim_output
 from rediffuser.planning.selection import SELECTIONS
 from rediffuser.training.checkpoint import resolve_checkpoint_dir
 from rediffuser.training.trainer import pick_device
@@ -63,7 +65,9 @@ def evaluate(
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show progress.")] = True,
 ) -> None:
     """Evaluate a planner: per-seed and overall normalized score, success rate and time per decision."""
-    seeds = seeds or [0]
+    seeds = unique_seeds(seeds or [0])
+    out = claim_output(out, RESULT_JSON)
+    plot_path = claim_output(out.with_suffix(".png"), PLOT, option="the plot beside --out") if plot else None
     options = ConfidenceOptions(confidence, beta, p, horizon_gap, samples_per_horizon, selection)
     built = build_planner(
         planner,
@@ -75,7 +79,6 @@ def evaluate(
         candidates,
         options,  # type: ignore[arg-type]
     )
-    plot_path = out.with_suffix(".png") if plot else None
     result = evaluate_maze2d(built, env, episodes, seeds, multi_task, progress, plot_path)
     result["checkpoint"] = str(resolve_checkpoint_dir(checkpoint))
     result["machine"] = machine()

@@ -9,7 +9,9 @@ from typing import Annotated
 import typer
 
 from rediffuser.cli._app import experiment_app
+from rediffuser.cli._common import unique_seeds
 from rediffuser.experiments.maze2d import experiment_preset, run_experiment
+from rediffuser.outputs import EXPERIMENT, claim_output
 from rediffuser.training.trainer import pick_device
 
 
@@ -23,9 +25,13 @@ def maze2d(
     sampler: Annotated[str | None, typer.Option("--sampler", help="ddpm or ddim (default the preset's).")] = None,
     sampling_steps: Annotated[int | None, typer.Option("--sampling-steps", help="Steps of the ddim sampler.")] = None,
     decisions: Annotated[int | None, typer.Option("--decisions", help="Historical decisions to collect.")] = None,
-    out: Annotated[Path, typer.Option("--out", help="Results folder (per-seed JSON, tables, figures).")] = Path(
-        "results/maze2d"
-    ),
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            "--out",
+            help="Results folder (per-seed JSON, tables, figures). Default: results/maze2d/experiment-<preset>.",
+        ),
+    ] = None,
     runs: Annotated[Path, typer.Option("--runs", help="Folder of the model runs (reused when present).")] = Path(
         "runs"
     ),
@@ -34,6 +40,9 @@ def maze2d(
 ) -> None:
     """Diffuser vs ReDiffuser (paired), the beta and p ablations, Figure 4, calibration and the fallback rule."""
     config = experiment_preset(preset)
+    out = claim_output(out or Path("results/maze2d") / f"experiment-{preset}", EXPERIMENT)
+    if seeds:
+        unique_seeds(seeds)
     changes = {
         "mazes": mazes,
         "seeds": seeds,

@@ -15,14 +15,17 @@ import typer
 from rediffuser._io import write_json_atomic
 from rediffuser.assets import shipped_checkpoint
 from rediffuser.cli._app import app
+from rediffuser.cli._common import unique_seeds
 from rediffuser.cli.evaluate import machine
 from rediffuser.confidence import collect_decisions, confidence_preset, train_confidence
 from rediffuser.data.hdf5 import load_d4rl
 from rediffuser.data.registry import resolve_dataset
 from rediffuser.envs.maze2d import goal_xy
+from rediffuser.errors import ConfigError
 from rediffuser.evaluation.loading import ConfidenceOptions, build_planner
 from rediffuser.evaluation.maze2d import evaluate_maze2d
 from rediffuser.evaluation.results import print_table
+from rediffuser.outputs import PLOT, RESULT_JSON, claim_output
 from rediffuser.presets import diffuser_preset
 from rediffuser.training.checkpoint import CHECKPOINT_DIR
 from rediffuser.training.runs import load_diffusion_model, prepare_diffuser_run
@@ -60,15 +63,23 @@ def quickstart(
     episodes: Annotated[int, typer.Option("--episodes", help="Episodes per seed.")] = 100,
     seeds: Annotated[list[int] | None, typer.Option("--seeds", help="Evaluation seeds.")] = None,
     sampler: Annotated[str, typer.Option("--sampler", help="ddim (fast, default) or ddpm (all 64 steps).")] = "ddim",
-    sampling_steps: Annotated[int | None, typer.Option("--sampling-steps", help="Steps of the ddim sampler.")] = 16,
+    sampling_steps: Annotated[
+        int | None, typer.Option("--sampling-steps", help="Steps of the ddim sampler (default 16).")
+    ] = None,
     diffuser_only: Annotated[bool, typer.Option("--diffuser-only", help="Skip the ReDiffuser evaluation.")] = False,
     device: Annotated[str, typer.Option("--device", help="auto, cpu or cuda[:N].")] = "auto",
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show progress.")] = True,
 ) -> None:
     """Generate the umaze dataset if missing, get Diffuser + confidence (shipped or trained), evaluate both on
     the same episodes, print the table and plot."""
-    seeds = seeds or [0, 1, 2]
-    steps = sampling_steps if sampler == "ddim" else None
+    seeds = unique_seeds(seeds or [0, 1, 2])
+    names = ("diffuser",) if diffuser_only else ("diffuser", "rediffuser")
+    for name in names:  # every file it writes, checked before any work
+        claim_output(out / f"{name}.json", RESULT_JSON)
+        claim_output(out / f"{name}.png", PLOT, option="the plot")
+    if sampler != "ddim" and sampling_steps is not None:
+        raise ConfigError("--sampling-steps applies to the ddim sampler only; drop it or pass --sampler ddim")
+    steps = (sampling_steps or 16) if sampler == "ddim" else None
     dataset_path = resolve_dataset(ENV, progress=progress)
     torch_device = pick_device(device)
     if from_scratch:
@@ -79,7 +90,7 @@ def quickstart(
     typer.echo(f"dataset: {dataset_path}\ndiffuser: {diffuser_dir}\nconfidence: {confidence_dir}")
     results = []
     options = ConfidenceOptions(checkpoint=confidence_dir)
-    for name in ("diffuser",) if diffuser_only else ("diffuser", "rediffuser"):
+    for name in names:
         planner = build_planner(name, diffuser_dir, ENV, torch_device, sampler, steps, confidence=options)  # type: ignore[arg-type]
         result = evaluate_maze2d(planner, ENV, episodes, seeds, progress=progress, plot_path=out / f"{name}.png")
         result.update(checkpoint=str(diffuser_dir), confidence=str(confidence_dir), machine=machine())

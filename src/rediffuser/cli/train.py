@@ -10,6 +10,7 @@ import typer
 from rediffuser.cli._app import train_app
 from rediffuser.cli._common import open_dataset, overrides_help, task_goal
 from rediffuser.config import DiffuserConfig, ValueConfig, apply_overrides
+from rediffuser.outputs import TRAINING_RUN, claim_output
 from rediffuser.presets import PRESETS, TASKS, diffuser_preset, task_of, value_preset
 from rediffuser.training.runs import TrainingRun, prepare_diffuser_run, prepare_value_run
 from rediffuser.training.trainer import pick_device
@@ -56,8 +57,8 @@ def train_diffuser(
     """Train the Diffuser trajectory model (temporal U-Net, cosine-schedule Gaussian diffusion, EMA)."""
     task = task or task_of(dataset)
     config = _configure(diffuser_preset(task, preset), steps, seed, overrides or [])
+    out = claim_output(out or Path("runs") / f"{task}-{preset}-diffuser", TRAINING_RUN)
     data, name = open_dataset(dataset, progress)
-    out = out or Path("runs") / f"{task}-{preset}-diffuser"
     _fit(
         prepare_diffuser_run(data, name, task, config, out, pick_device(device), task_goal(task), progress, tensorboard)
     )
@@ -82,8 +83,8 @@ def train_value(
     """Train the value function J(x_t, t) on noisy trajectories (for value-guided sampling)."""
     task = task or task_of(dataset)
     config = _configure(value_preset(task, preset), steps, seed, overrides or [])
+    out = claim_output(out or Path("runs") / f"{task}-{preset}-value", TRAINING_RUN)
     data, name = open_dataset(dataset, progress)
-    out = out or Path("runs") / f"{task}-{preset}-value"
     goal = task_goal(task)
     _fit(prepare_value_run(data, name, task, config, out, pick_device(device), goal, diffuser, progress, tensorboard))
 

@@ -96,8 +96,14 @@ def validate_arrays(data: OfflineDataset) -> None:
             raise DatasetError(f"'{name}' contains {bad} NaN or infinite values; clean the dataset or regenerate it")
 
 
-def _as_float32(array: np.ndarray) -> np.ndarray:
-    return np.asarray(array, dtype=np.float32)
+def _read_numeric(handle: h5py.File, key: str, path: Path, dtype: type = np.float32) -> np.ndarray:
+    """Read ``key`` and convert it to ``dtype``; text, object or compound arrays are a one-line error."""
+    array = np.asarray(_read_array(handle, key, path))
+    if array.dtype.kind not in "biuf":
+        raise DatasetError(
+            f"'{key}' in {path} holds {array.dtype} values, not numbers; the file is not a usable dataset"
+        )
+    return array.astype(dtype, copy=False)
 
 
 def _read_array(handle: h5py.File, key: str, path: Path) -> np.ndarray:
@@ -127,12 +133,12 @@ def load_d4rl(path: str | os.PathLike[str]) -> OfflineDataset:
                 f"{path} lacks the required keys {missing} (has {sorted(handle.keys())}); "
                 "it is not a D4RL-layout dataset"
             )
-        rewards = _as_float32(_read_array(handle, "rewards", path))
+        rewards = _read_numeric(handle, "rewards", path)
         if rewards.ndim == 2 and rewards.shape[1] == 1:
             rewards = rewards[:, 0]
         next_observations = None
         if "next_observations" in handle:
-            next_observations = _as_float32(_read_array(handle, "next_observations", path))
+            next_observations = _read_numeric(handle, "next_observations", path)
         infos: dict[str, np.ndarray] = {}
         if "infos" in handle and isinstance(handle["infos"], h5py.Group):
             for key, item in handle["infos"].items():
@@ -140,11 +146,11 @@ def load_d4rl(path: str | os.PathLike[str]) -> OfflineDataset:
                     infos[key] = _read_array(handle, f"infos/{key}", path)
         attrs = {key: _plain(value) for key, value in handle.attrs.items()}
         return OfflineDataset(
-            observations=_as_float32(_read_array(handle, "observations", path)),
-            actions=_as_float32(_read_array(handle, "actions", path)),
+            observations=_read_numeric(handle, "observations", path),
+            actions=_read_numeric(handle, "actions", path),
             rewards=rewards,
-            terminals=np.asarray(_read_array(handle, "terminals", path), dtype=bool),
-            timeouts=np.asarray(_read_array(handle, "timeouts", path), dtype=bool),
+            terminals=_read_numeric(handle, "terminals", path, bool),
+            timeouts=_read_numeric(handle, "timeouts", path, bool),
             next_observations=next_observations,
             infos=infos,
             attrs=attrs,

@@ -3,14 +3,20 @@
 ``resolve_dataset("maze2d-umaze-v1")`` generates D4RL's dataset once with the local recipe
 (:mod:`rediffuser.data.maze2d_generator`, default size and seed 0), caches it under :func:`data_dir` and returns
 its path; later calls reuse it. A cache file that is not HDF5, lacks a key, has the wrong size or was written by
-another generator version, or lacks the completion attribute is reported on stderr and regenerated, never used.
-A path is returned as it is.
+another generator version, lacks the completion attribute, or whose bytes no longer match the SHA-256 recorded
+beside it when it was written (``<name>.hdf5.sha256``) is reported on stderr and regenerated, never used.
+Generation holds a per-dataset lock, so concurrent commands wait for one writer and then reuse its file; temporary
+files that a killed writer left behind are removed on the next call. A path is returned as it is.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
+import hashlib
 import os
 import sys
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -113,7 +119,45 @@ def cache_problem(path: Path, expected: DatasetRecipe) -> str | None:
         return f"made for {_text(attrs.get('env_name'))!r}"
     if _text(attrs.get("generator_version")) != GENERATOR_VERSION or int(attrs.get("seed", -1)) != expected.seed:
         return "made by another generator version or seed"
+    recorded = checksum_path(path)
+    if not recorded.is_file():
+        return "no content checksum recorded beside it"
+    if recorded.read_text().strip() != file_sha256(path):
+        return "its bytes do not match the checksum recorded when it was written (changed or damaged)"
     return None
+
+
+def checksum_path(path: Path) -> Path:
+    """Where the SHA-256 of a cached dataset file is kept."""
+    return path.with_name(path.name + ".sha256")
+
+
+def file_sha256(path: Path, chunk: int = 1 << 20) -> str:
+    """The SHA-256 of a file's bytes, read in 1 MiB chunks."""
+    digest = hashlib.sha256()
+    with path.open("rb") as handle:
+        while block := handle.read(chunk):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+@contextlib.contextmanager
+def _cache_lock(target: Path) -> Iterator[None]:
+    """An exclusive lock per cached dataset (a hidden ``.lock`` file beside it), held while checking or writing."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with open(target.parent / f".{target.name}.lock", "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def _remove_orphans(target: Path) -> None:
+    """Delete temporary files of ``target`` left by a killed writer (safe: the caller holds the lock)."""
+    for orphan in target.parent.glob(f".{target.name}.*.tmp"):
+        orphan.unlink(missing_ok=True)
+        print(f"removed {orphan}, left behind by an interrupted generation", file=sys.stderr)
 
 
 def _text(value: Any) -> str:
@@ -139,17 +183,36 @@ def resolve_dataset(name_or_path: str | os.PathLike[str], progress: bool = True)
         recipe(text)  # raises, listing the known names
     expected = KNOWN_DATASETS[str(canonical)]
     target = data_dir() / expected.filename
-    problem = cache_problem(target, expected)
-    if problem is None:
-        return target
-    if problem != "missing":
-        print(f"cached {expected.name} at {target} is unusable ({problem}); regenerating it", file=sys.stderr)
-    print(f"generating {expected.name} ({expected.size:,} transitions) once, cached at {target}", file=sys.stderr)
-    write_maze2d(target, expected.name, size=expected.size, seed=expected.seed, progress=progress)
-    problem = cache_problem(target, expected)
+    with _cache_lock(target):
+        _remove_orphans(target)
+        _remove_orphans(checksum_path(target))
+        problem = cache_problem(target, expected)
+        if problem is None:
+            return target
+        if problem != "missing":
+            print(f"cached {expected.name} at {target} is unusable ({problem}); regenerating it", file=sys.stderr)
+        print(f"generating {expected.name} ({expected.size:,} transitions) once, cached at {target}", file=sys.stderr)
+        write_cached(target, expected, progress)
+        problem = cache_problem(target, expected)
     if problem is not None:  # pragma: no cover - a freshly written file is always complete
         raise DatasetError(f"generated {target} but it is unusable ({problem}); check the disk and retry")
     return target
+
+
+def write_cached(target: Path, expected: DatasetRecipe, progress: bool = True) -> Path:
+    """Generate ``expected`` into ``target`` and record its checksum beside it (both written atomically)."""
+    checksum_path(target).unlink(missing_ok=True)
+    write_maze2d(target, expected.name, size=expected.size, seed=expected.seed, progress=progress)
+    record_checksum(target)
+    return target
+
+
+def record_checksum(path: Path) -> None:
+    """Write the SHA-256 of ``path`` beside it, atomically."""
+    from rediffuser._io import atomic_path
+
+    with atomic_path(checksum_path(path)) as tmp:
+        tmp.write_text(file_sha256(path) + "\n")
 
 
 def dataset_info(path: str | os.PathLike[str]) -> dict[str, Any]:

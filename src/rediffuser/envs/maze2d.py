@@ -427,6 +427,19 @@ class Maze2DEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         """Place the ball at ``qpos`` with velocity ``qvel`` (observation coordinates, 2 values each)."""
         set_physics_state(self.model, self.data, qpos, qvel)
 
+    def _check_reset_state(self, qpos: Any, qvel: Any) -> None:
+        """Refuse a requested start that is not finite, not 2 numbers each, or not inside a free cell."""
+        position = np.asarray(qpos, dtype=np.float64).reshape(-1)
+        velocity = np.asarray(qvel, dtype=np.float64).reshape(-1)
+        if position.shape != (2,) or velocity.shape != (2,):
+            raise ValueError(f"reset qpos and qvel must be 2 numbers each, got {position.tolist()} {velocity.tolist()}")
+        if not (np.isfinite(position).all() and np.isfinite(velocity).all()):
+            raise ValueError(f"reset qpos and qvel must be finite, got {position.tolist()}, {velocity.tolist()}")
+        rows, cols = wall_mask(self.maze).shape
+        inside = -0.5 <= position[0] <= rows - 0.5 and -0.5 <= position[1] <= cols - 0.5
+        if not inside or distance_to_walls(self.maze, position[None])[0] <= 0.0:
+            raise ValueError(f"reset qpos {position.tolist()} is not inside a free cell of the {self.maze} maze")
+
     def observation(self) -> np.ndarray:
         """The current observation ``(x, y, vx, vy)`` as float64."""
         return np.concatenate([self.data.qpos, self.data.qvel])
@@ -443,6 +456,8 @@ class Maze2DEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         super().reset(seed=seed)
         qpos, qvel = sample_reset_state(self.np_random, self.free_cells)
         options = options or {}
+        if "qpos" in options or "qvel" in options:
+            self._check_reset_state(options.get("qpos", qpos), options.get("qvel", qvel))
         self.set_state(options.get("qpos", qpos), options.get("qvel", qvel))
         if "target" in options:
             self.set_target(options["target"])

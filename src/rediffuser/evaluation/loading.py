@@ -13,6 +13,7 @@ from rediffuser.errors import ConfigError
 from rediffuser.planning.base import Planner
 from rediffuser.planning.diffuser import DiffuserPlanner
 from rediffuser.planning.rediffuser import load_rediffuser_planner
+from rediffuser.presets import require_task_dims
 from rediffuser.training.runs import load_diffusion_model
 
 PLANNERS = ("diffuser", "rediffuser")
@@ -61,6 +62,8 @@ def build_planner(
             f"the checkpoint was trained for '{meta.get('task')}', not for {env_name} ({task}); "
             "pass a checkpoint trained on this maze's dataset"
         )
+    dataset = meta["dataset"]
+    require_task_dims(task, dataset["observation_dim"], dataset["action_dim"], f"the checkpoint {checkpoint}")
     normalizer = normalizer_from_dict(meta["normalizer"])
     diffuser = DiffuserPlanner(diffusion, normalizer, n_candidates=n_candidates, sampler=sampler, steps=steps)
     if planner == "diffuser":

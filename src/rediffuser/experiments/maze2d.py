@@ -43,6 +43,7 @@ from rediffuser.evaluation.calibration import calibration_report, plot_reliabili
 from rediffuser.evaluation.loading import build_planner
 from rediffuser.evaluation.maze2d import execute_plans, goal_states, make_episodes
 from rediffuser.evaluation.results import summarize_seeds
+from rediffuser.outputs import EXPERIMENT, claim_output
 from rediffuser.planning.base import Plan
 from rediffuser.planning.diffuser import DiffuserPlanner
 from rediffuser.planning.fallback import ConfidenceFallback
@@ -526,6 +527,9 @@ def run_experiment(
     for mode in config.modes:
         if mode not in MODES:
             raise ConfigError(f"unknown mode '{mode}'; choose single or multi")
+    claim_output(out, EXPERIMENT, quiet=True)
+    if not (out / "experiment.json").exists():  # marks the folder as this experiment's (resumable) output
+        write_json_atomic(out / "experiment.json", {"preset": preset, "config": config.__dict__})
     results = []
     history: dict[str, np.ndarray] = {}
     for maze in config.mazes:

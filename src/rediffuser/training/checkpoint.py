@@ -14,6 +14,7 @@ The folder is written under a temporary name and renamed into place, so a reader
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -141,18 +142,93 @@ def load_checkpoint(path: str | os.PathLike[str], with_trainer: bool = False) ->
         meta = json.loads((folder / "meta.json").read_text())
     except (OSError, json.JSONDecodeError) as error:
         raise CheckpointError(f"{folder / 'meta.json'} is unreadable ({error}); the checkpoint is corrupt") from None
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise CheckpointError(f"{folder} is not a rediffuser checkpoint (meta.json lacks format '{FORMAT}')")
-    if int(meta.get("format_version", 0)) > FORMAT_VERSION:
-        raise CheckpointError(
-            f"{folder} was written by a newer rediffuser (format {meta['format_version']}); upgrade the package"
-        )
+    validate_meta(meta, folder)
     weights = _load_tensors(folder / "weights.safetensors")
     checkpoint = Checkpoint(path=folder, meta=meta, weights=weights)
     if with_trainer and (folder / "trainer.safetensors").exists():
         checkpoint.trainer_tensors = _load_tensors(folder / "trainer.safetensors")
-        checkpoint.trainer_state = json.loads((folder / "trainer.json").read_text())
+        try:
+            checkpoint.trainer_state = json.loads((folder / "trainer.json").read_text())
+            _require(checkpoint.trainer_state, {"step": int, "param_groups": list, "numpy_rng": dict}, "trainer.json")
+        except (OSError, ValueError, CheckpointError) as error:
+            raise CheckpointError(
+                f"{folder / 'trainer.json'} is missing or corrupt ({error}); the run cannot resume, "
+                "start it in a new --out folder"
+            ) from None
     return checkpoint
+
+
+KINDS = ("diffuser", "value", "confidence")
+_MODEL_SCHEMA = {"task": str, "config": dict, "normalizer": dict, "dataset": dict}
+_DATASET_SCHEMA = {"name": str, "fingerprint": str, "observation_dim": int, "action_dim": int}
+_CONFIDENCE_SCHEMA = {"task": str, "output_dim": int, "distance": str, "input": dict, "normalization": dict}
+
+
+def _require(payload: Any, schema: dict[str, type], where: str) -> None:
+    """Every field of ``schema`` present with its type (``int`` means a true integer, not a bool or a float)."""
+    if not isinstance(payload, dict):
+        raise CheckpointError(f"{where} must be a JSON object, got {type(payload).__name__}")
+    for name, kind in schema.items():
+        value = payload.get(name)
+        if value is None:
+            raise CheckpointError(f"{where} lacks '{name}'")
+        if kind is int and (isinstance(value, bool) or not isinstance(value, int)):
+            raise CheckpointError(f"{where} field '{name}' must be an integer, got {value!r}")
+        if kind is not int and not isinstance(value, kind):
+            raise CheckpointError(f"{where} field '{name}' must be a {kind.__name__}, got {type(value).__name__}")
+
+
+def _finite_list(value: Any, length: int | None, where: str) -> list[float]:
+    if not isinstance(value, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+        raise CheckpointError(f"{where} must be a list of numbers")
+    if length is not None and len(value) != length:
+        raise CheckpointError(f"{where} has {len(value)} entries, expected {length}")
+    if not all(math.isfinite(v) for v in value):
+        raise CheckpointError(f"{where} holds NaN or infinite values")
+    return value
+
+
+def validate_meta(meta: Any, folder: Path) -> None:
+    """Check every field of a checkpoint's meta.json that loading relies on; one-line :class:`CheckpointError`."""
+    where = str(folder / "meta.json")
+    try:
+        _validate_meta(meta, where)
+    except CheckpointError as error:
+        raise CheckpointError(f"{error}; the checkpoint is corrupt or not rediffuser's, re-train it") from None
+
+
+def _validate_meta(meta: Any, where: str) -> None:
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise CheckpointError(f"{where} lacks format '{FORMAT}' (not a rediffuser checkpoint)")
+    _require(meta, {"format_version": int, "kind": str}, where)
+    if meta["format_version"] > FORMAT_VERSION:
+        raise CheckpointError(
+            f"{where} was written by a newer rediffuser (format {meta['format_version']}); upgrade the package"
+        )
+    if meta["format_version"] < 1:
+        raise CheckpointError(f"{where} has format_version {meta['format_version']}, expected 1..{FORMAT_VERSION}")
+    if meta["kind"] not in KINDS:
+        raise CheckpointError(f"{where} has kind {meta['kind']!r}, expected one of {', '.join(KINDS)}")
+    if "step" in meta:
+        _require(meta, {"step": int}, where)
+    if meta["kind"] == "confidence":
+        _require(meta, _CONFIDENCE_SCHEMA, where)
+        _require(meta["input"], {"channels": int, "length": int}, f"{where} input")
+        normalization = meta["normalization"]
+        _require(normalization, {"kind": str, "mean": list, "std": list}, f"{where} normalization")
+        _finite_list(normalization["std"], len(_finite_list(normalization["mean"], None, f"{where} mean")), "std")
+        return
+    _require(meta, _MODEL_SCHEMA, where)
+    dataset = meta["dataset"]
+    _require(dataset, _DATASET_SCHEMA, f"{where} dataset")
+    if dataset["observation_dim"] < 1 or dataset["action_dim"] < 1:
+        raise CheckpointError(f"{where} dataset dimensions must be positive")
+    normalizer = meta["normalizer"]
+    _require(normalizer, {"kind": str, "shift": list, "scale": list}, f"{where} normalizer")
+    width = dataset["observation_dim"] + dataset["action_dim"]
+    _finite_list(normalizer["shift"], width, f"{where} normalizer shift")
+    if min(_finite_list(normalizer["scale"], width, f"{where} normalizer scale")) <= 0:
+        raise CheckpointError(f"{where} normalizer scale must be positive")
 
 
 def _load_tensors(path: Path) -> dict[str, torch.Tensor]:
@@ -203,7 +279,13 @@ def require_compatible(diffuser_meta: dict[str, Any], value_meta: dict[str, Any]
 
 def export_checkpoint(source: str | os.PathLike[str], destination: str | os.PathLike[str]) -> Path:
     """Write a planning-only copy of a checkpoint: the EMA weights and the metadata (no optimizer state)."""
+    from rediffuser.outputs import EXPORTED_CHECKPOINT, claim_output
+
     checkpoint = load_checkpoint(source)
+    destination = Path(destination).expanduser()
+    if destination.resolve() in (checkpoint.path.resolve(), Path(source).expanduser().resolve()):
+        raise CheckpointError(f"--out {destination} is the checkpoint being exported; choose another folder")
+    claim_output(destination, EXPORTED_CHECKPOINT)
     weights = {key: value for key, value in checkpoint.weights.items() if key.startswith("ema.")}
     if not weights:
         raise CheckpointError(f"{checkpoint.path} holds no EMA weights to export")

@@ -19,6 +19,7 @@ from rediffuser.data.windows import WindowDataset
 from rediffuser.diffusion.factory import build_diffusion, build_value
 from rediffuser.diffusion.gaussian import GaussianDiffusion, ValueDiffusion
 from rediffuser.errors import ConfigError
+from rediffuser.presets import require_task_dims
 from rediffuser.training.checkpoint import load_checkpoint, require_compatible, require_same_data
 from rediffuser.training.trainer import Trainer
 
@@ -88,6 +89,7 @@ def prepare_diffuser_run(
     tensorboard: bool = False,
 ) -> TrainingRun:
     """Set up Diffuser training (Eq. of the weighted L2 loss in :meth:`GaussianDiffusion.loss`)."""
+    require_task_dims(task, data.observation_dim, data.action_dim, f"dataset '{dataset_name}'")
     windows = build_windows(data, config, goal)
     with _seeded(config.train.seed):
         diffusion = build_diffusion(config, data.observation_dim, data.action_dim)
@@ -113,6 +115,7 @@ def prepare_value_run(
     tensorboard: bool = False,
 ) -> TrainingRun:
     """Set up value training on noisy windows; optionally check it pairs with a Diffuser checkpoint."""
+    require_task_dims(task, data.observation_dim, data.action_dim, f"dataset '{dataset_name}'")
     windows = build_windows(data, config, goal, with_values=True)
     with _seeded(config.train.seed):
         value = build_value(config, data.observation_dim, data.action_dim)

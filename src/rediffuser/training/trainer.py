@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import json
+import math
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -19,9 +20,11 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
+from rediffuser._io import atomic_path
 from rediffuser.config import TrainConfig
 from rediffuser.data.windows import Batch, WindowDataset
-from rediffuser.errors import CheckpointError, ConfigError
+from rediffuser.errors import CheckpointError, ConfigError, DivergenceError
+from rediffuser.outputs import TRAINING_RUN, claim_output
 from rediffuser.training.checkpoint import CHECKPOINT_DIR, load_checkpoint, save_checkpoint
 
 LossFn = Callable[[Batch, torch.Generator], torch.Tensor]
@@ -61,8 +64,8 @@ def _check_train_config(config: TrainConfig) -> None:
     for name in ("steps", "batch_size", "gradient_accumulation", "ema_every", "save_every", "log_every"):
         if getattr(config, name) < 1:
             raise ConfigError(f"train.{name} must be at least 1, got {getattr(config, name)}")
-    if config.learning_rate <= 0:
-        raise ConfigError(f"train.learning_rate must be positive, got {config.learning_rate}")
+    if not (math.isfinite(config.learning_rate) and config.learning_rate > 0):
+        raise ConfigError(f"train.learning_rate must be a positive number, got {config.learning_rate}")
 
 
 class Trainer:
@@ -93,6 +96,7 @@ class Trainer:
         tensorboard: bool = False,
     ) -> None:
         _check_train_config(config)
+        claim_output(out_dir, TRAINING_RUN, quiet=True)
         self.device = torch.device(device)
         self.model = model.to(self.device)
         self.loss_fn = loss_fn
@@ -106,6 +110,7 @@ class Trainer:
         self.rng = np.random.default_rng(config.seed)
         self.generator = torch.Generator().manual_seed(config.seed)
         self.step = 0
+        self._pending_losses: list[float] = []  # losses since the last log row (kept across a resume)
         self.writer = _tensorboard_writer(self.out_dir) if tensorboard else None
         self._resume_if_possible()
 
@@ -141,13 +146,23 @@ class Trainer:
         self.generator.set_state(tensors["rng.torch"])
         self.rng.bit_generator.state = state["numpy_rng"]
         self.step = int(state["step"])
+        self._pending_losses = [float(x) for x in state.get("pending_losses", [])]
         self._truncate_metrics()
 
     def _truncate_metrics(self) -> None:
+        """Keep the metrics rows up to the resumed step; a row cut short by a kill (a partial line) is dropped."""
         path = self.out_dir / "metrics.jsonl"
         if path.exists():
-            kept = [line for line in path.read_text().splitlines() if line and json.loads(line)["step"] <= self.step]
-            path.write_text("".join(line + "\n" for line in kept))
+            kept = []
+            for line in path.read_text(errors="replace").splitlines():
+                try:
+                    row = json.loads(line)
+                except ValueError:
+                    continue
+                if isinstance(row, dict) and isinstance(row.get("step"), int) and row["step"] <= self.step:
+                    kept.append(line)
+            with atomic_path(path) as tmp:
+                tmp.write_text("".join(line + "\n" for line in kept))
 
     def save(self) -> Path:
         """Write the current state as the run's checkpoint (atomically)."""
@@ -164,6 +179,7 @@ class Trainer:
             "step": self.step,
             "param_groups": optimizer["param_groups"],
             "numpy_rng": self.rng.bit_generator.state,
+            "pending_losses": list(self._pending_losses),
         }
         meta = {**self.meta, "step": self.step, "train_steps": self.config.steps}
         return save_checkpoint(self.checkpoint_dir, weights, meta, tensors, trainer_state)
@@ -178,8 +194,9 @@ class Trainer:
             with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.config.bf16):
                 loss = self.loss_fn(batch, self.generator).float() / self.config.gradient_accumulation
             if not torch.isfinite(loss):
-                raise ConfigError(
-                    f"the training loss became {loss.item()} at step {self.step}; lower train.learning_rate"
+                raise DivergenceError(
+                    f"the training loss became {loss.item()} at step {self.step}; lower train.learning_rate "
+                    "(the last checkpoint is kept and resumes)"
                 )
             loss.backward()
             total += float(loss.detach())
@@ -195,7 +212,7 @@ class Trainer:
         bar = tqdm(
             total=self.config.steps, initial=self.step, disable=not self.progress, desc="train", dynamic_ncols=True
         )
-        losses: list[float] = []
+        losses = self._pending_losses
         started, started_step = time.perf_counter(), self.step
         try:
             while self.step < self.config.steps:
@@ -207,7 +224,7 @@ class Trainer:
                         "loss": float(np.mean(losses)),
                         "steps_per_s": (self.step - started_step) / max(elapsed, 1e-9),
                     }
-                    losses = []
+                    losses.clear()
                     bar.set_postfix(loss=f"{metrics['loss']:.4f}")
                     self._log(metrics)
                     yield self.step, metrics
