@@ -152,6 +152,18 @@ def _drop_complete(path: Path) -> None:
         del handle.attrs["complete"]
 
 
+def _overwrite_inside(path: Path) -> None:
+    """Same size, same HDF5 structure: 64 bytes in the middle of the compressed arrays flipped."""
+    data = bytearray(path.read_bytes())
+    middle = len(data) // 2
+    data[middle : middle + 64] = bytes(255 - b for b in data[middle : middle + 64])
+    path.write_bytes(bytes(data))
+
+
+def _drop_checksum(path: Path) -> None:
+    path.with_name(path.name + ".sha256").unlink()
+
+
 @pytest.mark.parametrize(
     "damage",
     [
@@ -160,8 +172,10 @@ def _drop_complete(path: Path) -> None:
         _truncate_key,
         _wrong_size,
         _drop_complete,
+        _overwrite_inside,
+        _drop_checksum,
     ],
-    ids=["garbage", "half-written", "missing-key", "wrong-size", "no-complete-attr"],
+    ids=["garbage", "half-written", "missing-key", "wrong-size", "no-complete-attr", "bytes-flipped", "no-checksum"],
 )
 def test_damaged_cache_is_regenerated(tiny_registry: Path, damage, capsys: pytest.CaptureFixture[str]) -> None:
     path = resolve_dataset("maze2d-umaze", progress=False)
@@ -172,6 +186,15 @@ def test_damaged_cache_is_regenerated(tiny_registry: Path, damage, capsys: pytes
     err = capsys.readouterr().err
     assert "unusable" in err and "regenerating" in err
     assert load_d4rl(path).fingerprint() == reference
+
+
+def test_orphaned_temporary_files_are_removed_on_the_next_call(tiny_registry: Path, capsys) -> None:
+    path = resolve_dataset("maze2d-umaze", progress=False)
+    orphan = path.parent / f".{path.name}.abc123.hdf5.tmp"
+    orphan.write_bytes(b"left by a killed writer")
+    capsys.readouterr()
+    assert resolve_dataset("maze2d-umaze", progress=False) == path
+    assert not orphan.exists() and "interrupted generation" in capsys.readouterr().err
 
 
 def test_resolve_paths_and_unknown_names(tiny_registry: Path, tmp_path: Path) -> None:

@@ -27,6 +27,7 @@ class OutputKind:
     folder: bool
     recognise: Callable[[Path], bool]
     example: str
+    verb: str = "replacing"
 
 
 def _json_object(path: Path) -> dict | None:
@@ -101,8 +102,8 @@ PLOT = OutputKind("plot", False, _is_matplotlib_png, "results.png")
 DATASET = OutputKind("generated dataset", False, _is_generated_dataset, "dataset.hdf5")
 DECISIONS = OutputKind("decisions file", False, _is_decisions_file, "decisions.safetensors")
 EXPORTED_CHECKPOINT = OutputKind("exported checkpoint", True, _is_exported_checkpoint, "exported-model")
-TRAINING_RUN = OutputKind("training run", True, _is_training_run, "runs/my-run")
-EXPERIMENT = OutputKind("experiment folder", True, _is_experiment, "results/my-experiment")
+TRAINING_RUN = OutputKind("training run", True, _is_training_run, "runs/my-run", "resuming")
+EXPERIMENT = OutputKind("experiment folder", True, _is_experiment, "results/my-experiment", "resuming")
 
 
 def _nearest_existing(path: Path) -> Path:
@@ -133,12 +134,11 @@ def claim_output(path: str | os.PathLike[str], kind: OutputKind, option: str = "
             pass
         elif kind.recognise(path):
             if not quiet:
-                verb = "reusing" if kind.folder else "replacing"
-                print(f"note: {verb} the earlier {kind.name} at {path}", file=sys.stderr)
+                print(f"note: {kind.verb} the earlier {kind.name} at {path}", file=sys.stderr)
         else:
-            what = "holds files" if kind.folder else "is a file"
+            what = "holds files that rediffuser did not write" if kind.folder else "is a file rediffuser did not write"
             raise ConfigError(
-                f"{option} {path} {what} that rediffuser did not write as a {kind.name}; nothing was changed: "
+                f"{option} {path} {what} (it is no earlier {kind.name}); nothing was changed: "
                 f"choose a new {option} or move it away yourself"
             )
     anchor = path if (kind.folder and path.is_dir()) else _nearest_existing(path.parent)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,6 +30,14 @@ class ConfidenceOptions:
     horizon_gap: int | None = None
     samples_per_horizon: int = 16
     selection: str = "reference"
+
+    def __post_init__(self) -> None:  # checked before any checkpoint is read
+        if not (math.isfinite(self.beta) and self.beta >= 0):
+            raise ConfigError(f"--beta (the confidence proportion of Eq. 9) must be a number >= 0, got {self.beta}")
+        if self.p is not None and not (math.isfinite(self.p) and 0.0 <= self.p <= 1.0):
+            raise ConfigError(f"--p (the horizon discount power) must be in [0, 1], got {self.p}")
+        if self.samples_per_horizon < 1:
+            raise ConfigError(f"--samples-per-horizon must be at least 1, got {self.samples_per_horizon}")
 
 
 def env_task(env_name: str) -> str:
