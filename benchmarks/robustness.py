@@ -62,9 +62,12 @@ def _train_command(dataset: Path, out: Path, steps: int) -> list[str]:
 
 
 def _state(run: Path) -> tuple[dict, str]:
+    """The run's weights and its logged (step, loss) rows."""
     from safetensors.numpy import load_file
 
-    return load_file(str(run / "checkpoint" / "weights.safetensors")), (run / "metrics.jsonl").read_text()
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    losses = [(row["step"], row["loss"]) for row in rows]  # steps_per_s is a timing and may differ
+    return load_file(str(run / "checkpoint" / "weights.safetensors")), json.dumps(losses)
 
 
 def kill_and_resume(root: Path, trials: int, steps: int, seed: int) -> dict:

@@ -76,3 +76,32 @@ def test_resume_after_a_partial_metrics_line(tmp_path, fixtures):
 
 def test_every_case_has_a_distinct_name_and_there_are_many():
     assert len(CASES) >= 40
+
+
+def test_ctrl_c_says_what_happened_and_exits_130(monkeypatch, capsys):
+    from rediffuser.data import registry
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(registry, "dataset_info", interrupted)
+    with pytest.raises(SystemExit) as done:
+        main(["data", "info", __file__])
+    assert done.value.code == 130
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("interrupted:") and "run the same command again" in err and "\n" not in err
+
+
+@pytest.mark.parametrize(
+    "qpos", [[float("nan"), 1.0], [0.0, 0.0], [1.0, 1.0, 1.0], [9.0, 9.0], [2.0, 1.0]], ids=str
+)
+def test_maze2d_reset_refuses_impossible_starts(qpos):
+    import gymnasium as gym
+
+    import rediffuser.envs  # noqa: F401  (registers the ids)
+
+    env = gym.make("rediffuser/maze2d-umaze-v1")
+    with pytest.raises(ValueError, match="qpos"):
+        env.reset(seed=0, options={"qpos": qpos, "qvel": [0.0, 0.0]})
+    observation, _ = env.reset(seed=0, options={"qpos": [1.0, 1.0], "qvel": [0.0, 0.0]})
+    assert observation[:2].tolist() == [1.0, 1.0]

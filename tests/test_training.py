@@ -70,6 +70,33 @@ def test_resume_equals_an_uninterrupted_run(tmp_path):
     assert steps == [10, 20, 30, 40, 50, 60]
 
 
+def test_resume_between_log_rows_logs_the_same_losses(tmp_path):
+    """A checkpoint that falls between two log rows keeps the losses since the last row (no short average)."""
+    uneven = {"save_every": 15}
+    full = _run(tmp_path, "full", _config(steps=40, **uneven))
+    full.trainer.fit()
+    killed = _run(tmp_path, "resumed", _config(steps=40, **uneven))
+    step_once = killed.trainer.train_step
+
+    def step_until_killed():
+        if killed.trainer.step == 17:  # killed two steps after the checkpoint at 15, between log rows 10 and 20
+            raise KeyboardInterrupt
+        return step_once()
+
+    killed.trainer.train_step = step_until_killed
+    with pytest.raises(KeyboardInterrupt):
+        killed.trainer.fit()
+    resumed = _run(tmp_path, "resumed", _config(steps=40, **uneven))
+    assert resumed.trainer.step == 15
+    resumed.trainer.fit()
+
+    def losses(name):
+        rows = [json.loads(line) for line in (tmp_path / name / "metrics.jsonl").read_text().splitlines()]
+        return [(row["step"], row["loss"]) for row in rows]
+
+    assert losses("resumed") == losses("full") and [s for s, _ in losses("full")] == [10, 20, 30, 40]
+
+
 def test_training_loss_falls_with_the_trainer(tmp_path):
     config = _config(steps=300, learning_rate=2e-3)
     run = _run(tmp_path, "loss", config, data=straight_paths(n_paths=128), task="maze2d-umaze")

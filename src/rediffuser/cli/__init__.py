@@ -73,4 +73,6 @@ def main(argv: list[str] | None = None) -> None:
         show()
         raise SystemExit(getattr(error, "exit_code", 2) or 2) from None
     if isinstance(code, int) and code:
+        if code == 130:  # Ctrl-C inside a command, returned as an exit code by Typer
+            _say_interrupted()
         raise SystemExit(code)
