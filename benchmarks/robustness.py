@@ -93,7 +93,7 @@ def kill_and_resume(root: Path, trials: int, steps: int, seed: int) -> dict:
             )  # fmt: skip
             if kills < 2:
                 try:
-                    process.wait(timeout=float(rng.uniform(0.3, 1.0)) * reference_seconds)
+                    process.wait(timeout=float(rng.uniform(0.2, 0.8)) * reference_seconds)
                 except subprocess.TimeoutExpired:
                     process.send_signal(kind)
                     kills += 1

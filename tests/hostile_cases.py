@@ -341,6 +341,10 @@ def _negative_beta(ws, fx):
     return eval_args(copy_run(ws, fx), ws, "--planner", "rediffuser", "--confidence", str(ws), "--beta", "-1")
 
 
+def _beta_that_the_argmin_rule_ignores(ws, fx):
+    return eval_args(copy_run(ws, fx), ws, "--planner", "rediffuser", "--confidence", str(ws), "--beta", "5")
+
+
 def _rediffuser_without_confidence(ws, fx):
     return eval_args(copy_run(ws, fx), ws, "--planner", "rediffuser")
 
@@ -463,6 +467,7 @@ CASES: dict[str, Builder] = {
         _unknown_sampler,
         _ddpm_with_sampling_steps,
         _negative_beta,
+        _beta_that_the_argmin_rule_ignores,
         _rediffuser_without_confidence,
         _eval_out_is_a_folder,
         _eval_out_below_a_file,

@@ -7,3 +7,7 @@ function over sampled decisions and planners that use it).
 from __future__ import annotations
 
 __version__ = "0.1.0"
+
+from rediffuser.envs import register_maze2d as _register_maze2d
+
+_register_maze2d()

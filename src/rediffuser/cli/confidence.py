@@ -25,7 +25,7 @@ from rediffuser.errors import ConfigError
 from rediffuser.outputs import DECISIONS, TRAINING_RUN, claim_output
 from rediffuser.planning.diffuser import DiffuserPlanner
 from rediffuser.planning.rediffuser import PAPER_BETA, load_rediffuser_planner
-from rediffuser.planning.selection import SELECTIONS
+from rediffuser.planning.selection import BETA_HELP, SELECTIONS, check_beta
 from rediffuser.training.runs import load_diffusion_model
 from rediffuser.training.trainer import pick_device
 
@@ -108,9 +108,7 @@ def probe(
     checkpoint: CheckpointOption,
     confidence: Annotated[Path, typer.Option("--confidence", help="Confidence run or checkpoint folder.")],
     episodes: Annotated[int, typer.Option("--episodes", help="Random tasks to plan (in one batch).")] = 4,
-    beta: Annotated[
-        float, typer.Option("--beta", help="Confidence proportion of Eq. 9 (>= 0; 0 = Diffuser).")
-    ] = PAPER_BETA,
+    beta: Annotated[float | None, typer.Option("--beta", help=BETA_HELP)] = None,
     p: Annotated[
         float | None, typer.Option("--p", help="Confidence discount power in [0, 1] (default: the paper's).")
     ] = None,
@@ -127,7 +125,9 @@ def probe(
     """Plan random start/target pairs with adaptive horizons; print each chosen horizon and its confidence."""
     if episodes < 1:
         raise ConfigError(f"--episodes must be at least 1, got {episodes}")
+    check_beta(beta, selection)
     diffuser, meta = _diffuser(checkpoint, device, sampler, sampling_steps)
+    beta = PAPER_BETA if beta is None else beta
     planner = load_rediffuser_planner(
         diffuser, confidence, meta["task"], beta, p, horizon_gap, samples_per_horizon, selection
     )

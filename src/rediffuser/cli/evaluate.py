@@ -16,7 +16,7 @@ from rediffuser.evaluation.loading import PLANNERS, ConfidenceOptions, build_pla
 from rediffuser.evaluation.maze2d import evaluate_maze2d
 from rediffuser.evaluation.results import print_table
 from rediffuser.outputs import PLOT, RESULT_JSON, claim_output
-from rediffuser.planning.selection import SELECTIONS
+from rediffuser.planning.selection import BETA_HELP, SELECTIONS
 from rediffuser.training.checkpoint import resolve_checkpoint_dir
 from rediffuser.training.trainer import pick_device
 
@@ -47,7 +47,7 @@ def evaluate(
     confidence: Annotated[
         Path | None, typer.Option("--confidence", help="Confidence (RND) checkpoint for --planner rediffuser.")
     ] = None,
-    beta: Annotated[float, typer.Option("--beta", help="Confidence weight beta >= 0 (0 = plain Diffuser).")] = 20.0,
+    beta: Annotated[float | None, typer.Option("--beta", help=BETA_HELP)] = None,
     p: Annotated[
         float | None, typer.Option("--p", help="Horizon discount power p in [0, 1]; default 0.2 / 0.4 / 0.6 by maze.")
     ] = None,

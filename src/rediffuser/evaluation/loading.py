@@ -13,7 +13,8 @@ from rediffuser.diffusion.gaussian import Sampler
 from rediffuser.errors import ConfigError
 from rediffuser.planning.base import Planner
 from rediffuser.planning.diffuser import DiffuserPlanner
-from rediffuser.planning.rediffuser import load_rediffuser_planner
+from rediffuser.planning.rediffuser import PAPER_BETA, load_rediffuser_planner
+from rediffuser.planning.selection import check_beta
 from rediffuser.presets import require_task_dims
 from rediffuser.training.runs import load_diffusion_model
 
@@ -25,15 +26,14 @@ class ConfidenceOptions:
     """How the ``rediffuser`` planner uses its confidence model (see :class:`ReDiffuserPlanner`)."""
 
     checkpoint: str | Path | None = None
-    beta: float = 20.0
+    beta: float | None = None
     p: float | None = None
     horizon_gap: int | None = None
     samples_per_horizon: int = 16
     selection: str = "reference"
 
     def __post_init__(self) -> None:  # checked before any checkpoint is read
-        if not (math.isfinite(self.beta) and self.beta >= 0):
-            raise ConfigError(f"--beta (the confidence proportion of Eq. 9) must be a number >= 0, got {self.beta}")
+        check_beta(self.beta, self.selection)
         if self.p is not None and not (math.isfinite(self.p) and 0.0 <= self.p <= 1.0):
             raise ConfigError(f"--p (the horizon discount power) must be in [0, 1], got {self.p}")
         if self.samples_per_horizon < 1:
@@ -84,7 +84,7 @@ def build_planner(
         diffuser,
         options.checkpoint,
         task,
-        beta=options.beta,
+        beta=PAPER_BETA if options.beta is None else options.beta,
         p=options.p,
         horizon_gap=options.horizon_gap,
         samples_per_horizon=options.samples_per_horizon,

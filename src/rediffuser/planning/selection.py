@@ -32,6 +32,28 @@ import torch
 from rediffuser.errors import ConfigError
 
 SELECTIONS = ("reference", "reference-softmax", "guidance", "guidance-argmax")
+# Rules that take the lowest u: exp(-beta u) is monotone in u, so every beta > 0 picks the same plan.
+ARGMIN_SELECTIONS = ("reference", "guidance-argmax")
+BETA_HELP = (
+    "Confidence proportion beta >= 0 of Eq. 9, g = exp(beta / alpha(h) * c). 0 = plain Diffuser. With the argmin "
+    f"rules ({', '.join(ARGMIN_SELECTIONS)}) every beta > 0 picks the same plan, so beta is only a switch there and "
+    "a value other than 0 is refused; it sets the sampling temperature of reference-softmax and guidance. "
+    "Default: 20 (the paper's)."
+)
+
+
+def check_beta(beta: float | None, selection: str, option: str = "--beta") -> None:
+    """Refuse a beta that the selection rule would silently ignore (an explicit beta > 0 with an argmin rule)."""
+    if beta is None:
+        return
+    if not (np.isfinite(beta) and beta >= 0):
+        raise ConfigError(f"{option} (the confidence proportion of Eq. 9) must be a number >= 0, got {beta}")
+    if beta > 0 and selection in ARGMIN_SELECTIONS:
+        raise ConfigError(
+            f"{option} {beta:g} changes nothing under --selection {selection} (it takes the lowest u, which every "
+            "beta > 0 agrees on); drop --beta, pass --beta 0 for plain Diffuser, or choose --selection "
+            "reference-softmax or guidance, where beta is the sampling temperature"
+        )
 
 
 def confidence_discount(h: int | np.ndarray, longest: int, p: float) -> np.ndarray:
