@@ -202,10 +202,11 @@ def test_resolve_paths_and_unknown_names(tiny_registry: Path, tmp_path: Path) ->
     own.write_bytes(b"x")
     assert resolve_dataset(own) == own  # a path is returned as it is
     with pytest.raises(DatasetError, match="maze2d-umaze-v1, maze2d-medium-v1, maze2d-large-v1"):
-        resolve_dataset("hopper-medium-v2")
+        resolve_dataset("ant-medium-v2")
     with pytest.raises(DatasetError, match="not found"):
         resolve_dataset(tmp_path / "absent.hdf5")
-    assert known_datasets() == ("maze2d-umaze-v1", "maze2d-medium-v1", "maze2d-large-v1")
+    assert known_datasets()[:3] == ("maze2d-umaze-v1", "maze2d-medium-v1", "maze2d-large-v1")
+    assert "hopper-medium-expert-v2" in known_datasets()
     assert registry.data_dir() == tmp_path / "cache"
 
 
@@ -241,7 +242,7 @@ def test_cli_generate_and_info(tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert load_d4rl(out).attrs["seed"] == 4
     code, stdout, _ = _run(["data", "info", str(out)], capsys)
     assert code == 0
-    for text in ("transitions", "3,000", "goal switches", "|v| max", "vx", "seed = 4"):
+    for text in ("transitions", "3,000", "timeouts", "|v| max", "vx", "seed = 4"):
         assert text in stdout
     code, stdout, _ = _run(["data", "info", str(out), "--json"], capsys)
     assert code == 0 and '"size": 3000' in stdout

@@ -13,6 +13,19 @@ SHIPPED = {
 }
 
 
+def shipped_actor(env: str, level: str) -> Path:
+    """The shipped behaviour actor of ``env`` at ``level`` (medium / expert); see ``assets/behaviour/README.md``."""
+    from rediffuser.errors import DatasetError
+
+    path = Path(str(resources.files("rediffuser") / "assets" / "behaviour" / f"{env}-{level}.safetensors"))
+    if not path.is_file():
+        raise DatasetError(
+            f"this version ships no {level} behaviour actor for {env}; train one with 'rediffuser behaviour train "
+            f"--env {env} --out DIR' and pass a snapshot with --actor DIR/snapshots/actor-stepN.safetensors"
+        )
+    return path
+
+
 def shipped_checkpoint(name: str) -> Path:
     """The folder of a shipped checkpoint (see its README.md for the command and config that made it)."""
     if name not in SHIPPED:

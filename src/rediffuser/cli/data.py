@@ -13,7 +13,7 @@ from typing import Annotated, Any
 import typer
 
 from rediffuser.cli._app import data_app
-from rediffuser.errors import DatasetError
+from rediffuser.errors import ConfigError, DatasetError
 from rediffuser.outputs import DATASET, claim_output
 
 _OBS_NAMES = {4: ("x", "y", "vx", "vy")}
@@ -34,12 +34,13 @@ def generate(
     name: Annotated[
         str,
         typer.Argument(
-            help="Dataset to generate: maze2d-umaze, maze2d-medium or maze2d-large (a -v1 suffix is accepted)."
+            help="Dataset to generate: maze2d-umaze / -medium / -large (-v1 optional), or <env>-<level>-v2 with env "
+            "hopper, walker2d, halfcheetah and level medium, expert, medium-expert."
         ),
     ],
     size: Annotated[
         int | None,
-        typer.Option("--size", help="Number of transitions (default D4RL's: 1,000,000 / 2,000,000 / 4,000,000)."),
+        typer.Option("--size", help="Number of transitions (default D4RL's: Maze2D 1M / 2M / 4M, locomotion 1M)."),
     ] = None,
     seed: Annotated[
         int, typer.Option("--seed", help="Random seed for resets, targets, waypoint and action noise.")
@@ -52,13 +53,27 @@ def generate(
             "non-default --size/--seed get a tagged file name there).",
         ),
     ] = None,
+    actor: Annotated[
+        Path | None,
+        typer.Option(
+            "--actor",
+            help="Locomotion: roll out this behaviour actor (.safetensors from 'rediffuser behaviour train') instead "
+            "of the shipped one; the file then goes beside the cache under a tagged name.",
+        ),
+    ] = None,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar on stderr.")] = True,
 ) -> None:
-    """Generate a Maze2D dataset with D4RL's recipe (waypoint expert + N(0, 0.5^2) action noise)."""
+    """Generate a dataset offline: Maze2D with D4RL's waypoint-expert recipe, locomotion by rolling out a
+    behaviour actor with sampled actions (D4RL's layout and flags)."""
     from rediffuser.data.maze2d_generator import check_size, write_maze2d
     from rediffuser.data.registry import recipe, record_checksum
 
     known = recipe(name)
+    if known.family == "locomotion":
+        _generate_locomotion(known, size, seed, out, actor, progress)
+        return
+    if actor is not None:
+        raise ConfigError("--actor applies to the locomotion datasets only; Maze2D uses the waypoint expert")
     size = check_size(known.size if size is None else size)
     target = claim_output(out if out is not None else _default_out(known.name, size, seed), DATASET)
     path, stats = write_maze2d(target, known.name, size=size, seed=seed, progress=progress)
@@ -68,6 +83,25 @@ def generate(
         f"wrote {path} ({size:,} transitions, {megabytes:.1f} MB) in {stats.seconds:.1f} s "
         f"({stats.steps_per_second:,.0f} steps/s)"
     )
+
+
+def _generate_locomotion(known, size: int | None, seed: int, out: Path | None, actor: Path | None, progress: bool):
+    from rediffuser.data.registry import data_dir, file_sha256, record_checksum, write_locomotion
+
+    if known.level == "medium-expert" and (actor is not None or size is not None):
+        raise ConfigError(
+            f"{known.name} joins the medium and expert datasets as D4RL does; it takes neither --actor nor --size"
+        )
+    if size is not None and size < 1:
+        raise ConfigError(f"--size must be at least 1, got {size}")
+    if out is None and actor is not None:
+        tag = file_sha256(actor.expanduser())[:8] if actor.expanduser().is_file() else "missing"
+        out = data_dir() / f"{known.name}-actor{tag}-n{size or known.size}-s{seed}.hdf5"
+    target = claim_output(out if out is not None else _default_out(known.name, size or known.size, seed), DATASET)
+    stats = write_locomotion(target, known, actor, size, seed, progress)
+    record_checksum(target)
+    summary = ", ".join(f"{k} {v:.1f}" if isinstance(v, float) else f"{k} {v}" for k, v in stats.items())
+    typer.echo(f"wrote {target} ({target.stat().st_size / 2**20:.1f} MB): {summary}")
 
 
 @data_app.command("info")
@@ -97,7 +131,7 @@ def format_info(stats: dict[str, Any]) -> str:
         ("file", f"{stats['path']} ({stats['file_mb']:.1f} MB)"),
         ("transitions", f"{stats['size']:,}"),
         ("obs / act dim", f"{stats['observation_dim']} / {stats['action_dim']}"),
-        ("goal switches", f"{stats['goal_switches']:,} (timeouts)"),
+        ("timeouts", f"{stats['goal_switches']:,} (goal switches in Maze2D)"),
         ("terminals", f"{stats['terminals']:,}"),
         ("reward sum", f"{stats['reward_sum']:,.1f} (mean {stats['reward_mean']:.4f})"),
     ]

@@ -1,0 +1,201 @@
+"""D4RL-style locomotion datasets rolled out from a behaviour actor (how D4RL made its ``*-v2`` files).
+
+A policy's dataset: episodes of at most 1000 steps with SAMPLED (not mean) actions from the tanh-Gaussian actor,
+``terminals`` true on a fall, ``timeouts`` true at the 1000-step cap, a trailing partial episode with neither
+flag (loaders drop it), and D4RL's keys: ``observations``, ``actions``, ``next_observations``, ``rewards``,
+``terminals``, ``timeouts``, ``infos/qpos``, ``infos/qvel``, ``infos/action_log_probs``; the attributes record the
+environment, the actor's metadata, the seed and the generator version.
+
+Episodes run in lockstep over ``n_envs`` environments (one batched actor call per step) and are written in the
+order they finish; everything is seeded from one ``SeedSequence``, so a seed gives the same file.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from tqdm.auto import tqdm
+
+import rediffuser
+from rediffuser.behaviour.actor import TanhGaussianActor
+from rediffuser.data.hdf5 import OfflineDataset
+from rediffuser.envs.locomotion import MAX_EPISODE_STEPS, locomotion_spec, make_locomotion_env, normalized_score
+from rediffuser.errors import ConfigError
+
+GENERATOR_NAME = "rediffuser.locomotion_rollout"
+GENERATOR_VERSION = "1"
+COMPLETE_ATTR = "complete"
+
+
+@dataclass
+class Episode:
+    """One finished (or, for the last, cut) episode's arrays."""
+
+    observations: list[np.ndarray]
+    actions: list[np.ndarray]
+    log_probs: list[float]
+    rewards: list[float]
+    next_observations: list[np.ndarray]
+    qpos: list[np.ndarray]
+    qvel: list[np.ndarray]
+    terminal: bool = False
+    timeout: bool = False
+
+    def __len__(self) -> int:
+        return len(self.rewards)
+
+
+def _new_episode() -> Episode:
+    return Episode([], [], [], [], [], [], [])
+
+
+def tanh_gaussian_log_prob(actor: TanhGaussianActor, observations: np.ndarray, noise: np.ndarray) -> np.ndarray:
+    """log pi(a | s) of the sampled actions a = tanh(mu + std * noise), with the tanh change of variables."""
+    mean, std = actor.distribution(observations)
+    pre = mean + std * noise
+    gaussian = -0.5 * noise**2 - np.log(std) - 0.5 * np.log(2 * np.pi)
+    squash = 2.0 * (np.log(2.0) - pre - np.logaddexp(0.0, -2.0 * pre))  # log(1 - tanh(pre)^2), stable
+    return (gaussian - squash).sum(axis=-1)
+
+
+def rollout_episodes(
+    actor: TanhGaussianActor, env_name: str, size: int, seed: int, n_envs: int = 16, progress: bool = True
+) -> list[Episode]:
+    """Roll out episodes until ``size`` transitions are collected; the last returned episode is cut to fit."""
+    spec = locomotion_spec(env_name)
+    if actor.observation_dim != spec.observation_dim or actor.action_dim != spec.action_dim:
+        raise ConfigError(
+            f"the actor maps {actor.observation_dim} observations to {actor.action_dim} actions, but {spec.env_id} "
+            f"has {spec.observation_dim} and {spec.action_dim}; use an actor trained on {spec.name}"
+        )
+    if size < 1 or n_envs < 1:
+        raise ConfigError(f"size and n_envs must be positive, got {size} and {n_envs}")
+    sequence = np.random.SeedSequence(seed)
+    action_rng = np.random.default_rng(sequence.spawn(1)[0])
+    env_seeds = sequence.generate_state(n_envs).tolist()
+    envs = [make_locomotion_env(spec.name) for _ in range(n_envs)]
+    observations = np.stack([env.reset(seed=int(s))[0] for env, s in zip(envs, env_seeds, strict=True)])
+    running = [_new_episode() for _ in envs]
+    finished: list[Episode] = []
+    collected = 0
+    bar = tqdm(total=size, unit="step", unit_scale=True, disable=not progress, desc=spec.name, leave=False)
+    while collected < size:
+        noise = action_rng.standard_normal((n_envs, spec.action_dim), dtype=np.float32)
+        mean, std = actor.distribution(observations)
+        actions = np.tanh(mean + std * noise)
+        log_probs = tanh_gaussian_log_prob(actor, observations, noise)
+        for k, env in enumerate(envs):
+            data = env.unwrapped.data
+            episode = running[k]
+            episode.qpos.append(data.qpos.copy())
+            episode.qvel.append(data.qvel.copy())
+            next_observation, reward, terminated, truncated, _ = env.step(actions[k])
+            episode.observations.append(observations[k].copy())
+            episode.actions.append(actions[k])
+            episode.log_probs.append(float(log_probs[k]))
+            episode.rewards.append(float(reward))
+            episode.next_observations.append(next_observation)
+            observations[k] = next_observation
+            if terminated or truncated:
+                episode.terminal, episode.timeout = bool(terminated), bool(truncated and not terminated)
+                finished.append(episode)
+                collected += len(episode)
+                bar.update(len(episode))
+                running[k] = _new_episode()
+                observations[k] = env.reset()[0]
+                if collected >= size:
+                    break
+    bar.close()
+    excess = collected - size
+    if excess:  # cut the last episode: it becomes D4RL's trailing partial episode, with neither flag
+        last = finished[-1]
+        keep = len(last) - excess
+        finished[-1] = Episode(*(values[:keep] for values in (
+            last.observations, last.actions, last.log_probs, last.rewards, last.next_observations, last.qpos,
+            last.qvel)))  # fmt: skip
+    return finished
+
+
+def episodes_to_dataset(episodes: list[Episode], attrs: dict) -> OfflineDataset:
+    """Concatenate episodes into D4RL's layout (float32 arrays, bool flags, float64 qpos / qvel)."""
+
+    def stack(name: str, dtype: type) -> np.ndarray:
+        return np.concatenate([np.asarray(getattr(e, name), dtype=dtype) for e in episodes if len(e)])
+
+    lengths = [len(e) for e in episodes if len(e)]
+    terminals = np.zeros(sum(lengths), dtype=bool)
+    timeouts = np.zeros(sum(lengths), dtype=bool)
+    ends = np.cumsum(lengths) - 1
+    for end, episode in zip(ends, [e for e in episodes if len(e)], strict=True):
+        terminals[end], timeouts[end] = episode.terminal, episode.timeout
+    return OfflineDataset(
+        observations=stack("observations", np.float32),
+        actions=stack("actions", np.float32),
+        rewards=stack("rewards", np.float32),
+        terminals=terminals,
+        timeouts=timeouts,
+        next_observations=stack("next_observations", np.float32),
+        infos={
+            "qpos": stack("qpos", np.float64),
+            "qvel": stack("qvel", np.float64),
+            "action_log_probs": stack("log_probs", np.float32),
+        },
+        attrs=attrs,
+    )
+
+
+def generate_policy_dataset(
+    actor: TanhGaussianActor, env_name: str, dataset_name: str, size: int, seed: int = 0, progress: bool = True
+) -> tuple[OfflineDataset, dict]:
+    """The dataset of one behaviour level (medium or expert) and its statistics (returns, normalized, time)."""
+    began = time.perf_counter()
+    episodes = rollout_episodes(actor, env_name, size, seed, progress=progress)
+    spec = locomotion_spec(env_name)
+    complete = [e for e in episodes if e.terminal or e.timeout]
+    returns = np.array([sum(e.rewards) for e in complete])
+    stats = {
+        "episodes": len(complete),
+        "return_mean": float(returns.mean()) if len(returns) else float("nan"),
+        "return_std": float(returns.std()) if len(returns) else float("nan"),
+        "normalized_mean": float(normalized_score(spec.name, returns.mean())) if len(returns) else float("nan"),
+        "seconds": round(time.perf_counter() - began, 1),
+    }
+    attrs = {
+        "env_name": dataset_name,
+        "env_id": spec.env_id,
+        "size": size,
+        "seed": int(seed),
+        "generator": GENERATOR_NAME,
+        "generator_version": GENERATOR_VERSION,
+        "rediffuser_version": rediffuser.__version__,
+        "policy": json.dumps(actor.metadata, sort_keys=True),
+        "max_episode_steps": MAX_EPISODE_STEPS,
+        COMPLETE_ATTR: True,
+    }
+    return episodes_to_dataset(episodes, attrs), stats
+
+
+def concatenate_medium_expert(medium: OfflineDataset, expert: OfflineDataset, name: str, cap: int) -> OfflineDataset:
+    """D4RL's medium-expert: medium cut at its last episode end, then expert, capped at ``cap`` transitions."""
+    ends = np.flatnonzero(medium.terminals | medium.timeouts)
+    if not len(ends):
+        raise ConfigError("the medium dataset has no complete episode to keep")
+    cut = int(ends[-1]) + 1
+
+    def join(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return np.concatenate([a[:cut], b])[:cap]
+
+    attrs = {**expert.attrs, "env_name": name, "size": min(cut + len(expert), cap), "medium_rows": cut}
+    return OfflineDataset(
+        observations=join(medium.observations, expert.observations),
+        actions=join(medium.actions, expert.actions),
+        rewards=join(medium.rewards, expert.rewards),
+        terminals=join(medium.terminals, expert.terminals),
+        timeouts=join(medium.timeouts, expert.timeouts),
+        next_observations=join(medium.next_observations, expert.next_observations),  # type: ignore[arg-type]
+        infos={key: join(medium.infos[key], expert.infos[key]) for key in medium.infos},
+        attrs=attrs,
+    )

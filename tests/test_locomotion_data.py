@@ -1,0 +1,147 @@
+"""Locomotion datasets rolled out from behaviour actors: layout, flags, determinism, caching and the CLI."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rediffuser.behaviour.actor import TanhGaussianActor, save_actor
+from rediffuser.cli import main
+from rediffuser.data import registry
+from rediffuser.data.hdf5 import load_d4rl, save_d4rl
+from rediffuser.data.locomotion_generator import (
+    concatenate_medium_expert,
+    generate_policy_dataset,
+    rollout_episodes,
+    tanh_gaussian_log_prob,
+)
+from rediffuser.envs.locomotion import locomotion_spec
+from rediffuser.errors import ConfigError
+
+
+def constant_actor(env: str, log_std: float = -1.0, seed: int = 0) -> TanhGaussianActor:
+    """A small random actor for ``env`` (its sizes), with a fixed exploration scale."""
+    spec = locomotion_spec(env)
+    rng = np.random.default_rng(seed)
+
+    def layer(n_in, n_out, scale=0.1):
+        return (scale * rng.normal(size=(n_in, n_out))).astype(np.float32), np.zeros(n_out, np.float32)
+
+    weight, _ = layer(8, spec.action_dim)
+    return TanhGaussianActor(
+        [layer(spec.observation_dim, 8)],
+        layer(8, spec.action_dim),
+        (weight * 0, np.full(spec.action_dim, log_std, np.float32)),
+        {"env": env, "step": 0},
+    )
+
+
+@pytest.fixture(scope="module")
+def hopper_data():
+    return generate_policy_dataset(constant_actor("hopper"), "hopper", "hopper-medium-v2", 1500, seed=3, progress=False)
+
+
+def test_layout_dtypes_and_flags(hopper_data):
+    data, stats = hopper_data
+    assert len(data) == 1500 and data.observations.shape == (1500, 11) and data.actions.shape == (1500, 3)
+    assert data.observations.dtype == np.float32 and data.terminals.dtype == bool
+    assert data.infos["qpos"].shape == (1500, 6) and data.infos["qvel"].shape == (1500, 6)
+    assert data.infos["action_log_probs"].shape == (1500,)
+    ends = np.flatnonzero(data.terminals | data.timeouts)
+    assert stats["episodes"] == len(ends) > 3 and data.terminals.sum() == len(ends)  # a weak hopper falls
+    assert ends[-1] < 1499  # the trailing partial episode has neither flag
+    assert data.attrs["env_id"] == "Hopper-v4" and data.attrs["complete"]
+    assert np.all(np.abs(data.actions) <= 1)
+
+
+def test_transitions_chain_within_episodes_and_match_the_simulator(hopper_data):
+    data, _ = hopper_data
+    ends = set(np.flatnonzero(data.terminals | data.timeouts).tolist())
+    inside = np.array([t for t in range(len(data) - 1) if t not in ends])
+    np.testing.assert_array_equal(data.next_observations[inside], data.observations[inside + 1])
+    np.testing.assert_allclose(data.observations[:, :5], data.infos["qpos"][:, 1:], atol=1e-6)  # x is left out
+    np.testing.assert_allclose(data.observations[:, 5:], np.clip(data.infos["qvel"], -10, 10), atol=1e-5)
+    starts = np.array([0] + [t + 1 for t in sorted(ends)])
+    assert np.all(np.abs(data.infos["qpos"][starts, 0]) < 0.01)  # every episode starts at a reset
+
+
+def test_rollouts_are_deterministic_for_a_seed():
+    actor = constant_actor("halfcheetah")
+    first = generate_policy_dataset(actor, "halfcheetah", "x", 2100, seed=1, progress=False)[0]
+    again = generate_policy_dataset(actor, "halfcheetah", "x", 2100, seed=1, progress=False)[0]
+    other = generate_policy_dataset(actor, "halfcheetah", "x", 2100, seed=2, progress=False)[0]
+    assert first.fingerprint() == again.fingerprint() != other.fingerprint()
+    assert first.timeouts.sum() == 2 and first.terminals.sum() == 0  # halfcheetah never falls: cut at 1000
+
+
+def test_log_probs_are_the_tanh_gaussian_density():
+    actor = constant_actor("hopper", log_std=-0.5)
+    observations = np.random.default_rng(0).normal(size=(4, 11)).astype(np.float32)
+    noise = np.random.default_rng(1).normal(size=(4, 3)).astype(np.float32)
+    mean, std = actor.distribution(observations)
+    pre = mean + std * noise
+    expected = (-0.5 * noise**2 - np.log(std * np.sqrt(2 * np.pi)) - np.log(1 - np.tanh(pre) ** 2)).sum(-1)
+    np.testing.assert_allclose(tanh_gaussian_log_prob(actor, observations, noise), expected, rtol=1e-4)
+
+
+def test_medium_expert_cuts_medium_at_its_last_episode_end():
+    medium, _ = generate_policy_dataset(constant_actor("hopper"), "hopper", "m", 700, seed=0, progress=False)
+    expert, _ = generate_policy_dataset(constant_actor("hopper", seed=5), "hopper", "e", 600, seed=0, progress=False)
+    joined = concatenate_medium_expert(medium, expert, "hopper-medium-expert-v2", cap=1000)
+    cut = int(np.flatnonzero(medium.terminals | medium.timeouts)[-1]) + 1
+    assert len(joined) == min(cut + 600, 1000) and joined.attrs["medium_rows"] == cut
+    np.testing.assert_array_equal(joined.observations[cut : cut + 5], expert.observations[:5])
+
+
+def test_an_actor_of_another_environment_is_refused():
+    with pytest.raises(ConfigError, match="use an actor trained on walker2d"):
+        rollout_episodes(constant_actor("hopper"), "walker2d", 100, 0, progress=False)
+
+
+@pytest.fixture
+def shipped(tmp_path, monkeypatch):
+    """A tiny hopper recipe whose 'shipped' actors live in tmp_path."""
+    monkeypatch.setenv("REDIFFUSER_DATA", str(tmp_path / "cache"))
+    for level, size in (("medium", 800), ("expert", 600), ("medium-expert", 2000)):
+        name = f"hopper-{level}-v2"
+        monkeypatch.setitem(
+            registry.KNOWN_DATASETS, name, registry.DatasetRecipe(name, size, 0, "locomotion", "hopper", level)
+        )
+    actors = {lvl: save_actor(constant_actor("hopper", seed=i), tmp_path / f"{lvl}.sft") for i, lvl in enumerate(
+        ("medium", "expert"))}  # fmt: skip
+    import rediffuser.assets
+
+    monkeypatch.setattr(rediffuser.assets, "shipped_actor", lambda env, level: actors[level])
+    return tmp_path
+
+
+def test_named_locomotion_datasets_are_generated_once_cached_and_checked(shipped, capsys):
+    path = registry.resolve_dataset("hopper-medium-v2", progress=False)
+    assert path.name == "hopper-medium-v2.hdf5" and len(load_d4rl(path)) == 800
+    assert registry.resolve_dataset("hopper_medium", progress=False) == path  # D4RL's spelling, reused
+    joined = load_d4rl(registry.resolve_dataset("hopper-medium-expert-v2", progress=False))
+    assert len(joined) < 800 + 600 and joined.attrs["medium_rows"] < 800
+    reference = load_d4rl(path).fingerprint()
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF  # one byte flipped, same size
+    path.write_bytes(bytes(data))
+    capsys.readouterr()
+    assert registry.resolve_dataset("hopper-medium-v2", progress=False) == path
+    err = capsys.readouterr().err
+    assert "unusable" in err and "regenerating" in err
+    assert load_d4rl(path).fingerprint() == reference  # rebuilt deterministically
+
+
+def test_cli_generate_with_a_user_actor(tmp_path, capsys):
+    actor = save_actor(constant_actor("walker2d"), tmp_path / "actor.safetensors")
+    out = tmp_path / "w.hdf5"
+    main(["data", "generate", "walker2d-medium-v2", "--actor", str(actor), "--size", "300", "--out", str(out),
+          "--no-progress"])  # fmt: skip
+    assert "episodes" in capsys.readouterr().out
+    data = load_d4rl(out)
+    assert data.observation_dim == 17 and len(data) == 300
+    assert (tmp_path / "w.hdf5.sha256").is_file()
+    save_d4rl(tmp_path / "copy.hdf5", data)  # the written file round-trips through the D4RL loader
+    with pytest.raises(SystemExit) as done:
+        main(["data", "generate", "hopper-medium-replay-v2", "--no-progress"])
+    assert done.value.code == 2
