@@ -145,3 +145,51 @@ def test_cli_generate_with_a_user_actor(tmp_path, capsys):
     with pytest.raises(SystemExit) as done:
         main(["data", "generate", "hopper-medium-replay-v2", "--no-progress"])
     assert done.value.code == 2
+
+
+def d4rl_like_file(path, n=1200, partial=37):
+    """A file shaped like D4RL's medium-replay: float64 arrays, (N, 1) rewards, a trailing partial episode."""
+    import h5py
+
+    rng = np.random.default_rng(0)
+    terminals = np.zeros(n, bool)
+    terminals[[299, 799]] = True
+    timeouts = np.zeros(n, bool)
+    timeouts[n - partial - 1] = True
+    with h5py.File(path, "w") as handle:
+        handle["observations"] = rng.normal(size=(n, 11))
+        handle["next_observations"] = rng.normal(size=(n, 11))
+        handle["actions"] = rng.uniform(-1, 1, (n, 3))
+        handle["rewards"] = rng.normal(size=(n, 1))
+        handle["terminals"], handle["timeouts"] = terminals, timeouts
+        handle["infos/qpos"], handle["infos/qvel"] = rng.normal(size=(n, 6)), rng.normal(size=(n, 6))
+        handle["metadata/algorithm"] = "SAC"
+    return path
+
+
+def test_users_d4rl_files_load_by_name_and_by_path(tmp_path, monkeypatch):
+    from rediffuser.data.episodes import episode_bounds
+
+    folder = tmp_path / "d4rl"
+    folder.mkdir()
+    monkeypatch.setenv("D4RL_DATASET_DIR", str(folder))
+    monkeypatch.setenv("REDIFFUSER_DATA", str(tmp_path / "cache"))
+    path = d4rl_like_file(folder / "hopper_medium_replay-v2.hdf5")
+    assert registry.resolve_dataset("hopper-medium-replay-v2", progress=False) == path
+    data = load_d4rl(registry.resolve_dataset("hopper_medium_replay-v2", progress=False))
+    assert data.observations.dtype == np.float32 and data.rewards.shape == (1200,)
+    bounds = episode_bounds(data.terminals, data.timeouts)
+    assert bounds[-1, 1] == 1200 - 37  # the trailing partial episode is not an episode
+    assert not (tmp_path / "cache").exists()  # nothing generated
+
+
+def test_a_d4rl_file_with_the_known_size_and_another_checksum_is_reported(tmp_path, monkeypatch, capsys):
+    folder = tmp_path / "d4rl"
+    folder.mkdir()
+    monkeypatch.setenv("D4RL_DATASET_DIR", str(folder))
+    path = d4rl_like_file(folder / "hopper_medium-v2.hdf5")
+    monkeypatch.setitem(registry.D4RL_FILES, "hopper-medium-v2", (path.name, path.stat().st_size, "0" * 64))
+    with pytest.raises(registry.DatasetError, match="SHA-256"):
+        registry.resolve_dataset("hopper-medium-v2", progress=False)
+    assert registry.resolve_dataset(path, progress=False) == path  # by path: used, with a warning
+    assert "warning" in capsys.readouterr().err
