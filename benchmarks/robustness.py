@@ -101,7 +101,7 @@ def kill_and_resume(root: Path, trials: int, steps: int, seed: int) -> dict:
             exit_codes.append(process.returncode)
             if process.returncode == 0:
                 break
-            if process.returncode not in (-signal.SIGKILL, 130):
+            if process.returncode not in (-signal.SIGKILL, -signal.SIGINT, 130):
                 raise RuntimeError(f"trial {trial}: exit {process.returncode}: {err.decode()[-500:]}")
         got_weights, got_metrics = _state(out)
         identical = set(got_weights) == set(weights) and all(

@@ -37,6 +37,32 @@ def test_tiny_experiment_writes_tables_figures_and_resumes(tmp_path, capsys, mon
     monkeypatch.setattr(experiment, "run_seed", fail)
     main(argv)
     assert "Table 2" in capsys.readouterr().out
+    # a Diffuser run trained with other settings is refused, not silently reused
+    meta_path = runs / "maze2d-umaze-tiny-diffuser" / "checkpoint" / "meta.json"
+    meta = json.loads(meta_path.read_text())
+    meta["config"]["train"]["learning_rate"] *= 2
+    meta_path.write_text(json.dumps(meta))
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    assert info.value.code == 2 and "other settings" in capsys.readouterr().err
+
+
+def test_a_confidence_model_of_other_settings_is_retrained(tmp_path, monkeypatch):
+    import rediffuser.experiments.maze2d as experiment
+
+    out, runs = tmp_path / "results", tmp_path / "runs"
+    argv = ["experiment", "maze2d", "--preset", "tiny", "--out", str(out), "--runs", str(runs), "--no-progress",
+            "--modes", "single", "--seeds", "0"]  # fmt: skip
+    main(argv)
+    meta_path = runs / "maze2d-umaze-tiny-confidence" / "checkpoint" / "meta.json"
+    meta = json.loads(meta_path.read_text())
+    meta["config"]["train"] = {**meta["config"]["train"], "epochs": 999}
+    meta_path.write_text(json.dumps(meta))
+    trained = []
+    original = experiment.train_confidence
+    monkeypatch.setattr(experiment, "train_confidence", lambda *a, **k: trained.append(1) or original(*a, **k))
+    main(argv)
+    assert trained == [1]
 
 
 def test_bad_experiment_options(tmp_path, capsys):

@@ -1,3 +1,3 @@
-from rediffuser.cli import main
+from rediffuser._entry import main
 
 main()

@@ -9,6 +9,7 @@ import sys
 
 import typer
 
+from rediffuser._entry import INTERRUPTED
 from rediffuser.cli import behaviour as _behaviour
 from rediffuser.cli import confidence as _confidence
 from rediffuser.cli import data as _data
@@ -44,11 +45,7 @@ def expand_multi_value_options(argv: list[str]) -> list[str]:
 
 
 def _say_interrupted() -> None:
-    print(
-        "interrupted: files are written atomically, so nothing is half-written; run the same command again to "
-        "resume (training and experiments continue from their last checkpoint)",
-        file=sys.stderr,
-    )
+    print(INTERRUPTED, file=sys.stderr)
 
 
 def main(argv: list[str] | None = None) -> None:

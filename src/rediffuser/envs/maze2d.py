@@ -39,6 +39,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
+from rediffuser._registration import MAZE2D_REWARD_TYPES, MAZE2D_TIME_LIMITS
 from rediffuser.errors import ConfigError
 
 # --------------------------------------------------------------------------------------------------------------
@@ -76,8 +77,8 @@ LAYOUTS: dict[str, tuple[str, ...]] = {
     ),
 }
 MAZES: tuple[str, ...] = tuple(LAYOUTS)
-MAX_EPISODE_STEPS: dict[str, int] = {"umaze": 300, "medium": 600, "large": 800}
-REWARD_TYPES: tuple[str, ...] = ("sparse", "dense")
+MAX_EPISODE_STEPS: dict[str, int] = MAZE2D_TIME_LIMITS
+REWARD_TYPES: tuple[str, ...] = MAZE2D_REWARD_TYPES
 
 BODY_OFFSET = 1.2  # world position of the particle body on both axes: qpos = world - 1.2
 WALL_OFFSET = 1.0  # the wall of cell (i, j) is centred at world (i + 1, j + 1)

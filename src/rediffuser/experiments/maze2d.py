@@ -33,7 +33,7 @@ from rediffuser._io import atomic_path, write_json_atomic
 from rediffuser.confidence import DecisionSet, collect_decisions, confidence_preset, train_confidence
 from rediffuser.confidence.decisions import PAPER_DECISIONS, decision_inputs
 from rediffuser.confidence.identity import diffuser_identity
-from rediffuser.config import apply_overrides, doc
+from rediffuser.config import apply_overrides, doc, to_dict
 from rediffuser.data.hdf5 import load_d4rl
 from rediffuser.data.maze2d_generator import write_maze2d
 from rediffuser.data.registry import resolve_dataset
@@ -51,6 +51,7 @@ from rediffuser.planning.rediffuser import ReDiffuserPlanner, load_rediffuser_pl
 from rediffuser.presets import diffuser_preset
 from rediffuser.training.checkpoint import CHECKPOINT_DIR, load_checkpoint
 from rediffuser.training.runs import load_diffusion_model, prepare_diffuser_run
+from rediffuser.training.trainer import same_run_setting
 
 MAZES = ("umaze", "medium", "large")
 MODES = ("single", "multi")
@@ -140,8 +141,15 @@ def ensure_diffuser(
     folder = runs / f"maze2d-{maze}-{preset}-diffuser"
     train_config = apply_overrides(diffuser_preset(f"maze2d-{maze}", preset), list(config.diffuser_overrides))
     meta_path = folder / CHECKPOINT_DIR / "meta.json"
-    if meta_path.exists() and load_checkpoint(folder).meta.get("step", 0) >= train_config.train.steps:
-        return folder
+    if meta_path.exists():
+        stored = load_checkpoint(folder).meta
+        if not same_run_setting(stored.get("config"), json.loads(json.dumps(to_dict(train_config)))):
+            raise ConfigError(
+                f"{folder} holds a Diffuser trained with other settings than the {preset} preset asks for; "
+                "pass another --runs folder or move that run away"
+            )
+        if stored.get("step", 0) >= train_config.train.steps:
+            return folder
     _log(f"[{maze}] training the {preset} Diffuser in {folder}")
     env_name = env_name_for(maze)
     if config.dataset_size is None:
@@ -192,8 +200,10 @@ def ensure_confidence(
         decisions.save(decisions_path)
     confidence_dir = runs / f"maze2d-{maze}-{preset}-confidence"
     meta_path = confidence_dir / CHECKPOINT_DIR / "meta.json"
-    trained_on = json.loads(meta_path.read_text()).get("info", {}).get("decisions", {}) if meta_path.exists() else {}
-    if trained_on.get("fingerprint") != decisions.fingerprint():
+    stored = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    trained_on = stored.get("info", {}).get("decisions", {})
+    wanted_config = json.loads(json.dumps(to_dict(confidence_preset(config.confidence_preset))))
+    if trained_on.get("fingerprint") != decisions.fingerprint() or stored.get("config") != wanted_config:
         _log(f"[{maze}] training the confidence model in {confidence_dir}")
         train_confidence(decisions, confidence_preset(config.confidence_preset), confidence_dir, device, progress)
     planner = load_rediffuser_planner(

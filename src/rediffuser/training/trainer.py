@@ -127,7 +127,7 @@ class Trainer:
             return
         checkpoint = load_checkpoint(self.out_dir, with_trainer=True)
         for key in ("kind", "config", "dataset"):
-            if not _same_run_setting(checkpoint.meta.get(key), json.loads(json.dumps(self.meta.get(key)))):
+            if not same_run_setting(checkpoint.meta.get(key), json.loads(json.dumps(self.meta.get(key)))):
                 raise CheckpointError(
                     f"{self.out_dir} holds a run with another {key}; choose a new --out folder to start afresh"
                 )
@@ -255,7 +255,7 @@ class Trainer:
 _RESUMABLE_CHANGES = ("steps", "save_every", "log_every")
 
 
-def _same_run_setting(stored: Any, current: Any) -> bool:
+def same_run_setting(stored: Any, current: Any) -> bool:
     """Whether a stored run setting equals the current one for resuming.
 
     ``train.steps`` / ``save_every`` / ``log_every`` may change (``--steps`` extends a run), and a field that a
@@ -268,7 +268,7 @@ def _same_run_setting(stored: Any, current: Any) -> bool:
             if key not in stored or key not in current:
                 if (stored.get(key) if key in stored else current.get(key)) not in (False, None, 0):
                     return False
-            elif not _same_run_setting(stored[key], current[key]):
+            elif not same_run_setting(stored[key], current[key]):
                 return False
         return True
     return stored == current

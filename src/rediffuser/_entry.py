@@ -1,0 +1,20 @@
+"""The console script's entry point: Ctrl-C while the heavy modules (PyTorch, MuJoCo) import is a clean stop."""
+
+from __future__ import annotations
+
+import sys
+
+INTERRUPTED = (
+    "interrupted: files are written atomically, so nothing is half-written; run the same command again to "
+    "resume (training and experiments continue from their last checkpoint)"
+)
+
+
+def main() -> None:
+    """Import the command line (seconds: PyTorch) and run it; a SIGINT during the import exits 130 with one line."""
+    try:
+        from rediffuser.cli import main as run
+    except KeyboardInterrupt:
+        print(INTERRUPTED, file=sys.stderr)
+        raise SystemExit(130) from None
+    run()
