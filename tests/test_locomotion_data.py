@@ -193,3 +193,30 @@ def test_a_d4rl_file_with_the_known_size_and_another_checksum_is_reported(tmp_pa
         registry.resolve_dataset("hopper-medium-v2", progress=False)
     assert registry.resolve_dataset(path, progress=False) == path  # by path: used, with a warning
     assert "warning" in capsys.readouterr().err
+
+
+def test_behaviour_cloning_trains_resumes_and_evaluates(tmp_path, hopper_data, capsys):
+    from rediffuser.baselines.bc import load_bc_policy
+
+    data, _ = hopper_data
+    dataset = save_d4rl(tmp_path / "hopper-toy.hdf5", data)
+    args = ["train", "bc", "--dataset", str(dataset), "--task", "hopper", "--preset", "tiny", "--out",
+            str(tmp_path / "bc"), "--no-progress"]  # fmt: skip
+    main([*args, "--steps", "30"])
+    main([*args, "--steps", "60"])  # resumes from step 30
+    rows = [line for line in (tmp_path / "bc" / "metrics.jsonl").read_text().splitlines()]
+    losses = [float(__import__("json").loads(row)["loss"]) for row in rows]
+    assert len(losses) == 6 and losses[-1] < losses[0]
+    policy, meta = load_bc_policy(tmp_path / "bc")
+    actions = policy.act(data.observations[:5])
+    assert actions.shape == (5, 3) and np.all(np.abs(actions) < 1) and meta["kind"] == "bc"
+    out = tmp_path / "bc.json"
+    main(["eval", "--checkpoint", str(tmp_path / "bc"), "--planner", "bc", "--env", "hopper", "--episodes", "2",
+          "--seeds", "0", "1", "--out", str(out), "--no-progress"])  # fmt: skip
+    result = __import__("json").loads(out.read_text())
+    assert result["env"] == "Hopper-v4" and result["overall"]["episodes"] == 4
+    assert len(result["per_seed"][1]["raw_returns"]) == 2
+    with pytest.raises(SystemExit) as done:
+        main(["eval", "--checkpoint", str(tmp_path / "bc"), "--planner", "bc", "--env", "walker2d", "--out",
+              str(tmp_path / "w.json"), "--no-progress"])  # fmt: skip
+    assert done.value.code == 2 and "walker2d needs 17" in capsys.readouterr().err

@@ -36,7 +36,7 @@ from safetensors.numpy import load_file, save_file
 from rediffuser._io import atomic_path, write_json_atomic
 from rediffuser.behaviour.actor import TanhGaussianActor, save_actor
 from rediffuser.config import doc
-from rediffuser.envs.locomotion import locomotion_spec, make_locomotion_env, normalized_score
+from rediffuser.envs.locomotion import locomotion_spec, make_locomotion_env, normalized_score, rollout_policy
 from rediffuser.errors import CheckpointError, ConfigError
 
 INSTALL_HINT = 'pip install -e ".[behaviour]"'
@@ -263,35 +263,17 @@ def evaluate_actor(
     actor: TanhGaussianActor, env_name: str, episodes: int, seed: int, deterministic: bool = False
 ) -> dict[str, Any]:
     """Roll ``episodes`` episodes in lockstep (batched actor calls); returns, lengths, falls and forward speed."""
-    envs = [make_locomotion_env(env_name) for _ in range(episodes)]
     rng = np.random.default_rng(seed)
-    observations = np.stack([env.reset(seed=seed + k)[0] for k, env in enumerate(envs)])
-    start_x = np.array([float(env.unwrapped.data.qpos[0]) for env in envs])
-    returns, lengths = np.zeros(episodes), np.zeros(episodes, dtype=np.int64)
-    running, fell = np.ones(episodes, dtype=bool), np.zeros(episodes, dtype=bool)
-    end_x = start_x.copy()
-    while running.any():
-        active = np.flatnonzero(running)
-        batch = observations[active]
-        actions = actor.mode(batch) if deterministic else actor.sample(batch, rng)
-        for row, k in enumerate(active):
-            observation, reward, terminated, truncated, _ = envs[k].step(actions[row])
-            observations[k] = observation
-            returns[k] += reward
-            lengths[k] += 1
-            if terminated or truncated:
-                running[k], fell[k] = False, terminated
-                end_x[k] = float(envs[k].unwrapped.data.qpos[0])
-    dt = envs[0].unwrapped.dt
-    speed = (end_x - start_x) / (lengths * dt)
+    policy = actor.mode if deterministic else lambda observations: actor.sample(observations, rng)
+    result = rollout_policy(policy, env_name, episodes, seed)
     return {
-        "return_mean": float(returns.mean()),
-        "return_std": float(returns.std()),
-        "normalized_mean": float(normalized_score(env_name, returns.mean())),
-        "length_mean": float(lengths.mean()),
-        "falls": int(fell.sum()),
-        "forward_speed": float(speed.mean()),
-        "returns": returns.round(3).tolist(),
+        "return_mean": float(result.returns.mean()),
+        "return_std": float(result.returns.std()),
+        "normalized_mean": float(normalized_score(env_name, result.returns.mean())),
+        "length_mean": float(result.lengths.mean()),
+        "falls": int(result.fell.sum()),
+        "forward_speed": float(result.forward_speed.mean()),
+        "returns": result.returns.round(3).tolist(),
     }
 
 

@@ -12,6 +12,7 @@ import typer
 from rediffuser._io import write_json_atomic
 from rediffuser.cli._app import app
 from rediffuser.cli._common import unique_seeds
+from rediffuser.errors import ConfigError
 from rediffuser.evaluation.loading import PLANNERS, ConfidenceOptions, build_planner
 from rediffuser.evaluation.maze2d import evaluate_maze2d
 from rediffuser.evaluation.results import print_table
@@ -67,6 +68,11 @@ def evaluate(
     """Evaluate a planner: per-seed and overall normalized score, success rate and time per decision."""
     seeds = unique_seeds(seeds or [0])
     out = claim_output(out, RESULT_JSON)
+    if is_locomotion(env):
+        _evaluate_locomotion(checkpoint, env, planner, episodes, seeds, out, device, progress)
+        return
+    if planner == "bc":
+        raise ConfigError("--planner bc evaluates on the locomotion environments (hopper, walker2d, halfcheetah)")
     plot_path = claim_output(out.with_suffix(".png"), PLOT, option="the plot beside --out") if plot else None
     options = ConfidenceOptions(confidence, beta, p, horizon_gap, samples_per_horizon, selection)
     built = build_planner(
@@ -85,6 +91,45 @@ def evaluate(
     write_json_atomic(out, result)
     print_table([result], title=f"{planner} on {result['env']}")
     typer.echo(f"wrote {out}" + (f" and {plot_path}" if plot_path else ""))
+
+
+def is_locomotion(env: str) -> bool:
+    from rediffuser.envs.locomotion import locomotion_spec
+
+    try:
+        locomotion_spec(env)
+    except ConfigError:
+        return False
+    return True
+
+
+def _evaluate_locomotion(
+    checkpoint: Path, env: str, planner: str, episodes: int, seeds: list[int], out: Path, device: str, progress: bool
+) -> None:
+    """Locomotion: behaviour cloning today; the Diffuser planners need value-guided replanning (not built yet)."""
+    from rediffuser.baselines.bc import load_bc_policy
+    from rediffuser.envs.locomotion import locomotion_spec
+    from rediffuser.evaluation.locomotion import evaluate_locomotion
+    from rediffuser.presets import require_task_dims
+
+    if planner != "bc":
+        raise ConfigError(
+            f"--planner {planner} on {env} needs value-guided replanning at every step, which this version does "
+            "not have yet; evaluate a behaviour-cloning run with --planner bc"
+        )
+    policy, meta = load_bc_policy(checkpoint, pick_device(device))
+    spec = locomotion_spec(env)
+    dataset = meta["dataset"]
+    require_task_dims(spec.name, dataset["observation_dim"], dataset["action_dim"], f"the checkpoint {checkpoint}")
+    if meta.get("task") != spec.name:
+        raise ConfigError(f"the checkpoint was trained for '{meta.get('task')}', not for {spec.name}")
+    description = {"planner": "bc", "dataset": dataset["name"], "step": meta.get("step")}
+    result = evaluate_locomotion(policy.act, spec.name, episodes, seeds, description, progress)
+    result["checkpoint"] = str(resolve_checkpoint_dir(checkpoint))
+    result["machine"] = machine()
+    write_json_atomic(out, result)
+    print_table([result], title=f"bc on {result['env']}")
+    typer.echo(f"wrote {out}")
 
 
 @app.command("export")

@@ -7,6 +7,7 @@ from typing import Annotated
 
 import typer
 
+from rediffuser.baselines.bc import BCConfig, bc_preset, prepare_bc_run
 from rediffuser.cli._app import train_app
 from rediffuser.cli._common import open_dataset, overrides_help, task_goal
 from rediffuser.config import DiffuserConfig, ValueConfig, apply_overrides
@@ -87,6 +88,30 @@ def train_value(
     data, name = open_dataset(dataset, progress)
     goal = task_goal(task)
     _fit(prepare_value_run(data, name, task, config, out, pick_device(device), goal, diffuser, progress, tensorboard))
+
+
+@train_app.command("bc")
+def train_bc(
+    dataset: DatasetOption,
+    preset: Annotated[str, typer.Option("--preset", help="Named settings: paper, quick, tiny.")] = "quick",
+    task: TaskOption = None,
+    steps: StepsOption = None,
+    seed: SeedOption = None,
+    out: OutOption = None,
+    overrides: Annotated[list[str] | None, typer.Option("--set", help=overrides_help(BCConfig))] = None,
+    device: DeviceOption = "auto",
+    progress: ProgressOption = True,
+    tensorboard: TensorboardOption = False,
+) -> None:
+    """Train the behaviour-cloning baseline (MLP, tanh actions, MSE to the dataset's actions)."""
+    task = task or task_of(dataset)
+    config = _configure(bc_preset(preset), steps, seed, overrides or [])
+    out = claim_output(out or Path("runs") / f"{task}-{preset}-bc", TRAINING_RUN)
+    data, name = open_dataset(dataset, progress)
+    trainer = prepare_bc_run(data, name, task, config, out, pick_device(device), progress, tensorboard)
+    metrics = trainer.fit()
+    loss = f", last loss {metrics['loss']:.4f}" if metrics else ""
+    typer.echo(f"trained to step {trainer.step}{loss}; checkpoint: {trainer.checkpoint_dir}")
 
 
 def _fit(run: TrainingRun) -> None:

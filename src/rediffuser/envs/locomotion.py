@@ -9,6 +9,7 @@ numbers across versions, so scores measured here are "D4RL-normalized on Gymnasi
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -63,3 +64,49 @@ def make_locomotion_env(name: str, **kwargs) -> gym.Env:
 def forward_position(env: gym.Env) -> float:
     """The torso's x position (forward progress), read from the simulator."""
     return float(env.unwrapped.data.qpos[0])
+
+
+@dataclass
+class Rollouts:
+    """Episodes of one lockstep rollout: returns, lengths, falls and mean forward speed per episode."""
+
+    returns: np.ndarray
+    lengths: np.ndarray
+    fell: np.ndarray
+    forward_speed: np.ndarray
+    decisions: int
+    seconds_in_policy: float
+
+
+def rollout_policy(
+    act: Callable[[np.ndarray], np.ndarray], name: str, episodes: int, seed: int, max_steps: int = MAX_EPISODE_STEPS
+) -> Rollouts:
+    """Run ``episodes`` episodes in lockstep, one batched ``act(observations [n, obs]) -> actions [n, act]`` call
+    per step for the episodes still running; episode ``k`` resets with seed ``seed + k``."""
+    import time
+
+    if episodes < 1:
+        raise ConfigError(f"episodes must be at least 1, got {episodes}")
+    envs = [make_locomotion_env(name, disable_env_checker=True) for _ in range(episodes)]
+    observations = np.stack([env.reset(seed=seed + k)[0] for k, env in enumerate(envs)])
+    start_x = np.array([forward_position(env) for env in envs])
+    end_x = start_x.copy()
+    returns, lengths = np.zeros(episodes), np.zeros(episodes, dtype=np.int64)
+    running, fell = np.ones(episodes, dtype=bool), np.zeros(episodes, dtype=bool)
+    decisions, policy_seconds = 0, 0.0
+    while running.any():
+        active = np.flatnonzero(running)
+        began = time.perf_counter()
+        actions = np.asarray(act(observations[active]))
+        policy_seconds += time.perf_counter() - began
+        decisions += len(active)
+        for row, k in enumerate(active):
+            observation, reward, terminated, truncated, _ = envs[k].step(actions[row])
+            observations[k] = observation
+            returns[k] += reward
+            lengths[k] += 1
+            if terminated or truncated or lengths[k] >= max_steps:
+                running[k], fell[k] = False, bool(terminated)
+                end_x[k] = forward_position(envs[k])
+    speed = (end_x - start_x) / (lengths * envs[0].unwrapped.dt)
+    return Rollouts(returns, lengths, fell, speed, decisions, policy_seconds)

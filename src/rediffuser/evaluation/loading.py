@@ -18,7 +18,7 @@ from rediffuser.planning.selection import check_beta
 from rediffuser.presets import require_task_dims
 from rediffuser.training.runs import load_diffusion_model
 
-PLANNERS = ("diffuser", "rediffuser")
+PLANNERS = ("diffuser", "rediffuser", "bc")
 
 
 @dataclass

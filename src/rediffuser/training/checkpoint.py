@@ -158,7 +158,7 @@ def load_checkpoint(path: str | os.PathLike[str], with_trainer: bool = False) ->
     return checkpoint
 
 
-KINDS = ("diffuser", "value", "confidence")
+KINDS = ("diffuser", "value", "confidence", "bc")
 _MODEL_SCHEMA = {"task": str, "config": dict, "normalizer": dict, "dataset": dict}
 _DATASET_SCHEMA = {"name": str, "fingerprint": str, "observation_dim": int, "action_dim": int}
 _CONFIDENCE_SCHEMA = {"task": str, "output_dim": int, "distance": str, "input": dict, "normalization": dict}

@@ -50,7 +50,7 @@ def build_windows(
 
 
 @contextlib.contextmanager
-def _seeded(seed: int) -> Iterator[None]:
+def seeded(seed: int) -> Iterator[None]:
     """Initialise weights from ``seed`` without disturbing the global random state."""
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
@@ -91,7 +91,7 @@ def prepare_diffuser_run(
     """Set up Diffuser training (Eq. of the weighted L2 loss in :meth:`GaussianDiffusion.loss`)."""
     require_task_dims(task, data.observation_dim, data.action_dim, f"dataset '{dataset_name}'")
     windows = build_windows(data, config, goal)
-    with _seeded(config.train.seed):
+    with seeded(config.train.seed):
         diffusion = build_diffusion(config, data.observation_dim, data.action_dim)
 
     def loss(batch: Any, generator: torch.Generator) -> torch.Tensor:
@@ -117,7 +117,7 @@ def prepare_value_run(
     """Set up value training on noisy windows; optionally check it pairs with a Diffuser checkpoint."""
     require_task_dims(task, data.observation_dim, data.action_dim, f"dataset '{dataset_name}'")
     windows = build_windows(data, config, goal, with_values=True)
-    with _seeded(config.train.seed):
+    with seeded(config.train.seed):
         value = build_value(config, data.observation_dim, data.action_dim)
 
     def loss(batch: Any, generator: torch.Generator) -> torch.Tensor:

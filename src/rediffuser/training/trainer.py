@@ -13,7 +13,7 @@ import math
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -22,12 +22,20 @@ from tqdm.auto import tqdm
 
 from rediffuser._io import atomic_path
 from rediffuser.config import TrainConfig
-from rediffuser.data.windows import Batch, WindowDataset
+from rediffuser.data.windows import Batch
 from rediffuser.errors import CheckpointError, ConfigError, DivergenceError
 from rediffuser.outputs import TRAINING_RUN, claim_output
 from rediffuser.training.checkpoint import CHECKPOINT_DIR, load_checkpoint, save_checkpoint
 
-LossFn = Callable[[Batch, torch.Generator], torch.Tensor]
+LossFn = Callable[[Any, torch.Generator], torch.Tensor]
+
+
+class BatchSource(Protocol):
+    """Where batches come from: windows (:class:`~rediffuser.data.windows.WindowDataset`) or transitions (BC)."""
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> Batch | Any:
+        """A batch (anything with ``.to(device)``) drawn with ``rng``."""
+        ...
 
 
 def pick_device(name: str | None = "auto") -> torch.device:
@@ -87,7 +95,7 @@ class Trainer:
         self,
         model: nn.Module,
         loss_fn: LossFn,
-        dataset: WindowDataset,
+        dataset: BatchSource,
         config: TrainConfig,
         out_dir: str | Path,
         meta: dict[str, Any],

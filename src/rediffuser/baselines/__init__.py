@@ -1,0 +1,1 @@
+"""Baselines reported beside the planners (behaviour cloning)."""
