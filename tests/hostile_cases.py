@@ -420,6 +420,21 @@ def _behaviour_garbage_actor(ws, fx):
     return ["behaviour", "evaluate", "--actor", str(ws / "actor.safetensors")]
 
 
+def _bc_on_a_maze(ws, fx):
+    return eval_args(copy_run(ws, fx), ws, "--planner", "bc")
+
+
+def _diffuser_on_hopper(ws, fx):
+    args = eval_args(copy_run(ws, fx), ws)
+    args[args.index("maze2d-umaze-v1")] = "hopper"
+    return args
+
+
+def _bc_on_data_of_another_task(ws, fx):
+    return ["train", "bc", "--dataset", str(fx.dataset), "--task", "hopper", "--preset", "tiny", "--out",
+            str(ws / "bc"), "--no-progress"]  # fmt: skip
+
+
 def _info_on_a_text_file(ws, fx):
     (ws / "d.hdf5").write_text("hello")
     return ["data", "info", str(ws / "d.hdf5")]
@@ -483,6 +498,9 @@ CASES: dict[str, Builder] = {
         _behaviour_into_a_user_folder,
         _behaviour_unknown_env,
         _behaviour_garbage_actor,
+        _bc_on_a_maze,
+        _diffuser_on_hopper,
+        _bc_on_data_of_another_task,
         _info_on_a_text_file,
     )
 }
