@@ -220,3 +220,25 @@ def test_behaviour_cloning_trains_resumes_and_evaluates(tmp_path, hopper_data, c
         main(["eval", "--checkpoint", str(tmp_path / "bc"), "--planner", "bc", "--env", "walker2d", "--out",
               str(tmp_path / "w.json"), "--no-progress"])  # fmt: skip
     assert done.value.code == 2 and "walker2d needs 17" in capsys.readouterr().err
+
+
+def test_medium_replay_rolls_out_the_run_snapshots_in_one_stream():
+    from rediffuser.data.locomotion_generator import generate_replay_dataset
+
+    snapshots = []
+    for k, step in enumerate((200, 400, 600)):
+        actor = constant_actor("hopper", seed=k)
+        actor.metadata["step"] = step
+        snapshots.append(actor)
+    data, stats = generate_replay_dataset(snapshots[::-1], "hopper", "hopper-medium-replay-v2", 200, 900, seed=0,
+                                          progress=False)  # fmt: skip
+    assert len(data) == 900 and data.attrs["snapshot_steps"] == "[200, 400, 600]"
+    log_probs = data.infos["action_log_probs"]
+    assert np.allclose(log_probs[:200], -3 * np.log(2.0))  # uniform warm-up actions
+    assert not np.allclose(log_probs[200:], -3 * np.log(2.0))
+    ends = np.flatnonzero(data.terminals | data.timeouts)
+    assert stats["episodes"] == len(ends) and ends[-1] < 899
+    again, _ = generate_replay_dataset(snapshots, "hopper", "x", 200, 900, seed=0, progress=False)
+    assert again.fingerprint() == data.fingerprint()
+    with pytest.raises(ConfigError, match="warm-up"):
+        generate_replay_dataset(snapshots, "hopper", "x", 100, 900, progress=False)

@@ -26,6 +26,24 @@ def shipped_actor(env: str, level: str) -> Path:
     return path
 
 
+def shipped_replay(env: str) -> tuple[list[Path], dict]:
+    """The shipped training snapshots of ``env``'s behaviour run up to its medium snapshot, and their manifest
+    (``random_steps``, ``until_step``), from which ``<env>-medium-replay-v2`` is rolled out."""
+    import json
+
+    from rediffuser.errors import DatasetError
+
+    folder = Path(str(resources.files("rediffuser") / "assets" / "behaviour" / f"{env}-replay"))
+    manifest = folder / "manifest.json"
+    if not manifest.is_file():
+        raise DatasetError(
+            f"this version ships no replay snapshots for {env}, so {env}-medium-replay-v2 cannot be generated yet; "
+            "pass your own D4RL file by path"
+        )
+    payload = json.loads(manifest.read_text())
+    return [folder / name for name in payload["snapshots"]], payload
+
+
 def shipped_checkpoint(name: str) -> Path:
     """The folder of a shipped checkpoint (see its README.md for the command and config that made it)."""
     if name not in SHIPPED:

@@ -17,7 +17,7 @@ from rediffuser.cli import evaluate as _evaluate
 from rediffuser.cli import experiment as _experiment
 from rediffuser.cli import quickstart as _quickstart
 from rediffuser.cli import train as _train
-from rediffuser.cli._app import app
+from rediffuser.cli._app import INVOCATION, app
 from rediffuser.errors import RediffuserError
 
 __all__ = ["app", "main"]
@@ -51,6 +51,7 @@ def _say_interrupted() -> None:
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the console script; turns user errors into one line on stderr and exit code 2."""
     argv = expand_multi_value_options(sys.argv[1:] if argv is None else list(argv))
+    INVOCATION[:] = argv
     try:
         code = app(args=argv, standalone_mode=False)
     except RediffuserError as error:

@@ -4,6 +4,17 @@ from __future__ import annotations
 
 import typer
 
+# The command line being run (set by ``rediffuser.cli.main``), recorded in result files.
+INVOCATION: list[str] = []
+
+
+def command_line() -> str:
+    """The current command as a shell line, e.g. ``rediffuser eval --checkpoint RUN ...``."""
+    import shlex
+
+    return shlex.join(["rediffuser", *INVOCATION])
+
+
 app = typer.Typer(
     name="rediffuser",
     help="Reliable diffusion planning: Diffuser and ReDiffuser for offline RL.",

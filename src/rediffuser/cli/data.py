@@ -88,10 +88,9 @@ def generate(
 def _generate_locomotion(known, size: int | None, seed: int, out: Path | None, actor: Path | None, progress: bool):
     from rediffuser.data.registry import data_dir, file_sha256, record_checksum, write_locomotion
 
-    if known.level == "medium-expert" and (actor is not None or size is not None):
-        raise ConfigError(
-            f"{known.name} joins the medium and expert datasets as D4RL does; it takes neither --actor nor --size"
-        )
+    if known.level in ("medium-expert", "medium-replay") and (actor is not None or size is not None):
+        what = "joins the medium and expert datasets" if known.level == "medium-expert" else "replays the run"
+        raise ConfigError(f"{known.name} {what} as D4RL does; it takes neither --actor nor --size")
     if size is not None and size < 1:
         raise ConfigError(f"--size must be at least 1, got {size}")
     if out is None and actor is not None:

@@ -10,7 +10,7 @@ import torch
 import typer
 
 from rediffuser._io import write_json_atomic
-from rediffuser.cli._app import app
+from rediffuser.cli._app import app, command_line
 from rediffuser.cli._common import unique_seeds
 from rediffuser.errors import ConfigError
 from rediffuser.evaluation.loading import PLANNERS, ConfidenceOptions, build_planner
@@ -88,6 +88,7 @@ def evaluate(
     result = evaluate_maze2d(built, env, episodes, seeds, multi_task, progress, plot_path)
     result["checkpoint"] = str(resolve_checkpoint_dir(checkpoint))
     result["machine"] = machine()
+    result["command"] = command_line()
     write_json_atomic(out, result)
     print_table([result], title=f"{planner} on {result['env']}")
     typer.echo(f"wrote {out}" + (f" and {plot_path}" if plot_path else ""))
@@ -127,6 +128,7 @@ def _evaluate_locomotion(
     result = evaluate_locomotion(policy.act, spec.name, episodes, seeds, description, progress)
     result["checkpoint"] = str(resolve_checkpoint_dir(checkpoint))
     result["machine"] = machine()
+    result["command"] = command_line()
     write_json_atomic(out, result)
     print_table([result], title=f"bc on {result['env']}")
     typer.echo(f"wrote {out}")

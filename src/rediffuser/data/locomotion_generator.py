@@ -12,6 +12,7 @@ order they finish; everything is seeded from one ``SeedSequence``, so a seed giv
 
 from __future__ import annotations
 
+import itertools
 import json
 import time
 from dataclasses import dataclass
@@ -199,3 +200,79 @@ def concatenate_medium_expert(medium: OfflineDataset, expert: OfflineDataset, na
         infos={key: join(medium.infos[key], expert.infos[key]) for key in medium.infos},
         attrs=attrs,
     )
+
+
+def generate_replay_dataset(
+    snapshots: list[TanhGaussianActor], env_name: str, dataset_name: str, random_steps: int, until_step: int,
+    seed: int = 0, progress: bool = True,
+) -> tuple[OfflineDataset, dict]:  # fmt: skip
+    """An approximation of the behaviour run's replay buffer up to the medium snapshot (D4RL's medium-replay).
+
+    One environment stream, as the learner saw it: ``random_steps`` uniformly random actions (SAC's warm-up),
+    then each snapshot (sorted by its ``step`` metadata) acts, with sampled actions, for the steps from its own
+    step to the next snapshot's (the last one up to ``until_step``, the medium snapshot's step); episodes run on
+    across the switches. The learner's buffer itself is hundreds of
+    MB; its actors every 10k steps are a few hundred KB each, and rolling them out takes minutes.
+    """
+    spec = locomotion_spec(env_name)
+    ordered = sorted(snapshots, key=lambda actor: int(actor.metadata.get("step", 0)))
+    steps = [int(actor.metadata.get("step", 0)) for actor in ordered]
+    bounds = [*steps, until_step]
+    if not ordered or steps[0] != random_steps or any(b <= a for a, b in itertools.pairwise(bounds)):
+        raise ConfigError(
+            f"replay snapshots must start at the warm-up's end (step {random_steps}) and increase to {until_step}; "
+            f"got {steps[:6]}"
+        )
+    schedule = [(None, random_steps)] + [
+        (actor, b - a) for actor, (a, b) in zip(ordered, itertools.pairwise(bounds), strict=True)
+    ]
+    sequence = np.random.SeedSequence(seed)
+    action_rng = np.random.default_rng(sequence.spawn(1)[0])
+    env = make_locomotion_env(spec.name)
+    observation = env.reset(seed=int(sequence.generate_state(1)[0]))[0]
+    episodes, episode = [], _new_episode()
+    total = sum(length for _, length in schedule)
+    bar = tqdm(total=total, unit="step", unit_scale=True, disable=not progress, desc=dataset_name, leave=False)
+    began = time.perf_counter()
+    for actor, length in schedule:
+        for _ in range(length):
+            if actor is None:
+                action = action_rng.uniform(-1.0, 1.0, spec.action_dim).astype(np.float32)
+                log_prob = float(-spec.action_dim * np.log(2.0))
+            else:
+                noise = action_rng.standard_normal((1, spec.action_dim), dtype=np.float32)
+                mean, std = actor.distribution(observation[None])
+                action = np.tanh(mean + std * noise)[0]
+                log_prob = float(tanh_gaussian_log_prob(actor, observation[None], noise)[0])
+            data = env.unwrapped.data
+            episode.qpos.append(data.qpos.copy())
+            episode.qvel.append(data.qvel.copy())
+            next_observation, reward, terminated, truncated, _ = env.step(action)
+            episode.observations.append(observation.copy())
+            episode.actions.append(action)
+            episode.log_probs.append(log_prob)
+            episode.rewards.append(float(reward))
+            episode.next_observations.append(next_observation)
+            observation = next_observation
+            if terminated or truncated:
+                episode.terminal, episode.timeout = bool(terminated), bool(truncated and not terminated)
+                episodes.append(episode)
+                episode = _new_episode()
+                observation = env.reset()[0]
+        bar.update(length)
+    bar.close()
+    episodes.append(episode)  # the trailing partial episode, with neither flag
+    returns = np.array([sum(e.rewards) for e in episodes[:-1]])
+    stats = {
+        "episodes": len(episodes) - 1,
+        "return_mean": float(returns.mean()) if len(returns) else float("nan"),
+        "normalized_mean": float(normalized_score(spec.name, returns.mean())) if len(returns) else float("nan"),
+        "seconds": round(time.perf_counter() - began, 1),
+    }
+    attrs = {
+        "env_name": dataset_name, "env_id": spec.env_id, "size": total, "seed": int(seed),
+        "generator": GENERATOR_NAME + ".replay", "generator_version": GENERATOR_VERSION,
+        "rediffuser_version": rediffuser.__version__, "snapshot_steps": json.dumps(steps),
+        "random_steps": random_steps, "max_episode_steps": MAX_EPISODE_STEPS, COMPLETE_ATTR: True,
+    }  # fmt: skip
+    return episodes_to_dataset(episodes, attrs), stats

@@ -16,8 +16,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from rediffuser.envs.locomotion import locomotion_spec, normalized_score, rollout_policy
-from rediffuser.errors import ConfigError
-from rediffuser.evaluation.results import summarize_seeds
+from rediffuser.evaluation.results import check_protocol, summarize_seeds
 
 
 def evaluate_locomotion(
@@ -29,10 +28,7 @@ def evaluate_locomotion(
     progress: bool = True,
 ) -> dict[str, Any]:
     """Roll ``act`` out for ``seeds`` x ``episodes``; ``planner`` describes it in the result."""
-    if episodes < 1:
-        raise ConfigError(f"--episodes must be at least 1, got {episodes}")
-    if not seeds:
-        raise ConfigError("give at least one seed (--seeds 0 1 2)")
+    check_protocol(episodes, seeds)
     spec = locomotion_spec(env_name)
     per_seed, decisions, policy_seconds = [], 0, 0.0
     began = time.perf_counter()

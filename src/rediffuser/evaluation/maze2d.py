@@ -16,8 +16,7 @@ import torch
 from tqdm.auto import tqdm
 
 from rediffuser.envs.maze2d import GOAL_RADIUS, Maze2DEnv, canonical_env_name, normalized_score, parse_env_name
-from rediffuser.errors import ConfigError
-from rediffuser.evaluation.results import summarize_seeds
+from rediffuser.evaluation.results import check_protocol, summarize_seeds
 from rediffuser.planning.base import Plan, Planner
 from rediffuser.planning.controllers import maze2d_follow_actions
 
@@ -121,10 +120,7 @@ def evaluate_maze2d(
     n_plot: int = 6,
 ) -> dict[str, Any]:
     """Evaluate ``planner`` on ``env_name`` over ``seeds`` x ``episodes``; optionally plot a few episodes."""
-    if episodes < 1:
-        raise ConfigError(f"--episodes must be at least 1, got {episodes}")
-    if not seeds:
-        raise ConfigError("give at least one seed (--seeds 0 1 2)")
+    check_protocol(episodes, seeds)
     env_name = canonical_env_name(env_name)
     per_seed = []
     first_seed_plots = None

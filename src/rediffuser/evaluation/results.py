@@ -10,6 +10,16 @@ from typing import Any
 import numpy as np
 
 
+def check_protocol(episodes: int, seeds: Sequence[int]) -> None:
+    """Refuse an evaluation of no episode or no seed (one line, exit 2 from the command line)."""
+    from rediffuser.errors import ConfigError
+
+    if episodes < 1:
+        raise ConfigError(f"--episodes must be at least 1, got {episodes}")
+    if not seeds:
+        raise ConfigError("give at least one seed (--seeds 0 1 2)")
+
+
 def summarize_seeds(per_seed_scores: Sequence[Sequence[float]]) -> dict[str, float]:
     """Overall statistics of normalized scores grouped by seed.
 
