@@ -4,10 +4,7 @@ from __future__ import annotations
 
 import sys
 
-INTERRUPTED = (
-    "interrupted: files are written atomically, so nothing is half-written; run the same command again to "
-    "resume (training and experiments continue from their last checkpoint)"
-)
+from rediffuser.errors import INTERRUPTED
 
 
 def main() -> None:

@@ -7,6 +7,11 @@ line to stderr and exits with status 2, without a traceback.
 
 from __future__ import annotations
 
+INTERRUPTED = (
+    "interrupted: files are written atomically, so nothing is half-written; run the same command again to "
+    "resume (training and experiments continue from their last checkpoint)"
+)
+
 
 class RediffuserError(Exception):
     """A problem the user can fix; the message says what it is and how to fix it."""

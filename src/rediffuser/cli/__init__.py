@@ -9,7 +9,6 @@ import sys
 
 import typer
 
-from rediffuser._entry import INTERRUPTED
 from rediffuser.cli import behaviour as _behaviour
 from rediffuser.cli import confidence as _confidence
 from rediffuser.cli import data as _data
@@ -18,7 +17,7 @@ from rediffuser.cli import experiment as _experiment
 from rediffuser.cli import quickstart as _quickstart
 from rediffuser.cli import train as _train
 from rediffuser.cli._app import INVOCATION, app
-from rediffuser.errors import RediffuserError
+from rediffuser.errors import INTERRUPTED, RediffuserError
 
 __all__ = ["app", "main"]
 _registered = (_behaviour, _confidence, _data, _evaluate, _experiment, _quickstart, _train)
