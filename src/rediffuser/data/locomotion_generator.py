@@ -77,7 +77,7 @@ def rollout_episodes(
     sequence = np.random.SeedSequence(seed)
     action_rng = np.random.default_rng(sequence.spawn(1)[0])
     env_seeds = sequence.generate_state(n_envs).tolist()
-    envs = [make_locomotion_env(spec.name) for _ in range(n_envs)]
+    envs = [make_locomotion_env(spec.name, disable_env_checker=True) for _ in range(n_envs)]
     observations = np.stack([env.reset(seed=int(s))[0] for env, s in zip(envs, env_seeds, strict=True)])
     running = [_new_episode() for _ in envs]
     finished: list[Episode] = []
@@ -228,7 +228,7 @@ def generate_replay_dataset(
     ]
     sequence = np.random.SeedSequence(seed)
     action_rng = np.random.default_rng(sequence.spawn(1)[0])
-    env = make_locomotion_env(spec.name)
+    env = make_locomotion_env(spec.name, disable_env_checker=True)
     observation = env.reset(seed=int(sequence.generate_state(1)[0]))[0]
     episodes, episode = [], _new_episode()
     total = sum(length for _, length in schedule)
