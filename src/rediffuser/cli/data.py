@@ -35,7 +35,7 @@ def generate(
         str,
         typer.Argument(
             help="Dataset to generate: maze2d-umaze / -medium / -large (-v1 optional), or <env>-<level>-v2 with env "
-            "hopper, walker2d, halfcheetah and level medium, expert, medium-expert."
+            "hopper, walker2d, halfcheetah and level medium, expert, medium-expert, medium-replay."
         ),
     ],
     size: Annotated[
