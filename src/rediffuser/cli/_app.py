@@ -22,7 +22,9 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-train_app = typer.Typer(help="Train models (diffusion planner, value function, confidence, behaviour cloning).", no_args_is_help=True)
+train_app = typer.Typer(
+    help="Train models (diffusion planner, value function, confidence, behaviour cloning).", no_args_is_help=True
+)
 data_app = typer.Typer(help="Generate and inspect offline datasets.", no_args_is_help=True)
 decisions_app = typer.Typer(help="Historical decisions for ReDiffuser's confidence function.", no_args_is_help=True)
 app.add_typer(train_app, name="train")
