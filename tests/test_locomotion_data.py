@@ -132,7 +132,8 @@ def test_named_locomotion_datasets_are_generated_once_cached_and_checked(shipped
     assert load_d4rl(path).fingerprint() == reference  # rebuilt deterministically
 
 
-def test_cli_generate_with_a_user_actor(tmp_path, capsys):
+def test_cli_generate_with_a_user_actor(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("REDIFFUSER_DATA", str(tmp_path / "cache"))
     actor = save_actor(constant_actor("walker2d"), tmp_path / "actor.safetensors")
     out = tmp_path / "w.hdf5"
     main(["data", "generate", "walker2d-medium-v2", "--actor", str(actor), "--size", "300", "--out", str(out),
@@ -143,7 +144,7 @@ def test_cli_generate_with_a_user_actor(tmp_path, capsys):
     assert (tmp_path / "w.hdf5.sha256").is_file()
     save_d4rl(tmp_path / "copy.hdf5", data)  # the written file round-trips through the D4RL loader
     with pytest.raises(SystemExit) as done:
-        main(["data", "generate", "hopper-medium-replay-v2", "--no-progress"])
+        main(["data", "generate", "walker2d-medium-replay-v2", "--no-progress"])  # no walker2d run shipped yet
     assert done.value.code == 2
 
 
@@ -242,3 +243,16 @@ def test_medium_replay_rolls_out_the_run_snapshots_in_one_stream():
     assert again.fingerprint() == data.fingerprint()
     with pytest.raises(ConfigError, match="warm-up"):
         generate_replay_dataset(snapshots, "hopper", "x", 100, 900, progress=False)
+
+
+def test_shipped_hopper_actors_load_and_match_their_manifest():
+    from rediffuser.assets import shipped_actor, shipped_replay
+    from rediffuser.behaviour.actor import load_actor
+
+    medium = load_actor(shipped_actor("hopper", "medium"))
+    assert medium.metadata["env_id"] == "Hopper-v4" and medium.metadata["step"] == 260_000
+    assert medium.observation_dim == 11 and medium.action_dim == 3
+    paths, manifest = shipped_replay("hopper")
+    steps = [load_actor(path).metadata["step"] for path in paths]
+    assert steps[0] == manifest["random_steps"] and steps == sorted(steps) and steps[-1] < manifest["until_step"]
+    assert manifest["until_step"] == medium.metadata["step"]
