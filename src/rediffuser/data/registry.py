@@ -276,6 +276,7 @@ def resolve_dataset(name_or_path: str | os.PathLike[str], progress: bool = True)
         problem = cache_problem(target, expected)
         if problem is None:
             return target
+        require_sources(expected)
         if problem != "missing":
             print(f"cached {expected.name} at {target} is unusable ({problem}); regenerating it", file=sys.stderr)
         print(f"generating {expected.name} ({expected.size:,} transitions) once, cached at {target}", file=sys.stderr)
@@ -295,6 +296,20 @@ def write_cached(target: Path, expected: DatasetRecipe, progress: bool = True) -
         write_locomotion(target, expected, progress=progress)
     record_checksum(target)
     return target
+
+
+def require_sources(expected: DatasetRecipe) -> None:
+    """Refuse, before announcing a generation, a locomotion dataset whose shipped behaviour files are missing."""
+    from rediffuser.assets import shipped_actor, shipped_replay
+
+    if expected.family != "locomotion":
+        return
+    assert expected.env is not None
+    if expected.level == "medium-replay":
+        shipped_replay(expected.env)
+    for level in ("medium", "expert") if expected.level == "medium-expert" else (expected.level,):
+        if level in ("medium", "expert"):
+            shipped_actor(expected.env, level)
 
 
 def write_locomotion(
