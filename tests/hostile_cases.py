@@ -411,6 +411,11 @@ def _behaviour_into_a_user_folder(ws, fx):
     return ["behaviour", "train", "--env", "hopper", "--out", str(victim(ws)), "--steps", "64"]
 
 
+def _behaviour_below_a_file(ws, fx):
+    (ws / "file.txt").write_text("keep")
+    return ["behaviour", "train", "--env", "hopper", "--out", str(ws / "file.txt" / "run"), "--steps", "64"]
+
+
 def _behaviour_unknown_env(ws, fx):
     return ["behaviour", "train", "--env", "ant", "--out", str(ws / "b"), "--steps", "64"]
 
@@ -496,6 +501,7 @@ CASES: dict[str, Builder] = {
         _quickstart_ddpm_with_steps,
         _experiment_into_a_user_folder,
         _behaviour_into_a_user_folder,
+        _behaviour_below_a_file,
         _behaviour_unknown_env,
         _behaviour_garbage_actor,
         _bc_on_a_maze,

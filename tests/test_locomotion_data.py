@@ -256,3 +256,5 @@ def test_shipped_hopper_actors_load_and_match_their_manifest():
     steps = [load_actor(path).metadata["step"] for path in paths]
     assert steps[0] == manifest["random_steps"] and steps == sorted(steps) and steps[-1] < manifest["until_step"]
     assert manifest["until_step"] == medium.metadata["step"]
+    expert = load_actor(shipped_actor("hopper", "expert"))
+    assert expert.metadata["step"] > medium.metadata["step"] and expert.metadata["env_id"] == "Hopper-v4"

@@ -97,6 +97,13 @@ def _is_experiment(path: Path) -> bool:
     return marker is not None and "preset" in marker
 
 
+def _is_behaviour_run(path: Path) -> bool:
+    config = _json_object(path / "config.json")
+    return config is not None and "updates_every" in config and _only(
+        path, {"config.json", "curve.jsonl", "state", "replay", "snapshots"}
+    )
+
+
 RESULT_JSON = OutputKind("result file", False, _is_result_json, "results.json")
 PLOT = OutputKind("plot", False, _is_matplotlib_png, "results.png")
 DATASET = OutputKind("generated dataset", False, _is_generated_dataset, "dataset.hdf5")
@@ -104,6 +111,7 @@ DECISIONS = OutputKind("decisions file", False, _is_decisions_file, "decisions.s
 EXPORTED_CHECKPOINT = OutputKind("exported checkpoint", True, _is_exported_checkpoint, "exported-model")
 TRAINING_RUN = OutputKind("training run", True, _is_training_run, "runs/my-run", "resuming")
 EXPERIMENT = OutputKind("experiment folder", True, _is_experiment, "results/my-experiment", "resuming")
+BEHAVIOUR_RUN = OutputKind("behaviour run", True, _is_behaviour_run, "runs/behaviour/hopper", "resuming")
 
 
 def _nearest_existing(path: Path) -> Path:

@@ -10,6 +10,7 @@ import typer
 
 from rediffuser.cli._app import behaviour_app
 from rediffuser.errors import ConfigError
+from rediffuser.outputs import BEHAVIOUR_RUN, claim_output
 
 
 def _eta(seconds: float) -> str:
@@ -46,7 +47,7 @@ def train(
         learning_starts=learning_starts,
         updates_every=updates_every,
     )
-    run = BehaviourRun(config, out.expanduser())
+    run = BehaviourRun(config, claim_output(out, BEHAVIOUR_RUN))
     run.check_config()
     start = run.completed_step()
     if start:
