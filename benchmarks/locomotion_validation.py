@@ -22,6 +22,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import RESULTS, pin_to_one_core, provenance
+from rediffuser._io import write_json_atomic
 
 D4RL_REFERENCE = {
     "source": "shared/specs/locomotion.md (D4RL's recipe; medium-replay sizes reported, not confirmed)",
@@ -91,10 +92,7 @@ def main() -> None:
         "datasets": rows,
         "not_available": unavailable,
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(payload, indent=2) + "\n")
-    tmp.replace(args.out)
+    write_json_atomic(args.out, payload)
 
 
 if __name__ == "__main__":

@@ -28,6 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from _common import RESULTS, pin_to_one_core, provenance
+from rediffuser._io import write_json_atomic
 
 
 def hostile_inputs(root: Path) -> dict:
@@ -159,10 +160,7 @@ def main() -> None:
     hostile, resume = result["hostile_inputs"], result["kill_and_resume"]
     print(f"hostile inputs: {hostile['passed']} / {hostile['tried']} pass; kill-and-resume: {resume['trials']} "
           f"trials, all identical: {resume['all_identical']}; checksum {result['dataset_checksum']}")  # fmt: skip
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(result, indent=2) + "\n")
-    tmp.replace(args.out)
+    write_json_atomic(args.out, result)
 
 
 if __name__ == "__main__":

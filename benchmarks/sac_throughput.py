@@ -11,7 +11,6 @@ ratio. The result decides the library and setting of ``rediffuser behaviour trai
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -21,6 +20,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import RESULTS, pin_to_one_core, provenance
+from rediffuser._io import write_json_atomic
 
 
 def measure(library: str, updates_every: int, steps: int) -> float:
@@ -68,10 +68,7 @@ def main() -> None:
         "steps_timed": args.steps,
         "results": rows,
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(payload, indent=2) + "\n")
-    tmp.replace(args.out)
+    write_json_atomic(args.out, payload)
 
 
 def _cpu_model() -> str:

@@ -10,7 +10,7 @@ import typer
 
 from rediffuser.cli._app import behaviour_app
 from rediffuser.errors import ConfigError
-from rediffuser.outputs import BEHAVIOUR_RUN, claim_output
+from rediffuser.outputs import BEHAVIOUR_RUN, RESULT_JSON, claim_output
 
 
 def _eta(seconds: float) -> str:
@@ -75,6 +75,7 @@ def evaluate(
     deterministic: Annotated[
         bool, typer.Option("--deterministic/--sampled", help="Mean actions instead of sampled ones.")
     ] = False,
+    out: Annotated[Path | None, typer.Option("--out", help="Also write the result as JSON here.")] = None,
 ) -> None:
     """Roll out an exported actor and print its return, normalized score, falls and forward speed."""
     from rediffuser.behaviour.actor import load_actor
@@ -82,6 +83,7 @@ def evaluate(
 
     if episodes <= 0:
         raise ConfigError(f"--episodes must be positive, got {episodes}")
+    out = claim_output(out, RESULT_JSON) if out is not None else None
     policy = load_actor(actor)
     env = str(policy.metadata.get("env", ""))
     if not env:
@@ -91,3 +93,13 @@ def evaluate(
         f"{env}: return {result['return_mean']:.1f} ± {result['return_std']:.1f}, normalized "
         f"{result['normalized_mean']:.1f}, falls {result['falls']}/{episodes}, speed {result['forward_speed']:.2f} m/s"
     )
+    if out is not None:
+        from rediffuser._io import write_json_atomic
+        from rediffuser.cli._app import command_line
+        from rediffuser.cli.evaluate import machine
+
+        overall = {"normalized_mean": result["normalized_mean"], "episodes": episodes, "seed": seed}
+        payload = {"command": command_line(), "actor": str(actor), "actor_metadata": policy.metadata,
+                   "deterministic": deterministic, "overall": overall, "result": result,
+                   "machine": machine()}  # fmt: skip
+        write_json_atomic(out, payload)
