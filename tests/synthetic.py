@@ -57,3 +57,53 @@ def locomotion_like(n_episodes: int = 12, max_length: int = 40, obs_dim: int = 1
         terminals=np.concatenate(terminals),
         timeouts=np.concatenate(timeouts),
     )
+
+
+class SyntheticEpisodes:
+    """An episode batch for any registered task, without a simulator (the rollout harness's test double).
+
+    ``env_name`` is the task's name. A step moves the state by 0.05 x the action (padded or cut to the state size);
+    a task without actions (KUKA: plans are states) sets the state to the action, as position control would. The
+    reward is ``-|state[:2]|``; episodes last ``max_steps`` steps; goal-conditioned tasks get random goals.
+    """
+
+    def __init__(self, env_name: str, episodes: int, seed: int, multi_task: bool = False) -> None:
+        from rediffuser.tasks import get_task
+
+        self.task = get_task(env_name)
+        self.max_steps = 45 if self.task.control.kind == "stages" else 5  # stages: 3 plans of 16 states
+        self.env_name = f"synthetic-{env_name}"
+        rng = np.random.default_rng(seed)
+        dim = self.task.observation_dim
+        self.observations = rng.uniform(0.0, 1.0, (episodes, dim))
+        self.goals = rng.uniform(0.0, 1.0, (episodes, dim)) if self.task.goal_conditioned else None
+        self.running = np.ones(episodes, dtype=bool)
+        self.returns = np.zeros(episodes)
+        self.steps = np.zeros(episodes, dtype=int)
+
+    def follow(self, plans, t: int) -> np.ndarray:
+        """Position control for state-only plans (KUKA), the planned actions otherwise."""
+        if self.task.action_dim == 0:
+            return np.stack([p.observations[min(t + 1, len(p.observations) - 1)] for p in plans])
+        return np.stack([p.actions[min(t, len(p.actions) - 1)] for p in plans])
+
+    def step(self, rows: np.ndarray, actions: np.ndarray) -> None:
+        dim = self.observations.shape[1]
+        for row, action in zip(rows, np.asarray(actions, dtype=np.float64), strict=True):
+            if self.task.action_dim == 0:
+                self.observations[row] = action
+            else:
+                move = np.zeros(dim)
+                move[: min(dim, len(action))] = action[:dim]
+                self.observations[row] += 0.05 * move
+            self.returns[row] -= float(np.linalg.norm(self.observations[row, :2]))
+            self.steps[row] += 1
+            if self.steps[row] >= self.max_steps:
+                self.running[row] = False
+
+    def results(self) -> dict:
+        return {
+            "raw_returns": self.returns.tolist(),
+            "normalized_scores": (100.0 + self.returns).tolist(),
+            "success_rate": float(np.mean(self.steps >= self.max_steps)),
+        }

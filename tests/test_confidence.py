@@ -24,8 +24,9 @@ from rediffuser.confidence import (
     train_confidence,
     truncate,
 )
-from rediffuser.confidence.decisions import REFERENCE_BOXES, augmentation_index
-from rediffuser.confidence.rnd import ARCHITECTURES, OUTPUT_DIMS, rnd_distance
+from rediffuser.confidence.decisions import augmentation_index
+from rediffuser.confidence.rnd import ARCHITECTURES, rnd_distance
+from rediffuser.tasks import get_task
 from rediffuser.config import apply_overrides
 from rediffuser.errors import CheckpointError, ConfigError, DatasetError
 from rediffuser.evaluation.loading import build_planner
@@ -94,17 +95,23 @@ def test_a_sampled_short_plan_gets_the_layout_of_a_truncated_long_one():
 
 
 def test_horizon_sets_and_augmentation():
-    assert horizon_set(16, 4) == [4, 8, 12, 16]
+    assert horizon_set(4, 16, 4) == [4, 8, 12, 16]
+    assert horizon_set(96, 128, 8) == [96, 104, 112, 120, 128]  # KUKA
+    assert get_task("kuka").confidence.horizons(128) == [96, 104, 112, 120, 128]
+    assert get_task("maze2d-large").confidence.horizons(384) == list(range(32, 385, 32))
+    assert get_task("hopper").confidence.horizons(32) == [32]
     with pytest.raises(ConfigError, match="gap 5 does not divide the horizon 16"):
-        horizon_set(16, 5)
+        horizon_set(5, 16, 5)
+    with pytest.raises(ConfigError, match="do not end at 128"):
+        horizon_set(96, 128, 7)
     generator = torch.Generator().manual_seed(0)
-    source, horizons = augmentation_index(3, 16, 4, "paper", generator)
+    source, horizons = augmentation_index(3, [4, 8, 12, 16], "paper", generator)
     assert source.tolist() == [0, 0, 0, 0, 1, 1, 1, 1, 2, 2, 2, 2] and horizons.tolist() == [4, 8, 12, 16] * 3
-    source, horizons = augmentation_index(100, 16, 4, "code", generator)
+    source, horizons = augmentation_index(100, [4, 8, 12, 16], "code", generator)
     assert len(source) == 500 and (horizons[:100] == 16).all()  # the full decisions, then 4 random copies
     assert set(horizons[100:].tolist()) == {4, 8, 12, 16}
     with pytest.raises(ConfigError, match="unknown augmentation"):
-        augmentation_index(3, 16, 4, "magic", generator)  # type: ignore[arg-type]
+        augmentation_index(3, [4, 8, 12, 16], "magic", generator)  # type: ignore[arg-type]
 
 
 # --------------------------------------------------------------------------------------------- networks
@@ -124,7 +131,7 @@ def _linear_shapes(network: torch.nn.Module) -> list[tuple[int, int]]:
 )
 def test_architectures_match_the_paper(task, channels, length, target_heads, predictor_heads):
     model = ConfidenceModel(task, channels, length)
-    assert model.output_dim == OUTPUT_DIMS[task]
+    assert model.output_dim == get_task(task).confidence.output_dim
     assert _linear_shapes(model.target) == target_heads
     assert _linear_shapes(model.predictor) == predictor_heads
     assert not any(p.requires_grad for p in model.target.parameters())
@@ -159,7 +166,7 @@ def test_distances_and_confidence_sign():
     assert (model.score(np.random.default_rng(0).normal(size=(5, 16, 4))) <= 0).all()
     with pytest.raises(ConfigError, match="unknown distance"):
         ConfidenceModel("maze2d-umaze", 4, 16, distance="cosine")  # type: ignore[arg-type]
-    with pytest.raises(ConfigError, match="no confidence architecture for task 'pong'"):
+    with pytest.raises(ConfigError, match="unknown task 'pong'"):
         ConfidenceModel("pong", 4, 16)
 
 
@@ -226,7 +233,7 @@ def test_bad_training_settings_are_refused():
 def test_collected_decisions_connect_random_starts_to_random_targets(tiny_decisions, tiny_run):
     decisions = tiny_decisions
     assert decisions.states.shape == (128, 16, 4) and decisions.samples_per_condition == 8
-    (x0, x1), (y0, y1) = REFERENCE_BOXES["maze2d-umaze"]
+    (x0, x1), (y0, y1) = get_task("maze2d-umaze").confidence.box
     assert ((decisions.starts[:, 0] >= x0) & (decisions.starts[:, 0] <= x1)).all()
     assert ((decisions.targets[:, 1] >= y0) & (decisions.targets[:, 1] <= y1)).all()
     assert (np.abs(decisions.starts[:, 2:]) <= 1).all() and (decisions.targets[:, 2:] == 0).all()
@@ -242,8 +249,10 @@ def test_collection_is_reproducible_and_checks_its_arguments(tiny_run, tiny_deci
     again = collect_decisions(planner, "maze2d-umaze", 128, 8, 8, torch.Generator().manual_seed(0), progress=False)
     assert np.array_equal(again.states, tiny_decisions.states)
     for kwargs, message in [
-        ({"n": 100}, "must be a multiple of samples_per_condition"),
-        ({"task": "hopper"}, "collected on Maze2D tasks"),
+        ({"n": 100}, r"n \(100\) must be a multiple of the decisions kept per condition \(8\)"),
+        ({"task": "hopper"}, "the Diffuser plans 4-dimensional states, not hopper's 11"),
+        ({"keep": 2}, "keeping the top 2 of 8 decisions by value needs a value-guided planner"),
+        ({"keep": 9}, r"keep \(9\) cannot exceed samples_per_condition \(8\)"),
         ({"samples_per_condition": 0}, "samples_per_condition must be at least 1"),
     ]:
         arguments = {"task": "maze2d-umaze", "n": 128, "samples_per_condition": 8, **kwargs}
@@ -304,7 +313,7 @@ def cli_models(tmp_path_factory, tiny_run, tiny_decisions):
 @pytest.mark.parametrize(
     "argv,message",
     [
-        (["train", "confidence", "--decisions", "{bad}"], "expected [n, H, 4] Maze2D plans"),
+        (["train", "confidence", "--decisions", "{bad}"], "expected [n, H, 4] plans of maze2d-umaze"),
         (["train", "confidence", "--decisions", "{d}", "--task", "maze2d-medium"], "not for 'maze2d-medium'"),
         (["train", "confidence", "--decisions", "{d}", "--diffuser", "{other}"], "comes from another Diffuser"),
         (["train", "confidence", "--decisions", "{d}", "--set", "data.horizon_gap=5"], "gap 5 does not divide"),

@@ -8,15 +8,14 @@ import torch
 from rediffuser.diffusion.factory import build_diffusion, build_value
 from rediffuser.diffusion.networks import TemporalUnet, ValueNetwork, check_horizon, parameter_count
 from rediffuser.errors import ConfigError
-from rediffuser.presets import PRESETS, TASKS, diffuser_preset, value_preset
+from rediffuser.presets import PRESETS, TASKS, diffuser_preset, task_dims, value_preset
 
-DIMS = {"maze2d": (4, 2), "hopper": (11, 3), "walker2d": (17, 6), "halfcheetah": (17, 6)}
 
 
 @pytest.mark.parametrize("preset", PRESETS)
 @pytest.mark.parametrize("task", TASKS)
 def test_every_preset_builds_and_keeps_shapes(task, preset):
-    obs_dim, act_dim = DIMS[task.split("-")[0]]
+    obs_dim, act_dim = task_dims(task)
     config = diffuser_preset(task, preset)
     diffusion = build_diffusion(config, obs_dim, act_dim)
     x = torch.randn(2, config.diffusion.horizon, obs_dim + act_dim)

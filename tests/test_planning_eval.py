@@ -16,7 +16,7 @@ from rediffuser.envs.maze2d import Maze2DEnv, goal_xy, normalized_score
 from rediffuser.evaluation.loading import build_planner
 from rediffuser.evaluation.maze2d import evaluate_maze2d
 from rediffuser.evaluation.results import strip_timing, summarize_seeds
-from rediffuser.planning.controllers import maze2d_follow_actions
+from rediffuser.envs.maze2d_control import maze2d_follow_actions
 from rediffuser.presets import diffuser_preset
 from rediffuser.training.runs import prepare_diffuser_run
 
@@ -129,7 +129,7 @@ def test_eval_cli_writes_json_table_and_plot(umaze_run, tmp_path, capsys):
     "extra,message",
     [
         (["--env", "maze2d-large-v1"], "trained for 'maze2d-umaze', not for maze2d-large-v1"),
-        (["--env", "maze2d-huge-v1"], "unknown Maze2D environment"),
+        (["--env", "maze2d-huge-v1"], "unknown environment 'maze2d-huge-v1'"),
         (["--episodes", "0"], "--episodes must be at least 1"),
         (["--checkpoint", "/nonexistent/run"], "no checkpoint at"),
         (["--planner", "magic"], "unknown planner 'magic'"),
@@ -155,3 +155,22 @@ def test_eval_bad_input_is_one_line_and_exit_2(umaze_run, tmp_path, capsys, extr
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1
     assert not (tmp_path / "r.json").exists()
+
+
+def test_the_committed_umaze_ddim16_result_reproduces_with_the_shipped_checkpoint():
+    """Seed 0 of results/maze2d/diffuser-quick-umaze-single-ddim16.json, re-run through today's harness."""
+    from pathlib import Path
+
+    from rediffuser.assets import shipped_checkpoint
+    from rediffuser.planning.options import PlannerOptions
+
+    committed = json.loads(
+        (Path(__file__).parents[1] / "results" / "maze2d" / "diffuser-quick-umaze-single-ddim16.json").read_text()
+    )
+    options = PlannerOptions(sampler="ddim", steps=16)
+    planner = build_planner(
+        "diffuser", shipped_checkpoint("maze2d-umaze-quick-diffuser"), "maze2d-umaze-v1", torch.device("cpu"), options
+    )
+    result = evaluate_maze2d(planner, "maze2d-umaze-v1", committed["episodes"], [0], progress=False)
+    assert result["per_seed"][0]["raw_returns"] == committed["per_seed"][0]["raw_returns"]
+    assert result["per_seed"][0]["normalized_mean"] == pytest.approx(committed["per_seed"][0]["normalized_mean"])

@@ -136,14 +136,14 @@ def test_one_horizon_and_one_sample_is_diffuser_for_any_beta(models):
     """The random numbers go to the horizon-H call first, so its candidates are Diffuser's own."""
     _, diffuser, confidence, _ = models
     expected = diffuser.plan(STARTS, GOALS, _generator(5))
-    planner = ReDiffuserPlanner(diffuser, confidence, beta=20.0, horizon_gap=16, samples_per_horizon=1)
+    planner = ReDiffuserPlanner(diffuser, confidence, horizon_gap=16, samples_per_horizon=1)
     for plan, reference in zip(planner.plan(STARTS, GOALS, _generator(5)), expected, strict=True):
         assert np.array_equal(plan.observations, reference.observations)
 
 
 def test_adaptive_plans_are_batched_unpadded_and_annotated(models, monkeypatch):
     _, diffuser, confidence, _ = models
-    planner = ReDiffuserPlanner(diffuser, confidence, beta=20.0, p=0.2, horizon_gap=4, samples_per_horizon=4)
+    planner = ReDiffuserPlanner(diffuser, confidence, p=0.2, horizon_gap=4, samples_per_horizon=4)
     calls = []
     original = GaussianDiffusion.sample
 
@@ -201,7 +201,7 @@ def test_loader_wires_a_saved_confidence_model(models):
         ({"p": -0.1}, ConfigError, "must be in [0, 1], got -0.1"),
         ({"horizon_gap": 5}, ConfigError, "the horizon gap 5 does not divide the horizon 16"),
         ({"horizon_gap": 1}, ConfigError, "horizon gap 1 gives horizons the U-Net cannot plan"),
-        ({"samples_per_horizon": 0}, ConfigError, "samples_per_horizon must be at least 1"),
+        ({"samples_per_horizon": 0}, ConfigError, "--samples-per-horizon must be at least 1"),
         ({"selection": "best"}, ConfigError, "unknown selection rule 'best'"),
     ],
 )
@@ -265,7 +265,7 @@ def test_eval_cli_runs_the_rediffuser_planner(models, tmp_path, capsys):
 
 def test_one_set_of_proposals_serves_many_selection_settings(models):
     _, diffuser, confidence, _ = models
-    planner = ReDiffuserPlanner(diffuser, confidence, beta=20.0, p=0.2, horizon_gap=4, samples_per_horizon=4)
+    planner = ReDiffuserPlanner(diffuser, confidence, p=0.2, horizon_gap=4, samples_per_horizon=4)
     direct = planner.plan(STARTS, GOALS, _generator(3))
     generator = _generator(3)
     proposals = planner.propose(STARTS, GOALS, generator)
@@ -283,7 +283,7 @@ def test_fallback_adds_candidates_only_for_low_confidence_decisions(models):
     from rediffuser.planning.fallback import ConfidenceFallback
 
     _, diffuser, confidence, _ = models
-    planner = ReDiffuserPlanner(diffuser, confidence, beta=20.0, p=0.2, horizon_gap=8, samples_per_horizon=2)
+    planner = ReDiffuserPlanner(diffuser, confidence, p=0.2, horizon_gap=8, samples_per_horizon=2)
     never = ConfidenceFallback(planner, threshold=-np.inf, max_rounds=2).plan(STARTS, GOALS, _generator(4))
     plain = planner.plan(STARTS, GOALS, _generator(4))
     for a, b in zip(never, plain, strict=True):

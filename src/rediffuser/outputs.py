@@ -99,8 +99,10 @@ def _is_experiment(path: Path) -> bool:
 
 def _is_behaviour_run(path: Path) -> bool:
     config = _json_object(path / "config.json")
-    return config is not None and "updates_every" in config and _only(
-        path, {"config.json", "curve.jsonl", "state", "replay", "snapshots"}
+    return (
+        config is not None
+        and "updates_every" in config
+        and _only(path, {"config.json", "curve.jsonl", "state", "replay", "snapshots"})
     )
 
 

@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Annotated
+
 import numpy as np
+import typer
 
 from rediffuser.config import field_docs
 from rediffuser.data.hdf5 import OfflineDataset, load_d4rl
 from rediffuser.errors import ConfigError
+from rediffuser.planning.selection import BETA_HELP, SELECTIONS
 
 
 def open_dataset(spec: str, progress: bool = True) -> tuple[OfflineDataset, str]:
@@ -38,3 +43,35 @@ def overrides_help(config_cls: type) -> str:
     """The ``--set`` help: every config field with its type and documentation."""
     rows = "; ".join(f"{name} ({kind}): {text}" for name, kind, text in field_docs(config_cls))
     return f"Override a config field as section.field=value (repeatable). Fields: {rows}"
+
+
+# ------------------------------------------------------------------------------------------ shared options
+# Every command spells these the same way, with one help text each (names decided in DEVELOPMENT.md).
+DeviceOption = Annotated[str, typer.Option("--device", help="auto (CUDA when available), cpu or cuda[:N].")]
+ProgressOption = Annotated[bool, typer.Option("--progress/--no-progress", help="Show progress (steps, loss, ETA).")]
+SeedsOption = Annotated[
+    list[int] | None, typer.Option("--seeds", help="Evaluation seeds (repeat the option or list them).")
+]
+SamplerOption = Annotated[str, typer.Option("--sampler", help="ddpm (every diffusion step) or ddim (fewer steps).")]
+SamplingStepsOption = Annotated[int | None, typer.Option("--sampling-steps", help="Steps of the ddim sampler.")]
+ConfidenceOption = Annotated[
+    Path | None, typer.Option("--confidence", help="Confidence (RND) run or checkpoint folder (rediffuser planner).")
+]
+ValueOption = Annotated[
+    Path | None,
+    typer.Option("--value", help="Value run or checkpoint: guides the samples and ranks the candidates by value."),
+]
+BetaOption = Annotated[float | None, typer.Option("--beta", help=BETA_HELP)]
+POption = Annotated[
+    float | None,
+    typer.Option(
+        "--p", help="Horizon discount power p in [0, 1] of Eq. 9; default the task's (0.2 / 0.4 / 0.6 by maze)."
+    ),
+]
+HorizonGapOption = Annotated[
+    int | None, typer.Option("--horizon-gap", help="Gap between candidate horizons (default: the confidence model's).")
+]
+SamplesPerHorizonOption = Annotated[
+    int, typer.Option("--samples-per-horizon", help="Candidates sampled at each horizon (K).")
+]
+SelectionOption = Annotated[str, typer.Option("--selection", help=f"Selection rule: {', '.join(SELECTIONS)}.")]

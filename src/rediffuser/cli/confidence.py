@@ -15,33 +15,49 @@ import torch
 import typer
 
 from rediffuser.cli._app import decisions_app, train_app
-from rediffuser.cli._common import overrides_help
+from rediffuser.cli._common import (
+    BetaOption,
+    DeviceOption,
+    HorizonGapOption,
+    POption,
+    ProgressOption,
+    SamplerOption,
+    SamplesPerHorizonOption,
+    SelectionOption,
+    ValueOption,
+    overrides_help,
+)
+from rediffuser.cli._common import SamplingStepsOption as StepsOption
 from rediffuser.confidence.config import CONFIDENCE_PRESETS, ConfidenceConfig, confidence_preset
 from rediffuser.confidence.decisions import DecisionSet, collect_decisions, random_conditions, reference_box
 from rediffuser.confidence.identity import diffuser_identity, require_same_diffuser
 from rediffuser.config import apply_overrides
 from rediffuser.data.normalizers import normalizer_from_dict
 from rediffuser.errors import ConfigError
+from rediffuser.evaluation.loading import value_guide
 from rediffuser.outputs import DECISIONS, TRAINING_RUN, claim_output
 from rediffuser.planning.diffuser import DiffuserPlanner
-from rediffuser.planning.rediffuser import PAPER_BETA, load_rediffuser_planner
-from rediffuser.planning.selection import BETA_HELP, SELECTIONS, check_beta
+from rediffuser.planning.options import PlannerOptions
+from rediffuser.planning.rediffuser import load_rediffuser_planner
 from rediffuser.training.runs import load_diffusion_model
 from rediffuser.training.trainer import pick_device
 
-CheckpointOption = Annotated[Path, typer.Option("--checkpoint", help="Diffuser run or checkpoint folder.")]
-SamplerOption = Annotated[str, typer.Option("--sampler", help="ddpm (all steps) or ddim (fewer steps).")]
-StepsOption = Annotated[int | None, typer.Option("--sampling-steps", help="Steps of the ddim sampler.")]
+CheckpointOption = Annotated[
+    Path, typer.Option("--checkpoint", "--diffuser", help="Diffuser run or checkpoint folder.")
+]
 SeedOption = Annotated[int, typer.Option("--seed", help="Seed of the random tasks and the diffusion noise.")]
-DeviceOption = Annotated[str, typer.Option("--device", help="auto (CUDA if available), cpu, or cuda[:N].")]
-ProgressOption = Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")]
 
 
-def _diffuser(checkpoint: Path, device: str, sampler: str, steps: int | None) -> tuple[DiffuserPlanner, dict[str, Any]]:
-    """The unguided Diffuser planner of a checkpoint, and the checkpoint's metadata."""
-    diffusion, meta = load_diffusion_model(checkpoint, pick_device(device))
+def _diffuser(
+    checkpoint: Path, device: str, sampler: str, steps: int | None, value: Path | None = None
+) -> tuple[DiffuserPlanner, dict[str, Any]]:
+    """The Diffuser planner of a checkpoint (value-guided with ``value``), and the checkpoint's metadata."""
+    torch_device = pick_device(device)
+    diffusion, meta = load_diffusion_model(checkpoint, torch_device)
     normalizer = normalizer_from_dict(meta["normalizer"])
-    return DiffuserPlanner(diffusion, normalizer, sampler=sampler, steps=steps), meta  # type: ignore[arg-type]
+    options = PlannerOptions(sampler=sampler, steps=steps, value=value)
+    guide = None if value is None else value_guide(value, meta, options, torch_device)
+    return DiffuserPlanner(diffusion, normalizer, sampler=sampler, steps=steps, guide=guide), meta  # type: ignore[arg-type]
 
 
 @decisions_app.command("collect")
@@ -55,18 +71,32 @@ def collect(
         int, typer.Option("--samples-per-condition", help="Plans per random (start, target) pair.")
     ] = 16,
     batch_conditions: Annotated[int, typer.Option("--batch-conditions", help="Conditions per model call.")] = 64,
+    keep: Annotated[
+        int | None,
+        typer.Option("--keep", help="Keep the top k plans by value per condition (locomotion; needs --value)."),
+    ] = None,
+    value: ValueOption = None,
     seed: SeedOption = 0,
     sampler: SamplerOption = "ddpm",
     sampling_steps: StepsOption = None,
     device: DeviceOption = "auto",
     progress: ProgressOption = True,
 ) -> None:
-    """Sample historical decisions of a Diffuser between random starts and targets of its maze (Sec. 3.3.1)."""
+    """Sample historical decisions of a Diffuser with its task's collector (Sec. 3.3): Maze2D between random
+    starts and targets; locomotion value-guided at environment reset states, the top --keep by value."""
     out = claim_output(out, DECISIONS)
-    planner, meta = _diffuser(checkpoint, device, sampler, sampling_steps)
+    planner, meta = _diffuser(checkpoint, device, sampler, sampling_steps, value)
     generator = torch.Generator().manual_seed(seed)
     decisions = collect_decisions(
-        planner, meta["task"], n, samples_per_condition, batch_conditions, generator, progress, source_meta=meta
+        planner,
+        meta["task"],
+        n,
+        samples_per_condition,
+        batch_conditions,
+        generator,
+        progress,
+        source_meta=meta,
+        keep=keep,
     )
     decisions.save(out)
     typer.echo(f"collected {len(decisions)} decisions of horizon {decisions.horizon} for {decisions.task}: {out}")
@@ -108,15 +138,11 @@ def probe(
     checkpoint: CheckpointOption,
     confidence: Annotated[Path, typer.Option("--confidence", help="Confidence run or checkpoint folder.")],
     episodes: Annotated[int, typer.Option("--episodes", help="Random tasks to plan (in one batch).")] = 4,
-    beta: Annotated[float | None, typer.Option("--beta", help=BETA_HELP)] = None,
-    p: Annotated[
-        float | None, typer.Option("--p", help="Confidence discount power in [0, 1] (default: the paper's).")
-    ] = None,
-    horizon_gap: Annotated[
-        int | None, typer.Option("--horizon-gap", help="Gap between horizons (default: the training gap).")
-    ] = None,
-    samples_per_horizon: Annotated[int, typer.Option("--samples-per-horizon", help="Candidates per horizon.")] = 16,
-    selection: Annotated[str, typer.Option("--selection", help=f"Rule: {', '.join(SELECTIONS)}.")] = "reference",
+    beta: BetaOption = None,
+    p: POption = None,
+    horizon_gap: HorizonGapOption = None,
+    samples_per_horizon: SamplesPerHorizonOption = 16,
+    selection: SelectionOption = "reference",
     seed: SeedOption = 0,
     sampler: SamplerOption = "ddpm",
     sampling_steps: StepsOption = None,
@@ -125,12 +151,17 @@ def probe(
     """Plan random start/target pairs with adaptive horizons; print each chosen horizon and its confidence."""
     if episodes < 1:
         raise ConfigError(f"--episodes must be at least 1, got {episodes}")
-    check_beta(beta, selection)
-    diffuser, meta = _diffuser(checkpoint, device, sampler, sampling_steps)
-    beta = PAPER_BETA if beta is None else beta
-    planner = load_rediffuser_planner(
-        diffuser, confidence, meta["task"], beta, p, horizon_gap, samples_per_horizon, selection
+    options = PlannerOptions(
+        sampler=sampler,
+        steps=sampling_steps,
+        beta=beta,
+        p=p,
+        horizon_gap=horizon_gap,
+        samples_per_horizon=samples_per_horizon,
+        selection=selection,
     )
+    diffuser, meta = _diffuser(checkpoint, device, sampler, sampling_steps)
+    planner = load_rediffuser_planner(diffuser, confidence, meta["task"], options)
     generator = torch.Generator().manual_seed(seed)
     starts, targets = random_conditions(episodes, reference_box(meta["task"]), generator)
     plans = planner.plan(starts, targets, generator)

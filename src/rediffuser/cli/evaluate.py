@@ -11,13 +11,28 @@ import typer
 
 from rediffuser._io import write_json_atomic
 from rediffuser.cli._app import app, command_line
-from rediffuser.cli._common import unique_seeds
+from rediffuser.cli._common import (
+    BetaOption,
+    ConfidenceOption,
+    DeviceOption,
+    HorizonGapOption,
+    POption,
+    ProgressOption,
+    SamplerOption,
+    SamplesPerHorizonOption,
+    SamplingStepsOption,
+    SeedsOption,
+    SelectionOption,
+    ValueOption,
+    unique_seeds,
+)
 from rediffuser.errors import ConfigError
-from rediffuser.evaluation.loading import PLANNERS, ConfidenceOptions, build_planner
-from rediffuser.evaluation.maze2d import evaluate_maze2d
+from rediffuser.evaluation.harness import evaluate as evaluate_planner
+from rediffuser.evaluation.loading import PLANNERS, build_planner
 from rediffuser.evaluation.results import print_table
 from rediffuser.outputs import PLOT, RESULT_JSON, claim_output
-from rediffuser.planning.selection import BETA_HELP, SELECTIONS
+from rediffuser.planning.options import GuideOptions, PlannerOptions
+from rediffuser.tasks import task_of_env
 from rediffuser.training.checkpoint import resolve_checkpoint_dir
 from rediffuser.training.trainer import pick_device
 
@@ -35,103 +50,76 @@ def machine() -> dict[str, object]:
 
 @app.command("eval")
 def evaluate(
-    checkpoint: Annotated[Path, typer.Option("--checkpoint", help="Diffuser run or checkpoint folder.")],
-    env: Annotated[str, typer.Option("--env", help="Environment, e.g. maze2d-umaze-v1.")],
+    checkpoint: Annotated[
+        Path,
+        typer.Option("--checkpoint", "--diffuser", help="The run to evaluate: a Diffuser (or BC) run or checkpoint."),
+    ],
+    env: Annotated[str, typer.Option("--env", help="Environment, e.g. maze2d-umaze-v1 or hopper.")],
     planner: Annotated[str, typer.Option("--planner", help=f"Planner: {', '.join(PLANNERS)}.")] = "diffuser",
-    multi_task: Annotated[bool, typer.Option("--multi-task", help="A new random target every episode.")] = False,
+    multi_task: Annotated[
+        bool, typer.Option("--multi-task", help="Maze2D: a new random target every episode.")
+    ] = False,
     episodes: Annotated[int, typer.Option("--episodes", help="Episodes per seed (run in lockstep).")] = 100,
-    seeds: Annotated[list[int] | None, typer.Option("--seeds", help="Evaluation seeds (repeat the option).")] = None,
-    out: Annotated[Path, typer.Option("--out", help="Result JSON file; plots go beside it.")] = Path("results.json"),
-    sampler: Annotated[str, typer.Option("--sampler", help="ddpm (all steps) or ddim (fewer steps).")] = "ddpm",
-    sampling_steps: Annotated[int | None, typer.Option("--sampling-steps", help="Steps of the ddim sampler.")] = None,
-    candidates: Annotated[int, typer.Option("--candidates", help="Samples per decision (diffuser).")] = 1,
-    confidence: Annotated[
-        Path | None, typer.Option("--confidence", help="Confidence (RND) checkpoint for --planner rediffuser.")
+    seeds: SeedsOption = None,
+    out: Annotated[Path, typer.Option("--out", help="Result JSON file; the plot goes beside it.")] = Path(
+        "results.json"
+    ),
+    sampler: SamplerOption = "ddpm",
+    sampling_steps: SamplingStepsOption = None,
+    candidates: Annotated[
+        int, typer.Option("--candidates", help="Samples per decision (diffuser); with --value the best by value.")
+    ] = 1,
+    value: ValueOption = None,
+    guide_scale: Annotated[float, typer.Option("--guide-scale", help="Step size of value guidance.")] = 0.1,
+    guide_steps: Annotated[int, typer.Option("--guide-steps", help="Guidance gradient steps per reverse step.")] = 2,
+    t_stopgrad: Annotated[int, typer.Option("--t-stopgrad", help="No guidance below this diffusion step.")] = 2,
+    scale_grad_by_std: Annotated[
+        bool, typer.Option("--scale-grad-by-std", help="Scale the value gradient by the posterior std, not variance.")
+    ] = False,
+    confidence: ConfidenceOption = None,
+    beta: BetaOption = None,
+    p: POption = None,
+    horizon_gap: HorizonGapOption = None,
+    samples_per_horizon: SamplesPerHorizonOption = 16,
+    selection: SelectionOption = "reference",
+    top_k: Annotated[
+        int | None, typer.Option("--top-k", help="Keep the top k candidates by value before the confidence chooses.")
     ] = None,
-    beta: Annotated[float | None, typer.Option("--beta", help=BETA_HELP)] = None,
-    p: Annotated[
-        float | None, typer.Option("--p", help="Horizon discount power p in [0, 1]; default 0.2 / 0.4 / 0.6 by maze.")
-    ] = None,
-    horizon_gap: Annotated[
-        int | None, typer.Option("--horizon-gap", help="Gap between candidate horizons (default: the model's).")
-    ] = None,
-    samples_per_horizon: Annotated[
-        int, typer.Option("--samples-per-horizon", help="Candidates sampled at each horizon.")
-    ] = 16,
-    selection: Annotated[
-        str, typer.Option("--selection", help=f"Selection rule: {', '.join(SELECTIONS)}.")
-    ] = "reference",
     plot: Annotated[bool, typer.Option("--plot/--no-plot", help="Plot a few episodes beside the JSON.")] = True,
-    device: Annotated[str, typer.Option("--device", help="auto, cpu or cuda[:N].")] = "auto",
-    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show progress.")] = True,
+    device: DeviceOption = "auto",
+    progress: ProgressOption = True,
 ) -> None:
-    """Evaluate a planner: per-seed and overall normalized score, success rate and time per decision."""
+    """Evaluate a planner with the task's control scheme (Maze2D: plan once and follow; locomotion: replan every
+    step): per-seed and overall normalized score, success rate and time per decision."""
     seeds = unique_seeds(seeds or [0])
-    out = claim_output(out, RESULT_JSON)
-    if is_locomotion(env):
-        _evaluate_locomotion(checkpoint, env, planner, episodes, seeds, out, device, progress)
-        return
-    if planner == "bc":
-        raise ConfigError("--planner bc evaluates on the locomotion environments (hopper, walker2d, halfcheetah)")
-    plot_path = claim_output(out.with_suffix(".png"), PLOT, option="the plot beside --out") if plot else None
-    options = ConfidenceOptions(confidence, beta, p, horizon_gap, samples_per_horizon, selection)
-    built = build_planner(
-        planner,
-        checkpoint,
-        env,
-        pick_device(device),
-        sampler,
-        sampling_steps,
-        candidates,
-        options,  # type: ignore[arg-type]
+    options = PlannerOptions(
+        sampler=sampler,
+        steps=sampling_steps,
+        candidates=candidates,
+        value=value,
+        guide=GuideOptions(guide_scale, guide_steps, t_stopgrad, scale_grad_by_std),
+        confidence=confidence,
+        beta=beta,
+        p=p,
+        horizon_gap=horizon_gap,
+        samples_per_horizon=samples_per_horizon,
+        selection=selection,
+        top_k=top_k,
     )
-    result = evaluate_maze2d(built, env, episodes, seeds, multi_task, progress, plot_path)
+    task = task_of_env(env)
+    if multi_task and not task.goal_conditioned:
+        raise ConfigError(f"--multi-task draws random goals; {task.name} has none, drop it")
+    out = claim_output(out, RESULT_JSON)
+    plot_path = claim_output(out.with_suffix(".png"), PLOT, option="the plot beside --out") if plot else None
+    built = build_planner(planner, checkpoint, env, pick_device(device), options)
+    result = evaluate_planner(built, env, episodes, seeds, multi_task, progress, plot_path, task=task)
     result["checkpoint"] = str(resolve_checkpoint_dir(checkpoint))
     result["machine"] = machine()
     result["command"] = command_line()
     write_json_atomic(out, result)
     print_table([result], title=f"{planner} on {result['env']}")
-    typer.echo(f"wrote {out}" + (f" and {plot_path}" if plot_path else ""))
-
-
-def is_locomotion(env: str) -> bool:
-    from rediffuser.envs.locomotion import locomotion_spec
-
-    try:
-        locomotion_spec(env)
-    except ConfigError:
-        return False
-    return True
-
-
-def _evaluate_locomotion(
-    checkpoint: Path, env: str, planner: str, episodes: int, seeds: list[int], out: Path, device: str, progress: bool
-) -> None:
-    """Locomotion: behaviour cloning today; the Diffuser planners need value-guided replanning (not built yet)."""
-    from rediffuser.baselines.bc import load_bc_policy
-    from rediffuser.envs.locomotion import locomotion_spec
-    from rediffuser.evaluation.locomotion import evaluate_locomotion
-    from rediffuser.presets import require_task_dims
-
-    if planner != "bc":
-        raise ConfigError(
-            f"--planner {planner} on {env} needs value-guided replanning at every step, which this version does "
-            "not have yet; evaluate a behaviour-cloning run with --planner bc"
-        )
-    policy, meta = load_bc_policy(checkpoint, pick_device(device))
-    spec = locomotion_spec(env)
-    dataset = meta["dataset"]
-    require_task_dims(spec.name, dataset["observation_dim"], dataset["action_dim"], f"the checkpoint {checkpoint}")
-    if meta.get("task") != spec.name:
-        raise ConfigError(f"the checkpoint was trained for '{meta.get('task')}', not for {spec.name}")
-    description = {"planner": "bc", "dataset": dataset["name"], "step": meta.get("step")}
-    result = evaluate_locomotion(policy.act, spec.name, episodes, seeds, description, progress)
-    result["checkpoint"] = str(resolve_checkpoint_dir(checkpoint))
-    result["machine"] = machine()
-    result["command"] = command_line()
-    write_json_atomic(out, result)
-    print_table([result], title=f"bc on {result['env']}")
-    typer.echo(f"wrote {out}")
+    wrote_plot = plot_path is not None and plot_path.exists()
+    typer.echo(f"wrote {out}" + (f" and {plot_path}" if wrote_plot else ""))
 
 
 @app.command("export")

@@ -22,10 +22,11 @@ from rediffuser.data.hdf5 import load_d4rl
 from rediffuser.data.registry import resolve_dataset
 from rediffuser.envs.maze2d import goal_xy
 from rediffuser.errors import ConfigError
-from rediffuser.evaluation.loading import ConfidenceOptions, build_planner
+from rediffuser.evaluation.loading import build_planner
 from rediffuser.evaluation.maze2d import evaluate_maze2d
 from rediffuser.evaluation.results import print_table
 from rediffuser.outputs import PLOT, RESULT_JSON, claim_output
+from rediffuser.planning.options import PlannerOptions
 from rediffuser.presets import diffuser_preset
 from rediffuser.training.checkpoint import CHECKPOINT_DIR
 from rediffuser.training.runs import load_diffusion_model, prepare_diffuser_run
@@ -43,7 +44,7 @@ def train_from_scratch(out: Path, device: torch.device, progress: bool) -> tuple
     )
     run.trainer.fit()
     diffuser_dir = run.trainer.checkpoint_dir
-    planner = build_planner("diffuser", diffuser_dir, ENV, device, "ddim", 16)
+    planner = build_planner("diffuser", diffuser_dir, ENV, device, PlannerOptions(sampler="ddim", steps=16))
     _, meta = load_diffusion_model(diffuser_dir, device)
     decisions = collect_decisions(
         planner, TASK, 8192, 16, 64, torch.Generator().manual_seed(12345), progress=progress, source_meta=meta
@@ -89,9 +90,9 @@ def quickstart(
         confidence_dir = shipped_checkpoint("maze2d-umaze-quick-confidence")
     typer.echo(f"dataset: {dataset_path}\ndiffuser: {diffuser_dir}\nconfidence: {confidence_dir}")
     results = []
-    options = ConfidenceOptions(checkpoint=confidence_dir)
+    options = PlannerOptions(sampler=sampler, steps=steps, confidence=confidence_dir)
     for name in names:
-        planner = build_planner(name, diffuser_dir, ENV, torch_device, sampler, steps, confidence=options)  # type: ignore[arg-type]
+        planner = build_planner(name, diffuser_dir, ENV, torch_device, options)
         result = evaluate_maze2d(planner, ENV, episodes, seeds, progress=progress, plot_path=out / f"{name}.png")
         result.update(checkpoint=str(diffuser_dir), confidence=str(confidence_dir), machine=machine())
         write_json_atomic(out / f"{name}.json", result)

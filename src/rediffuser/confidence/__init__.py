@@ -8,14 +8,15 @@ from rediffuser.confidence.decisions import (
     DecisionSet,
     collect_decisions,
     decision_inputs,
-    horizon_set,
     pad_with_target,
     rnd_layout,
+    training_inputs,
     truncate,
 )
 from rediffuser.confidence.identity import diffuser_identity, require_same_diffuser
 from rediffuser.confidence.rnd import ConfidenceModel, load_confidence_model
 from rediffuser.confidence.training import train_confidence
+from rediffuser.tasks import horizon_set
 
 __all__ = [
     "CONFIDENCE_PRESETS",
@@ -32,5 +33,6 @@ __all__ = [
     "require_same_diffuser",
     "rnd_layout",
     "train_confidence",
+    "training_inputs",
     "truncate",
 ]

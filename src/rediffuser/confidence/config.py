@@ -41,7 +41,8 @@ class RNDModelConfig:
 class AugmentationConfig:
     """Truncation augmentation of the historical decisions (Sec. 3.3.1)."""
 
-    horizon_gap: int = doc(32, "gap between the horizons gap, 2 gap, ..., H (must divide H)")
+    horizon_gap: int = doc(0, "gap between the horizons of the set; 0 = the task's (Maze2D 32, KUKA 8)")
+    min_horizon: int = doc(0, "shortest horizon of the set; 0 = the task's (Maze2D: the gap, KUKA: 96)")
     augmentation: str = doc(
         "paper", "paper (every horizon once per decision, Eq. 8) or code (full + H/gap copies of random horizons)"
     )
@@ -55,6 +56,8 @@ class RNDTrainConfig:
     batch_size: int = doc(256, "decisions per gradient step (paper 256, reference code 512)")
     learning_rate: float = doc(1e-4, "Adam learning rate")
     seed: int = doc(0, "seed of the network initialisation, the truncation horizons and the batch order")
+    ema_decay: float = doc(0.0, "EMA decay of the predictor's weights (0: none, the paper's)")
+    save_every_epochs: int = doc(10, "write a resumable checkpoint every this many epochs")
 
 
 @dataclass
@@ -98,7 +101,13 @@ def check_confidence_config(config: ConfidenceConfig) -> None:
     for name, (value, allowed) in choices.items():
         if value not in allowed:
             raise ConfigError(f"{name} must be one of {', '.join(allowed)}, got '{value}'")
-    for name in ("epochs", "batch_size"):
+    if not 0.0 <= config.train.ema_decay < 1.0:
+        raise ConfigError(f"train.ema_decay must be in [0, 1), got {config.train.ema_decay}")
+    if config.data.horizon_gap < 0:
+        raise ConfigError(f"data.horizon_gap must be 0 (the task's) or positive, got {config.data.horizon_gap}")
+    if config.data.min_horizon < 0:
+        raise ConfigError(f"data.min_horizon must be 0 (the task's) or positive, got {config.data.min_horizon}")
+    for name in ("epochs", "batch_size", "save_every_epochs"):
         if getattr(config.train, name) < 1:
             raise ConfigError(f"train.{name} must be at least 1, got {getattr(config.train, name)}")
     if config.train.learning_rate <= 0:

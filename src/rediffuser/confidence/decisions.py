@@ -1,12 +1,20 @@
-"""Historical decisions for adaptive-horizon planning (ReDiffuser Sec. 3.3.1, Eq. 8) and their RND layout.
+"""Historical decisions D_tau of the confidence function (ReDiffuser Sec. 3.3, Eq. 8) and their RND layouts.
 
-The training set D_tau of the confidence function holds plans that the pretrained Diffuser made between random
-starts and random targets of a maze (reference practice: start xy uniform in a box over the maze, start velocity
-U(-1, 1)^2, target xy uniform in the same box with zero velocity, condition ``{0: start, H - 1: target}``, 16
-samples per condition). Decisions of shorter horizons are cut from these full ones (:func:`truncate`) instead of
-being sampled again.
+Collectors (:data:`COLLECTORS`, chosen by the task's :class:`~rediffuser.tasks.ConfidenceSpec`):
 
-Layouts, with a plan ``s_0, ..., s_{H-1}`` whose last state is the target ``g = s_{H-1}``:
+* ``random_boxes`` (Maze2D, Sec. 3.3.1): plans between random starts and random targets (reference practice: start
+  xy uniform in a box over the maze, start velocity U(-1, 1)^2, target xy uniform in the same box with zero
+  velocity, condition ``{0: start, H - 1: target}``, 16 samples per condition);
+* ``value_top_k`` (locomotion, Sec. 3.3.2): value-guided samples at environment reset states (64 per state),
+  keeping the top ``k`` by value (the paper keeps 1, the reference code 4);
+* ``chained`` (KUKA, Sec. 3.3.3): plans chained from the model's own samples; needs the KUKA scene, which this
+  version does not have.
+
+Decisions of shorter horizons are cut from full ones (:func:`truncate`) instead of being sampled again.
+
+Layouts (:data:`LAYOUTS`). ``last_state`` (locomotion, KUKA): plan order, a decision shorter than ``H`` padded by
+repeating its last state. ``target_first`` (Maze2D), with a plan ``s_0, ..., s_{H-1}`` whose last state is the
+target ``g = s_{H-1}``:
 
 * plan order (what the Diffuser samples and the controller follows): ``(s_0, s_1, ..., s_{H-1})``;
 * RND layout (:func:`rnd_layout`, what the confidence networks read): the target moved to the front,
@@ -39,19 +47,11 @@ from rediffuser._io import atomic_path
 from rediffuser.confidence.identity import diffuser_identity
 from rediffuser.diffusion.gaussian import SampleResult
 from rediffuser.errors import ConfigError, DatasetError
+from rediffuser.tasks import Task, get_task
 
 FORMAT = "rediffuser-decisions"
-FORMAT_VERSION = 1
-STATE_DIM = 4  # Maze2D states (x, y, vx, vy)
-
-# Boxes (x range, y range) that starts and targets are drawn from (the reference's generate_dataset.py).
-REFERENCE_BOXES: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
-    "maze2d-umaze": ((0.5, 3.5), (0.5, 3.5)),
-    "maze2d-medium": ((0.5, 6.5), (0.5, 6.5)),
-    "maze2d-large": ((0.5, 7.5), (0.5, 10.5)),
-}
-# Number of historical decisions in the paper's training sets.
-PAPER_DECISIONS = {"maze2d-umaze": 262_144, "maze2d-medium": 524_288, "maze2d-large": 1_048_576}
+FORMAT_VERSION = 2  # 2: targets optional (tasks without goals), the layout recorded
+LAYOUTS = ("target_first", "last_state")
 
 Augmentation = Literal["paper", "code"]
 AUGMENTATIONS = ("paper", "code")
@@ -96,34 +96,68 @@ def rnd_layout(states: np.ndarray) -> np.ndarray:
     return np.concatenate([states[..., -1:, :], states[..., :-1, :]], axis=-2)
 
 
-def decision_inputs(states: np.ndarray, horizon: int) -> np.ndarray:
-    """The confidence networks' input for plans ``[..., h, C]`` (plan order): padded to ``horizon``, target first."""
-    return rnd_layout(pad_with_target(states, horizon))
+def decision_inputs(states: np.ndarray, horizon: int, layout: str = "target_first") -> np.ndarray:
+    """The confidence networks' input for plans ``[..., h, C]`` (plan order), padded to ``horizon`` with their last
+    state: target first for ``target_first``, plan order for ``last_state``."""
+    padded = pad_with_target(states, horizon)
+    if layout == "target_first":
+        return rnd_layout(padded)
+    if layout == "last_state":
+        return padded
+    raise ConfigError(f"unknown decision layout '{layout}'; choose one of {', '.join(LAYOUTS)}")
 
 
-def horizon_set(horizon: int, gap: int) -> list[int]:
-    """The horizons ``gap, 2 gap, ..., H`` of adaptive-horizon planning; ``gap`` must divide ``H``."""
-    if gap < 1 or horizon % gap:
-        divisors = [d for d in range(2, horizon) if horizon % d == 0][-3:] or [horizon]
-        raise ConfigError(
-            f"the horizon gap {gap} does not divide the horizon {horizon}; choose a divisor of {horizon} "
-            f"(e.g. {' or '.join(map(str, divisors))})"
-        )
-    return list(range(gap, horizon + 1, gap))
+def drop_interior(states: np.ndarray, h: np.ndarray, horizon: int, generator: torch.Generator) -> np.ndarray:
+    """KUKA's truncation: keep the first and last state and ``h - 2`` random interior ones (in order), then pad
+    to ``horizon`` with the last state. ``states`` ``[n, L, C]``, ``h`` ``[n]`` with ``2 <= h <= L``."""
+    states = np.asarray(states)
+    n, length = states.shape[:2]
+    h = np.broadcast_to(np.asarray(h, dtype=np.int64), (n,))
+    if h.size and (h.min() < 2 or h.max() > min(length, horizon)):
+        raise ConfigError(f"an interior cut must keep 2..{min(length, horizon)} states, got {h.min()}..{h.max()}")
+    keys = torch.rand((n, max(length - 2, 0)), generator=generator, device=generator.device).cpu().numpy()
+    ranks = np.argsort(np.argsort(keys, axis=1), axis=1)  # a random permutation of the interior per row
+    keep = np.concatenate([np.ones((n, 1), bool), ranks < (h[:, None] - 2), np.ones((n, 1), bool)], axis=1)
+    out = np.empty((n, horizon, states.shape[-1]), dtype=states.dtype)
+    for row in range(n):
+        kept = states[row, keep[row]]
+        out[row, : len(kept)] = kept
+        out[row, len(kept) :] = kept[-1]
+    return out
+
+
+def training_inputs(
+    states: np.ndarray, h: np.ndarray, horizon: int, layout: str, generator: torch.Generator
+) -> np.ndarray:
+    """A batch of truncation-augmented training decisions in the RND input layout.
+
+    ``target_first``: cut to the last ``h`` states (a midpoint becomes the start, the target is kept; Sec. 3.3.1).
+    ``last_state``: random interior states removed (KUKA; a row with ``h = L`` is the decision itself).
+    """
+    if layout == "target_first":
+        return rnd_layout(truncate(states, h, horizon))
+    if layout == "last_state":
+        full = np.asarray(h) >= states.shape[-2]
+        if np.all(full):
+            return pad_with_target(states, horizon)
+        return drop_interior(states, h, horizon, generator)
+    raise ConfigError(f"unknown decision layout '{layout}'; choose one of {', '.join(LAYOUTS)}")
 
 
 def augmentation_index(
-    n: int, horizon: int, gap: int, mode: Augmentation, generator: torch.Generator
+    n: int, horizons: Sequence[int], mode: Augmentation, generator: torch.Generator
 ) -> tuple[np.ndarray, np.ndarray]:
     """The truncation-augmented training set as ``(source decision [m], horizon [m])`` pairs.
 
-    ``paper`` (Eq. 8, D_tau = {tau_h1, ..., tau_hN}): every decision once at every horizon ``gap, ..., H``
-    (``m = n H / gap``; the copy at ``H`` is the full decision). ``code`` (the reference's rnd_train.py): the full
-    decisions plus ``H / gap`` truncated copies, each with a horizon drawn uniformly from ``{gap, ..., H}``
-    (``m = n (1 + H / gap)``; a draw of ``H`` repeats the full decision). Materialise a batch with
-    ``truncate(states[source], horizons, H)``, so the augmented set is never held in memory.
+    ``horizons`` is the horizon set, ending at the full horizon ``H`` (e.g. ``horizon_set(gap, H, gap)``).
+    ``paper`` (Eq. 8, D_tau = {tau_h1, ..., tau_hN}): every decision once at every horizon of the set
+    (``m = n |set|``; the copy at ``H`` is the full decision). ``code`` (the reference's rnd_train.py): the full
+    decisions plus ``|set|`` truncated copies, each with a horizon drawn uniformly from the set
+    (``m = n (1 + |set|)``; a draw of ``H`` repeats the full decision). Materialise a batch with
+    :func:`training_inputs`, so the augmented set is never held in memory.
     """
-    horizons = np.asarray(horizon_set(horizon, gap))
+    horizon = int(horizons[-1])
+    horizons = np.asarray(horizons)
     decisions = np.arange(n)
     if mode == "paper":
         return np.repeat(decisions, len(horizons)), np.tile(horizons, n)
@@ -140,18 +174,18 @@ class DecisionSet:
     """Historical decisions of one Diffuser: unnormalized planned states and the conditions they answered.
 
     Attributes:
-        states: ``[n, H, 4]`` planned states in plan order (``states[:, 0]`` the start, ``states[:, -1]`` the
-            target), float32, environment units. Decision ``i`` answers condition ``i // samples_per_condition``.
-        starts: ``[n_conditions, 4]`` start states (x, y, vx, vy).
-        targets: ``[n_conditions, 4]`` target states (x, y, 0, 0).
-        task: the Maze2D task family (``maze2d-umaze`` ...).
+        states: ``[n, H, O]`` planned states in plan order (``states[:, 0]`` the start), float32, environment
+            units. Decision ``i`` answers condition ``i // samples_per_condition``.
+        starts: ``[n_conditions, O]`` start states.
+        targets: ``[n_conditions, O]`` target states for goal-conditioned tasks (Maze2D: x, y, 0, 0), else None.
+        task: the task's name (``maze2d-umaze``, ``hopper``, ...).
         source: the identity of the Diffuser that planned them (:func:`diffuser_identity`).
-        info: how they were collected (sampler settings, seed, versions).
+        info: how they were collected (collector, sampler settings, seed, versions).
     """
 
     states: np.ndarray
     starts: np.ndarray
-    targets: np.ndarray
+    targets: np.ndarray | None
     task: str
     source: dict[str, Any]
     info: dict[str, Any] = field(default_factory=dict)
@@ -159,7 +193,7 @@ class DecisionSet:
     def __post_init__(self) -> None:
         self.states = np.asarray(self.states, dtype=np.float32)
         self.starts = np.asarray(self.starts, dtype=np.float32)
-        self.targets = np.asarray(self.targets, dtype=np.float32)
+        self.targets = None if self.targets is None else np.asarray(self.targets, dtype=np.float32)
         _check_layout(self.states, self.starts, self.targets, self.task, "the decisions")
 
     def __len__(self) -> int:
@@ -173,6 +207,15 @@ class DecisionSet:
     def samples_per_condition(self) -> int:
         return len(self.states) // len(self.starts)
 
+    @property
+    def layout(self) -> str:
+        """How the confidence networks read these decisions (the task's layout)."""
+        return get_task(self.task).confidence.layout
+
+    def inputs(self) -> np.ndarray:
+        """The full decisions in the RND input layout ``[n, H, O]``."""
+        return decision_inputs(self.states, self.horizon, self.layout)
+
     def fingerprint(self) -> str:
         """SHA-256 (first 16 hex digits) of the planned states."""
         return hashlib.sha256(np.ascontiguousarray(self.states).tobytes()).hexdigest()[:16]
@@ -183,6 +226,7 @@ class DecisionSet:
             "format": FORMAT,
             "format_version": FORMAT_VERSION,
             "task": self.task,
+            "layout": self.layout,
             "horizon": self.horizon,
             "n": len(self),
             "samples_per_condition": self.samples_per_condition,
@@ -194,7 +238,9 @@ class DecisionSet:
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write one safetensors file (arrays + the JSON header as metadata), atomically; never pickles."""
         path = Path(path)
-        tensors = {"states": self.states, "starts": self.starts, "targets": self.targets}
+        tensors = {"states": self.states, "starts": self.starts}
+        if self.targets is not None:
+            tensors["targets"] = self.targets
         with atomic_path(path) as tmp:
             save_file(tensors, str(tmp), metadata={"rediffuser": json.dumps(self.header())})
         return path
@@ -216,14 +262,15 @@ class DecisionSet:
             raise DatasetError(f"{path} is not a rediffuser decisions file (no '{FORMAT}' header)")
         if int(header.get("format_version", 0)) > FORMAT_VERSION:
             raise DatasetError(f"{path} was written by a newer rediffuser; upgrade the package")
-        missing = {"states", "starts", "targets"} - set(arrays)
+        missing = {"states", "starts"} - set(arrays)
         if missing:
             raise DatasetError(f"{path} lacks the arrays {', '.join(sorted(missing))}; collect the decisions again")
-        _check_layout(arrays["states"], arrays["starts"], arrays["targets"], header.get("task"), str(path))
+        targets = arrays.get("targets")
+        _check_layout(arrays["states"], arrays["starts"], targets, header.get("task"), str(path))
         decisions = cls(
             arrays["states"],
             arrays["starts"],
-            arrays["targets"],
+            targets,
             header["task"],
             header.get("source", {}),
             header.get("info", {}),
@@ -235,20 +282,23 @@ class DecisionSet:
         return decisions
 
 
-def _check_layout(states: np.ndarray, starts: np.ndarray, targets: np.ndarray, task: Any, where: str) -> None:
-    if task not in REFERENCE_BOXES:
+def _check_layout(states: np.ndarray, starts: np.ndarray, targets: np.ndarray | None, task: Any, where: str) -> None:
+    try:
+        found = get_task(task)
+    except (ConfigError, TypeError):
+        raise DatasetError(f"{where}: unknown task '{task}'; collect the decisions again") from None
+    dim = found.observation_dim
+    if states.ndim != 3 or states.shape[-1] != dim or states.shape[1] < 2:
         raise DatasetError(
-            f"{where}: task '{task}' has no historical decisions; adaptive-horizon planning works on "
-            f"{', '.join(REFERENCE_BOXES)}"
+            f"{where}: states have shape {tuple(states.shape)}, expected [n, H, {dim}] plans of {found.name}"
         )
-    if states.ndim != 3 or states.shape[-1] != STATE_DIM or states.shape[1] < 2:
+    if starts.ndim != 2 or starts.shape[-1] != dim:
+        raise DatasetError(f"{where}: starts have shape {tuple(starts.shape)}, expected [n_conditions, {dim}]")
+    if found.goal_conditioned and (targets is None or targets.shape != starts.shape):
+        shape = None if targets is None else tuple(targets.shape)
         raise DatasetError(
-            f"{where}: states have shape {tuple(states.shape)}, expected [n, H, {STATE_DIM}] Maze2D plans"
-        )
-    if starts.ndim != 2 or starts.shape != targets.shape or starts.shape[-1] != STATE_DIM:
-        raise DatasetError(
-            f"{where}: starts {tuple(starts.shape)} and targets {tuple(targets.shape)} must both be "
-            f"[n_conditions, {STATE_DIM}]"
+            f"{where}: {found.name} is goal-conditioned; starts {tuple(starts.shape)} and targets {shape} must both "
+            f"be [n_conditions, {dim}]"
         )
     if len(starts) == 0 or len(states) % len(starts):
         raise DatasetError(f"{where}: {len(states)} decisions cannot answer {len(starts)} conditions evenly")
@@ -261,6 +311,7 @@ class DecisionSampler(Protocol):
     horizon: int
     n_candidates: int
     diffusion: torch.nn.Module
+    guide: Any
 
     def sample(
         self, observations: np.ndarray, goals: np.ndarray | None, generator: torch.Generator, horizon: int | None = None
@@ -271,14 +322,14 @@ class DecisionSampler(Protocol):
     def describe(self) -> dict[str, Any]: ...
 
 
-def reference_box(task: str) -> tuple[tuple[float, float], tuple[float, float]]:
-    """The (x range, y range) of random starts and targets for ``task``."""
-    if task not in REFERENCE_BOXES:
+def reference_box(task: str | Task) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The (x range, y range) of random starts and targets for ``task`` (a ``random_boxes`` task)."""
+    found = get_task(task)
+    if found.confidence.box is None:
         raise ConfigError(
-            f"historical decisions for adaptive-horizon planning are collected on Maze2D tasks "
-            f"({', '.join(REFERENCE_BOXES)}), not on '{task}'"
+            f"'{found.name}' collects its decisions with '{found.confidence.collector}', not from random boxes"
         )
-    return REFERENCE_BOXES[task]
+    return found.confidence.box
 
 
 def random_conditions(
@@ -293,69 +344,141 @@ def random_conditions(
     return starts.astype(np.float32), targets.astype(np.float32)
 
 
+def _check_counts(n: int, samples_per_condition: int, batch_conditions: int, keep: int) -> None:
+    for name, value in (
+        ("n", n),
+        ("samples_per_condition", samples_per_condition),
+        ("batch_conditions", batch_conditions),
+        ("keep", keep),
+    ):
+        if value < 1:
+            raise ConfigError(f"{name} must be at least 1, got {value}")
+    if keep > samples_per_condition:
+        raise ConfigError(f"keep ({keep}) cannot exceed samples_per_condition ({samples_per_condition})")
+    if n % keep:
+        raise ConfigError(f"n ({n}) must be a multiple of the decisions kept per condition ({keep})")
+
+
+def _random_box_conditions(
+    task: Task, planner: DecisionSampler, n_conditions: int, generator: torch.Generator, env: str | None
+) -> tuple[np.ndarray, np.ndarray | None]:
+    return random_conditions(n_conditions, reference_box(task), generator)
+
+
+def _reset_conditions(
+    task: Task, planner: DecisionSampler, n_conditions: int, generator: torch.Generator, env: str | None
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Environment reset states, 64 episodes per batch, seeded from ``generator``."""
+    if planner.guide is None:
+        raise ConfigError(f"{task.name} keeps the top decisions by value: give the planner a value model (--value RUN)")
+    seed = int(torch.randint(0, 2**31 - 1, (1,), generator=generator, device=generator.device))
+    starts = []
+    for begin in range(0, n_conditions, 64):
+        batch = task.make_episodes(env or task.env_ids[0], min(64, n_conditions - begin), seed + begin)
+        starts.append(np.asarray(batch.observations, np.float32))
+    return np.concatenate(starts), None
+
+
+def _chained_conditions(
+    task: Task, planner: DecisionSampler, n_conditions: int, generator: torch.Generator, env: str | None
+) -> tuple[np.ndarray, np.ndarray | None]:
+    raise ConfigError(
+        f"{task.name} collects decisions chained from the model's own samples in its environment, which this "
+        "version does not have"
+    )
+
+
+# How each collector draws the conditions its decisions answer.
+COLLECTORS = {
+    "random_boxes": _random_box_conditions,
+    "value_top_k": _reset_conditions,
+    "chained": _chained_conditions,
+}
+
+
 def collect_decisions(
     planner: DecisionSampler,
-    task: str,
+    task: str | Task,
     n: int,
     samples_per_condition: int = 16,
     batch_conditions: int = 64,
     generator: torch.Generator | None = None,
     progress: bool = True,
     source_meta: dict[str, Any] | None = None,
+    keep: int | None = None,
+    env: str | None = None,
 ) -> DecisionSet:
-    """Collect ``n`` historical decisions of ``planner``'s Diffuser on random Maze2D tasks (Sec. 3.3.1, Eq. 8).
+    """Collect ``n`` historical decisions of ``planner``'s Diffuser with the task's collector (Sec. 3.3, Eq. 8).
 
-    ``n / samples_per_condition`` random conditions (:func:`random_conditions` in :func:`reference_box`) are
-    drawn first; then, ``batch_conditions`` conditions per model call, ``samples_per_condition`` full-horizon plans
-    are sampled for each with condition ``{0: start, H - 1: target}``.
+    The conditions are drawn first (``random_boxes``: :func:`random_conditions` in :func:`reference_box`;
+    ``value_top_k``: environment reset states); then, ``batch_conditions`` conditions per model call,
+    ``samples_per_condition`` full-horizon plans are sampled for each (conditioned on ``{0: start, H - 1: target}``
+    or on the start alone) and the ``keep`` best by value are kept (all of them without ``keep``; a guided
+    planner's values rank them).
 
     Args:
-        planner: a ``DiffuserPlanner`` (unguided); its ``n_candidates`` must divide ``samples_per_condition``.
-        task: the Maze2D task family; with ``source_meta`` it must be the checkpoint's task.
-        n: the number of decisions, a multiple of ``samples_per_condition`` (the paper: :data:`PAPER_DECISIONS`).
-        samples_per_condition: plans per (start, target) pair (16 in the reference).
+        planner: a ``DiffuserPlanner`` (value-guided for ``value_top_k``); its ``n_candidates`` must divide
+            ``samples_per_condition``.
+        task: the task; with ``source_meta`` it must be the checkpoint's task.
+        n: the number of decisions kept, a multiple of ``keep`` (the paper: the task's ``paper_decisions``).
+        samples_per_condition: plans sampled per condition (16 for Maze2D, 64 for locomotion).
         batch_conditions: conditions per model call (``batch_conditions * samples_per_condition`` rows).
         generator: draws the conditions, then the diffusion noise (default: seed 0).
         progress: show a progress bar.
         source_meta: the Diffuser checkpoint's metadata, recorded (task, dataset) in the set's identity.
+        keep: decisions kept per condition, the top ones by value (default: ``samples_per_condition``).
+        env: the environment whose reset states condition ``value_top_k`` (default: the task's first).
     """
-    box = reference_box(task)
-    for name, value in (
-        ("n", n),
-        ("samples_per_condition", samples_per_condition),
-        ("batch_conditions", batch_conditions),
-    ):
-        if value < 1:
-            raise ConfigError(f"{name} must be at least 1, got {value}")
-    if n % samples_per_condition:
-        raise ConfigError(f"n ({n}) must be a multiple of samples_per_condition ({samples_per_condition})")
+    found = get_task(task)
+    keep = samples_per_condition if keep is None else keep
+    _check_counts(n, samples_per_condition, batch_conditions, keep)
+    if keep < samples_per_condition and planner.guide is None:
+        raise ConfigError(
+            f"keeping the top {keep} of {samples_per_condition} decisions by value needs a value-guided planner "
+            "(--value RUN)"
+        )
     if samples_per_condition % planner.n_candidates:
         raise ConfigError(
             f"the planner draws {planner.n_candidates} candidates per call, which does not divide "
             f"samples_per_condition ({samples_per_condition})"
         )
-    if source_meta and source_meta.get("task") not in (None, task):
-        raise ConfigError(f"the Diffuser was trained for '{source_meta.get('task')}', not for '{task}'")
-    observation_dim = int(getattr(planner.diffusion, "observation_dim", STATE_DIM))
-    if observation_dim != STATE_DIM:
-        raise ConfigError(f"the Diffuser plans {observation_dim}-dimensional states, not Maze2D's {STATE_DIM}")
+    if source_meta and source_meta.get("task") not in (None, found.name):
+        raise ConfigError(f"the Diffuser was trained for '{source_meta.get('task')}', not for '{found.name}'")
+    observation_dim = int(getattr(planner.diffusion, "observation_dim", found.observation_dim))
+    if observation_dim != found.observation_dim:
+        raise ConfigError(
+            f"the Diffuser plans {observation_dim}-dimensional states, not {found.name}'s {found.observation_dim}"
+        )
     generator = generator if generator is not None else torch.Generator().manual_seed(0)
     action_dim = int(getattr(planner.diffusion, "action_dim", 0))
     horizon = planner.horizon
-    n_conditions = n // samples_per_condition
-    starts, targets = random_conditions(n_conditions, box, generator)
+    n_conditions = n // keep
+    starts, targets = COLLECTORS[found.confidence.collector](found, planner, n_conditions, generator, env)
     repeats = samples_per_condition // planner.n_candidates
-    states = np.empty((n, horizon, STATE_DIM), dtype=np.float32)
+    states = np.empty((n, horizon, observation_dim), dtype=np.float32)
     batches = range(0, n_conditions, batch_conditions)
-    for begin in tqdm(batches, desc=f"decisions {task}", disable=not progress):
+    for begin in tqdm(batches, desc=f"decisions {found.name}", disable=not progress):
         stop = min(begin + batch_conditions, n_conditions)
         result = planner.sample(
             np.repeat(starts[begin:stop], repeats, axis=0),
-            np.repeat(targets[begin:stop], repeats, axis=0),
+            None if targets is None else np.repeat(targets[begin:stop], repeats, axis=0),
             generator,
             horizon=horizon,
         )
-        trajectories = planner.unnormalize(result.trajectories)
-        states[begin * samples_per_condition : stop * samples_per_condition] = trajectories[..., action_dim:]
-    info = {"planner": planner.describe(), "version": __version__, "box": [list(side) for side in box]}
-    return DecisionSet(states, starts, targets, task, diffuser_identity(planner.diffusion, source_meta), info)
+        trajectories = planner.unnormalize(result.trajectories)[..., action_dim:]
+        if keep < samples_per_condition:
+            values = result.values.detach().cpu().numpy().reshape(stop - begin, samples_per_condition)
+            best = np.argsort(-values, axis=1, kind="stable")[:, :keep]
+            grouped = trajectories.reshape(stop - begin, samples_per_condition, horizon, observation_dim)
+            trajectories = np.take_along_axis(grouped, best[:, :, None, None], axis=1)
+        states[begin * keep : stop * keep] = trajectories.reshape(-1, horizon, observation_dim)
+    info = {
+        "planner": planner.describe(),
+        "version": __version__,
+        "collector": found.confidence.collector,
+        "samples_per_condition": samples_per_condition,
+        "keep": keep,
+    }
+    if found.confidence.box is not None:
+        info["box"] = [list(side) for side in found.confidence.box]
+    return DecisionSet(states, starts, targets, found.name, diffuser_identity(planner.diffusion, source_meta), info)

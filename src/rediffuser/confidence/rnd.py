@@ -35,23 +35,13 @@ from torch import nn
 
 from rediffuser.confidence.identity import require_same_diffuser
 from rediffuser.errors import CheckpointError, ConfigError
+from rediffuser.tasks import get_task
 from rediffuser.training.checkpoint import load_checkpoint, save_checkpoint
 
 Distance = Literal["sq_euclidean", "euclidean"]
 DISTANCES = ("sq_euclidean", "euclidean")
 NORMALIZATIONS = ("standard", "none")
 CHECKPOINT_KIND = "confidence"
-
-# The paper's output size M per task (Appendix: "the output dimension of RND varies with the complexity").
-OUTPUT_DIMS = {
-    "maze2d-umaze": 240,
-    "maze2d-medium": 336,
-    "maze2d-large": 384,
-    "kuka": 510,
-    "halfcheetah": 30,
-    "hopper": 150,
-    "walker2d": 250,
-}
 
 
 @dataclass(frozen=True)
@@ -102,18 +92,16 @@ ARCHITECTURES = {
 
 
 def architecture_of(task: str) -> RNDArchitecture:
-    """The RND architecture for a task family (every Maze2D maze shares one)."""
-    name = "maze2d" if task.startswith("maze2d") else task
+    """The RND architecture of a task (named by its :class:`~rediffuser.tasks.ConfidenceSpec`)."""
+    name = get_task(task).confidence.architecture
     if name not in ARCHITECTURES:
-        raise ConfigError(f"no confidence architecture for task '{task}'; known: {', '.join(OUTPUT_DIMS)}")
+        raise ConfigError(f"task '{task}' names the RND architecture '{name}'; known: {', '.join(ARCHITECTURES)}")
     return ARCHITECTURES[name]
 
 
 def default_output_dim(task: str) -> int:
-    """The paper's M for ``task``."""
-    if task not in OUTPUT_DIMS:
-        raise ConfigError(f"no default output size for task '{task}'; set model.output_dim")
-    return OUTPUT_DIMS[task]
+    """The paper's M for ``task`` (Appendix: 240 umaze, 336 medium, 384 large, 510 KUKA, 150 / 250 / 30 ...)."""
+    return get_task(task).confidence.output_dim
 
 
 def _backbone(arch: RNDArchitecture, channels: int, length: int) -> tuple[nn.Sequential, int]:
@@ -180,8 +168,8 @@ class ConfidenceModel(nn.Module):
     ``ceil(min_length / L)`` times, so short test horizons work with the paper's layers.
 
     Args:
-        task: the task family (picks the architecture).
-        channels: C, the state size (4 for Maze2D).
+        task: the task's name (picks the architecture and the default M).
+        channels: C, the state size (the task's observation size).
         length: L, the decision length (the Diffuser's horizon H).
         output_dim: M (0: the paper's size for the task).
         distance: ``sq_euclidean`` (paper) or ``euclidean`` (reference code).
@@ -348,7 +336,8 @@ def load_confidence_model(
             source=meta.get("source"),
             info=meta.get("info"),
         )
-        model.load_state_dict(checkpoint.state_dict("rnd"))
+        prefix = "ema" if any(key.startswith("ema.") for key in checkpoint.weights) else "rnd"  # rnd: before 0.3
+        model.load_state_dict(checkpoint.state_dict(prefix))
     except (KeyError, TypeError, RuntimeError) as error:
         raise CheckpointError(
             f"{checkpoint.path} does not describe a loadable confidence model ({str(error).splitlines()[0]}); "

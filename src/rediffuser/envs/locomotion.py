@@ -66,6 +66,65 @@ def forward_position(env: gym.Env) -> float:
     return float(env.unwrapped.data.qpos[0])
 
 
+class LocomotionEpisodes:
+    """``episodes`` locomotion episodes stepped in lockstep (an episode batch of the rollout harness).
+
+    Episode ``k`` of evaluation seed ``seed`` resets with seed ``1000 * seed + k`` (or ``reset_seed + k``). An
+    episode ends when the robot falls (terminated) or after ``max_steps`` steps.
+    """
+
+    def __init__(
+        self,
+        env_name: str,
+        episodes: int,
+        seed: int = 0,
+        multi_task: bool = False,
+        reset_seed: int | None = None,
+        max_steps: int = MAX_EPISODE_STEPS,
+    ) -> None:
+        if episodes < 1:
+            raise ConfigError(f"episodes must be at least 1, got {episodes}")
+        if multi_task:
+            raise ConfigError("--multi-task is a Maze2D setting; locomotion has no goals")
+        self.spec = locomotion_spec(env_name)
+        self.env_name = self.spec.env_id
+        first = 1000 * seed if reset_seed is None else reset_seed
+        self.envs = [make_locomotion_env(self.spec.name, disable_env_checker=True) for _ in range(episodes)]
+        self.observations = np.stack([env.reset(seed=first + k)[0] for k, env in enumerate(self.envs)])
+        self.goals = None
+        self.max_steps = max_steps
+        self.start_x = np.array([forward_position(env) for env in self.envs])
+        self.end_x = self.start_x.copy()
+        self.returns, self.lengths = np.zeros(episodes), np.zeros(episodes, dtype=np.int64)
+        self.running, self.fell = np.ones(episodes, dtype=bool), np.zeros(episodes, dtype=bool)
+
+    def step(self, rows: np.ndarray, actions: np.ndarray) -> None:
+        for row, k in enumerate(rows):
+            observation, reward, terminated, truncated, _ = self.envs[k].step(actions[row])
+            self.observations[k] = observation
+            self.returns[k] += reward
+            self.lengths[k] += 1
+            if terminated or truncated or self.lengths[k] >= self.max_steps:
+                self.running[k], self.fell[k] = False, bool(terminated)
+                self.end_x[k] = forward_position(self.envs[k])
+
+    @property
+    def forward_speed(self) -> np.ndarray:
+        """Mean forward speed of each episode (m/s)."""
+        return (self.end_x - self.start_x) / (np.maximum(self.lengths, 1) * self.envs[0].unwrapped.dt)
+
+    def results(self) -> dict[str, object]:
+        """Raw returns, D4RL-normalized scores, lengths, falls, mean forward speed; success = no fall in 1000 steps."""
+        return {
+            "raw_returns": self.returns.round(4).tolist(),
+            "normalized_scores": np.asarray(normalized_score(self.spec.name, self.returns)).round(4).tolist(),
+            "lengths": self.lengths.tolist(),
+            "falls": int(self.fell.sum()),
+            "forward_speed": float(self.forward_speed.mean()),
+            "success_rate": float(np.mean(~self.fell & (self.lengths >= self.max_steps))),
+        }
+
+
 @dataclass
 class Rollouts:
     """Episodes of one lockstep rollout: returns, lengths, falls and mean forward speed per episode."""
@@ -85,28 +144,13 @@ def rollout_policy(
     per step for the episodes still running; episode ``k`` resets with seed ``seed + k``."""
     import time
 
-    if episodes < 1:
-        raise ConfigError(f"episodes must be at least 1, got {episodes}")
-    envs = [make_locomotion_env(name, disable_env_checker=True) for _ in range(episodes)]
-    observations = np.stack([env.reset(seed=seed + k)[0] for k, env in enumerate(envs)])
-    start_x = np.array([forward_position(env) for env in envs])
-    end_x = start_x.copy()
-    returns, lengths = np.zeros(episodes), np.zeros(episodes, dtype=np.int64)
-    running, fell = np.ones(episodes, dtype=bool), np.zeros(episodes, dtype=bool)
+    batch = LocomotionEpisodes(name, episodes, reset_seed=seed, max_steps=max_steps)
     decisions, policy_seconds = 0, 0.0
-    while running.any():
-        active = np.flatnonzero(running)
+    while batch.running.any():
+        active = np.flatnonzero(batch.running)
         began = time.perf_counter()
-        actions = np.asarray(act(observations[active]))
+        actions = np.asarray(act(batch.observations[active]))
         policy_seconds += time.perf_counter() - began
         decisions += len(active)
-        for row, k in enumerate(active):
-            observation, reward, terminated, truncated, _ = envs[k].step(actions[row])
-            observations[k] = observation
-            returns[k] += reward
-            lengths[k] += 1
-            if terminated or truncated or lengths[k] >= max_steps:
-                running[k], fell[k] = False, bool(terminated)
-                end_x[k] = forward_position(envs[k])
-    speed = (end_x - start_x) / (lengths * envs[0].unwrapped.dt)
-    return Rollouts(returns, lengths, fell, speed, decisions, policy_seconds)
+        batch.step(active, actions)
+    return Rollouts(batch.returns, batch.lengths, batch.fell, batch.forward_speed, decisions, policy_seconds)

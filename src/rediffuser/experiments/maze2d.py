@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -31,7 +32,6 @@ import torch
 
 from rediffuser._io import atomic_path, write_json_atomic
 from rediffuser.confidence import DecisionSet, collect_decisions, confidence_preset, train_confidence
-from rediffuser.confidence.decisions import PAPER_DECISIONS, decision_inputs
 from rediffuser.confidence.identity import diffuser_identity
 from rediffuser.config import apply_overrides, doc, to_dict
 from rediffuser.data.hdf5 import load_d4rl
@@ -47,13 +47,15 @@ from rediffuser.outputs import EXPERIMENT, claim_output
 from rediffuser.planning.base import Plan
 from rediffuser.planning.diffuser import DiffuserPlanner
 from rediffuser.planning.fallback import ConfidenceFallback
+from rediffuser.planning.options import PlannerOptions
 from rediffuser.planning.rediffuser import ReDiffuserPlanner, load_rediffuser_planner
 from rediffuser.presets import diffuser_preset
+from rediffuser.tasks import get_task
+from rediffuser.tasks.maze2d import MAZES
 from rediffuser.training.checkpoint import CHECKPOINT_DIR, load_checkpoint
 from rediffuser.training.runs import load_diffusion_model, prepare_diffuser_run
 from rediffuser.training.trainer import same_run_setting
 
-MAZES = ("umaze", "medium", "large")
 MODES = ("single", "multi")
 
 
@@ -122,14 +124,8 @@ def _log(message: str) -> None:
 def _diffuser_planner(
     diffuser_dir: Path, maze: str, config: Maze2DExperimentConfig, device: torch.device
 ) -> DiffuserPlanner:
-    planner = build_planner(
-        "diffuser",
-        diffuser_dir,
-        env_name_for(maze),
-        device,
-        config.sampler,
-        config.sampling_steps,  # type: ignore[arg-type]
-    )
+    options = PlannerOptions(sampler=config.sampler, steps=config.sampling_steps)
+    planner = build_planner("diffuser", diffuser_dir, env_name_for(maze), device, options)
     assert isinstance(planner, DiffuserPlanner)
     return planner
 
@@ -176,7 +172,7 @@ def ensure_confidence(
 ) -> MazeModels:
     """Collect the historical decisions and train the confidence model, unless their files exist."""
     task = f"maze2d-{maze}"
-    wanted = config.decisions or PAPER_DECISIONS[task]
+    wanted = config.decisions or get_task(task).confidence.paper_decisions
     decisions_path = out / maze / "decisions.safetensors"
     model, meta = load_diffusion_model(diffuser_dir, device)
     identity = diffuser_identity(model, meta)
@@ -203,8 +199,14 @@ def ensure_confidence(
     stored = json.loads(meta_path.read_text()) if meta_path.exists() else {}
     trained_on = stored.get("info", {}).get("decisions", {})
     wanted_config = json.loads(json.dumps(to_dict(confidence_preset(config.confidence_preset))))
+    finished = stored.get("step") is None or stored.get("step") == stored.get("train_steps")
     if trained_on.get("fingerprint") != decisions.fingerprint() or stored.get("config") != wanted_config:
+        if confidence_dir.exists():  # the experiment's own run of other settings: start it afresh
+            shutil.rmtree(confidence_dir)
         _log(f"[{maze}] training the confidence model in {confidence_dir}")
+        train_confidence(decisions, confidence_preset(config.confidence_preset), confidence_dir, device, progress)
+    elif not finished:
+        _log(f"[{maze}] resuming the confidence model in {confidence_dir}")
         train_confidence(decisions, confidence_preset(config.confidence_preset), confidence_dir, device, progress)
     planner = load_rediffuser_planner(
         _diffuser_planner(diffuser_dir, maze, config, device),
@@ -212,7 +214,7 @@ def ensure_confidence(
         task,
         samples_per_horizon=config.samples_per_horizon,
     )
-    history = -planner.confidence.distance(decision_inputs(decisions.states, decisions.horizon))
+    history = -planner.confidence.distance(decisions.inputs())
     threshold = float(np.percentile(history, config.fallback_percentile))
     return MazeModels(diffuser_dir, confidence_dir / CHECKPOINT_DIR, decisions, threshold, history, planner)
 
@@ -247,8 +249,8 @@ def seed_settings(config: Maze2DExperimentConfig, models: MazeModels) -> dict[st
 
 
 def _variant(env_name: str, episodes: int, seed: int, multi: bool, plans: list[Plan], seconds: float) -> dict:
-    envs, starts, _ = make_episodes(env_name, episodes, seed, multi)
-    result = execute_plans(env_name, envs, starts, plans)
+    batch, _, _ = make_episodes(env_name, episodes, seed, multi)
+    result = execute_plans(batch, plans)
     result["seconds_per_decision"] = seconds
     return result
 

@@ -1,10 +1,12 @@
-"""ReDiffuser's adaptive-horizon planner for goal-conditioned tasks (Sec. 3.3.1, Eq. 5 and 9).
+"""ReDiffuser's confidence-guided planner (Sec. 3.3, Eq. 5 and 9), for every task.
 
-For every episode and every horizon ``h`` in ``H, H - gap, ..., gap`` the Diffuser samples ``K`` plans conditioned
-on ``{0: s_0, h - 1: goal}``; each is padded to ``H`` with its target and scored by the confidence function
-(target first, as in training); ``u = d / alpha(h)`` with ``alpha(h) = (h / H)^p``; a selection rule
-(:mod:`rediffuser.planning.selection`) picks one plan per episode. The chosen plan keeps its own ``h`` states
-(start ... goal), which the Maze2D controller follows; after it, the controller holds the goal.
+For every episode and every horizon ``h`` of the task's horizon set (longest first: Maze2D ``H, H - gap, ...,
+gap``; KUKA ``128, 120, ..., 96``; locomotion only ``H``) the Diffuser samples ``K`` plans conditioned on
+``{0: s_0, h - 1: goal}`` (goal-conditioned tasks) or ``{0: s_0}``; each is padded to ``H`` and laid out as the
+task's confidence function reads it (:func:`decision_inputs`); ``u = d / alpha(h)`` with ``alpha(h) = (h / H)^p``;
+with a value model and ``top_k`` only the ``top_k`` candidates by value stay in the running (value-embedded
+planning, Sec. 3.3.2); a selection rule (:mod:`rediffuser.planning.selection`) picks one plan per episode. The
+chosen plan keeps its own ``h`` states.
 
 Batched: one model call per horizon plans for all N episodes at once.
 
@@ -25,25 +27,24 @@ from typing import Any
 import numpy as np
 import torch
 
-from rediffuser.confidence.decisions import decision_inputs, horizon_set
+from rediffuser.confidence.decisions import decision_inputs
 from rediffuser.confidence.identity import diffuser_identity, require_same_diffuser
 from rediffuser.confidence.rnd import ConfidenceModel, load_confidence_model
 from rediffuser.diffusion.networks import check_horizon
 from rediffuser.errors import CheckpointError, ConfigError
 from rediffuser.planning.base import Plan
 from rediffuser.planning.diffuser import DiffuserPlanner
-from rediffuser.planning.selection import SELECTIONS, confidence_discount, make_selection
+from rediffuser.planning.options import PlannerOptions
+from rediffuser.planning.selection import confidence_discount, make_selection
+from rediffuser.tasks import get_task
 
-# The paper's confidence discount power per maze (Sec. 4.2, Table 5).
-PAPER_P = {"maze2d-umaze": 0.2, "maze2d-medium": 0.4, "maze2d-large": 0.6}
 PAPER_BETA = 20.0
 
 
 def default_p(task: str) -> float:
-    """The paper's ``p`` for a maze (0.2 umaze, 0.4 medium, 0.6 large)."""
-    if task not in PAPER_P:
-        raise ConfigError(f"no published confidence discount p for '{task}'; pass p explicitly")
-    return PAPER_P[task]
+    """The paper's ``p`` for a task (Maze2D 0.2 / 0.4 / 0.6, KUKA 0.8; 0 where there is one horizon)."""
+    p = get_task(task).confidence.p
+    return 0.0 if p is None else p
 
 
 @dataclass
@@ -65,23 +66,20 @@ class Proposals:
 
 
 class ReDiffuserPlanner:
-    """Adaptive-horizon planning with a confidence-scored Diffuser.
+    """Confidence-guided planning with a Diffuser (adaptive horizons where the task has several).
 
     Args:
-        diffuser: the Diffuser planner whose model samples (its sampler, steps and horizon ``H`` are used).
+        diffuser: the Diffuser planner whose model samples (its sampler, steps, horizon ``H`` and value guide).
         confidence: the confidence model trained on that Diffuser's historical decisions of horizon ``H``.
-        beta: the confidence proportion of Eq. 9 (``>= 0``; 0 = plain Diffuser).
-        p: the power of the confidence discount ``alpha(h) = (h / H)^p``, in [0, 1] (default: the paper's for the
-            confidence model's maze).
-        horizon_gap: the gap between horizons (must divide ``H``; default: the gap the confidence model was
-            trained with).
-        samples_per_horizon: K, candidates per horizon and episode (16 in the reference).
-        selection: the rule that picks the plan, one of :data:`rediffuser.planning.selection.SELECTIONS`.
+        options: beta (Eq. 9, ``>= 0``; 0 = plain Diffuser), p (in [0, 1]; default the task's), the horizon gap
+            (default: the gap the confidence model was trained with), K = ``samples_per_horizon``, the selection
+            rule and ``top_k`` (see :class:`PlannerOptions`); keyword ``overrides`` replace single fields.
 
     Every :class:`Plan` holds the chosen horizon ``h`` (``plan.horizon``), its ``h`` planned states and actions
     (unpadded), the ``K`` candidates of that horizon ``[K, h, A + O]`` with their confidences
-    (``candidate_confidences``), the chosen one's confidence ``c = -d`` (Eq. 7, not discounted), and in ``info``
-    the horizons tried, ``alpha(h)``, the mean and minimum ``u`` per horizon and every candidate's confidence.
+    (``candidate_confidences``) and values, the chosen one's confidence ``c = -d`` (Eq. 7, not discounted), and in
+    ``info`` the horizons tried, ``alpha(h)``, the mean and minimum ``u`` per horizon and every candidate's
+    confidence.
 
     Raises:
         ConfigError: an impossible option. CheckpointError: a confidence model of another Diffuser or horizon.
@@ -93,22 +91,19 @@ class ReDiffuserPlanner:
         self,
         diffuser: DiffuserPlanner,
         confidence: ConfidenceModel,
-        beta: float = PAPER_BETA,
-        p: float | None = None,
-        horizon_gap: int | None = None,
-        samples_per_horizon: int = 16,
-        selection: str = "reference",
+        options: PlannerOptions | None = None,
+        **overrides: Any,
     ) -> None:
-        p = default_p(confidence.task) if p is None else p
-        horizon_gap = int(confidence.info.get("horizon_gap", 32)) if horizon_gap is None else horizon_gap
+        options = (options or PlannerOptions()).with_(**overrides) if overrides else (options or PlannerOptions())
+        task = get_task(confidence.task)
+        beta = task.confidence.beta if options.beta is None else options.beta
+        p = default_p(task.name) if options.p is None else options.p
         if not (math.isfinite(beta) and beta >= 0):
             raise ConfigError(f"beta (the confidence proportion of Eq. 9) must be a number >= 0, got {beta}")
         if not 0.0 <= p <= 1.0:
             raise ConfigError(f"p (the power of the confidence discount alpha(h) = (h/H)^p) must be in [0, 1], got {p}")
-        if samples_per_horizon < 1:
-            raise ConfigError(f"samples_per_horizon must be at least 1, got {samples_per_horizon}")
-        if selection not in SELECTIONS:
-            raise ConfigError(f"unknown selection rule '{selection}'; choose one of {', '.join(SELECTIONS)}")
+        if options.top_k is not None and diffuser.guide is None:
+            raise ConfigError("top_k ranks candidates by value: give the Diffuser planner a value guide (--value)")
         horizon = diffuser.horizon
         if confidence.length != horizon:
             raise CheckpointError(
@@ -116,26 +111,40 @@ class ReDiffuserPlanner:
                 f"{horizon} steps; train it on decisions of this Diffuser"
             )
         require_same_diffuser(confidence.source, diffuser_identity(diffuser.diffusion), "the confidence model")
-        self.horizons = horizon_set(horizon, horizon_gap)[::-1]
+        horizon_gap = options.horizon_gap
+        if horizon_gap is None:
+            horizon_gap = int(confidence.info.get("horizon_gap", min(task.confidence.horizon_gap, horizon)))
+        trained = confidence.info.get("horizons") or [None]
+        shortest = trained[0] if task.confidence.min_horizon else None  # KUKA-like sets start where training did
+        self.horizons = task.confidence.horizons(horizon, horizon_gap, shortest)[::-1]
         dim_mults = getattr(diffuser.diffusion.model, "dim_mults", None)
         for h in self.horizons if dim_mults is not None else ():
             try:
                 check_horizon(h, dim_mults)
             except ConfigError as error:
                 raise ConfigError(f"horizon gap {horizon_gap} gives horizons the U-Net cannot plan: {error}") from None
+        if diffuser.guide is not None and len(self.horizons) > 1:
+            raise ConfigError(
+                f"the value model scores plans of horizon {horizon} only, but the horizons are {self.horizons}; "
+                f"pass --horizon-gap {horizon} (one horizon) with --value"
+            )
+        self.task = task
+        self.layout = task.confidence.layout
         self.diffuser = diffuser
         self.confidence = confidence
+        self.options = options
         self.beta = float(beta)
         self.p = float(p)
         self.horizon = horizon
         self.horizon_gap = horizon_gap
-        self.samples_per_horizon = samples_per_horizon
-        self.rule = make_selection(selection, self.beta)
+        self.samples_per_horizon = options.samples_per_horizon
+        self.top_k = options.top_k
+        self.rule = make_selection(options.selection, self.beta)
         self.alpha = confidence_discount(np.asarray(self.horizons), horizon, self.p)
         self._sampler = DiffuserPlanner(
             diffuser.diffusion,
             diffuser.normalizer,
-            n_candidates=samples_per_horizon,
+            n_candidates=self.samples_per_horizon,
             sampler=diffuser.sampler,
             steps=diffuser.steps,
             horizon=horizon,
@@ -151,6 +160,7 @@ class ReDiffuserPlanner:
             "horizon_gap": self.horizon_gap,
             "horizons": list(self.horizons),
             "samples_per_horizon": self.samples_per_horizon,
+            "top_k": self.top_k,
             "selection": self.rule.describe(),
             "sampler": self.diffuser.sampler,
             "steps": self.diffuser.steps or self.diffuser.diffusion.n_timesteps,
@@ -159,29 +169,34 @@ class ReDiffuserPlanner:
         }
 
     def distances(self, trajectories: np.ndarray) -> np.ndarray:
-        """RND distance of unnormalized trajectories ``[..., h, A + O]`` (padded to ``H``, target first)."""
+        """RND distance of unnormalized trajectories ``[..., h, A + O]`` (padded to ``H`` in the task's layout)."""
         states = trajectories[..., self.diffuser.diffusion.action_dim :]
-        inputs = decision_inputs(states, self.horizon).reshape(-1, self.horizon, states.shape[-1])
+        inputs = decision_inputs(states, self.horizon, self.layout).reshape(-1, self.horizon, states.shape[-1])
         return self.confidence.distance(inputs).reshape(states.shape[:-2])
 
     def plan(self, observations: np.ndarray, goals: np.ndarray | None, generator: torch.Generator) -> list[Plan]:
-        """One plan per row of ``observations`` ``[N, O]`` towards ``goals`` ``[N, O]`` (required)."""
-        if goals is None:
-            raise ConfigError("adaptive-horizon planning is goal-conditioned: give a goal state for every episode")
+        """One plan per row of ``observations`` ``[N, O]``, towards ``goals`` ``[N, O]`` on goal-conditioned tasks."""
+        goals = self._check_goals(goals)
         observations = np.atleast_2d(observations)
-        goals = np.atleast_2d(goals)
         if self.beta == 0:
             return self._plain_diffuser(observations, goals, generator, time.perf_counter())
         return self.choose(self.propose(observations, goals, generator), generator)
 
-    def propose(self, observations: np.ndarray, goals: np.ndarray, generator: torch.Generator) -> Proposals:
+    def _check_goals(self, goals: np.ndarray | None) -> np.ndarray | None:
+        if self.task.goal_conditioned and goals is None:
+            raise ConfigError(f"{self.task.name} is goal-conditioned: give a goal state for every episode")
+        if not self.task.goal_conditioned and goals is not None:
+            raise ConfigError(f"{self.task.name} plans from the current state only: pass goals=None")
+        return None if goals is None else np.atleast_2d(goals)
+
+    def propose(self, observations: np.ndarray, goals: np.ndarray | None, generator: torch.Generator) -> Proposals:
         """Sample and score ``K`` candidates at every horizon for every episode (one model call per horizon).
 
         Selection settings (beta, p, rule) do not enter here, so one set of proposals can be chosen from under
         many settings (:meth:`choose`), which is how the ablations compare settings on the same samples.
         """
         began = time.perf_counter()
-        observations, goals = np.atleast_2d(observations), np.atleast_2d(goals)
+        observations, goals = np.atleast_2d(observations), self._check_goals(goals)
         n, k = len(observations), self.samples_per_horizon
         candidates, values, distances = [], [], []
         scoring = 0.0
@@ -219,6 +234,8 @@ class ReDiffuserPlanner:
         alpha = confidence_discount(np.asarray(self.horizons), self.horizon, p)
         distance = proposals.distances  # [N, n horizons, K]
         u = distance / alpha[None, :, None]
+        if self.top_k is not None:
+            u = np.where(top_k_mask(proposals.values, self.top_k), u, np.inf)
         choice = rule.select(u, generator)
         seconds = proposals.seconds + (time.perf_counter() - began) / len(distance)
         action_dim = self.diffuser.diffusion.action_dim
@@ -254,7 +271,7 @@ class ReDiffuserPlanner:
         return plans
 
     def _plain_diffuser(
-        self, observations: np.ndarray, goals: np.ndarray, generator: torch.Generator, began: float
+        self, observations: np.ndarray, goals: np.ndarray | None, generator: torch.Generator, began: float
     ) -> list[Plan]:
         """``beta = 0``: the wrapped Diffuser's plans, unchanged, with their confidence recorded."""
         plans = self.diffuser.plan(observations, goals, generator)
@@ -276,15 +293,25 @@ class ReDiffuserPlanner:
         return plans
 
 
+def top_k_mask(values: list[np.ndarray | None], k: int) -> np.ndarray:
+    """``[N, n horizons, K]`` True for the ``k`` highest-value candidates of each horizon (ties: the earlier)."""
+    masks = []
+    for group in values:
+        if group is None:
+            raise ConfigError("top_k needs the candidates' values: sample with a value guide")
+        order = np.argsort(-group, axis=-1, kind="stable")[..., :k]
+        mask = np.zeros(group.shape, dtype=bool)
+        np.put_along_axis(mask, order, True, axis=-1)
+        masks.append(mask)
+    return np.stack(masks, axis=1)
+
+
 def load_rediffuser_planner(
     diffuser: DiffuserPlanner,
     confidence: str | Path,
     task: str,
-    beta: float = PAPER_BETA,
-    p: float | None = None,
-    horizon_gap: int | None = None,
-    samples_per_horizon: int = 16,
-    selection: str = "reference",
+    options: PlannerOptions | None = None,
+    **overrides: Any,
 ) -> ReDiffuserPlanner:
     """A :class:`ReDiffuserPlanner` over ``diffuser`` with the confidence checkpoint at ``confidence``.
 
@@ -292,4 +319,4 @@ def load_rediffuser_planner(
     Diffuser's decisions; options as in :class:`ReDiffuserPlanner`.
     """
     model = load_confidence_model(confidence, diffuser.device, task=task, source=diffuser_identity(diffuser.diffusion))
-    return ReDiffuserPlanner(diffuser, model, beta, p, horizon_gap, samples_per_horizon, selection)
+    return ReDiffuserPlanner(diffuser, model, options, **overrides)

@@ -221,8 +221,8 @@ def _validate_meta(meta: Any, where: str) -> None:
     _require(meta, _MODEL_SCHEMA, where)
     dataset = meta["dataset"]
     _require(dataset, _DATASET_SCHEMA, f"{where} dataset")
-    if dataset["observation_dim"] < 1 or dataset["action_dim"] < 1:
-        raise CheckpointError(f"{where} dataset dimensions must be positive")
+    if dataset["observation_dim"] < 1 or dataset["action_dim"] < 0:
+        raise CheckpointError(f"{where} dataset dimensions must be positive (actions: 0 for state-only plans)")
     normalizer = meta["normalizer"]
     _require(normalizer, {"kind": str, "shift": list, "scale": list}, f"{where} normalizer")
     width = dataset["observation_dim"] + dataset["action_dim"]

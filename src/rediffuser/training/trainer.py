@@ -1,8 +1,14 @@
-"""The training loop shared by every model: Adam, gradient accumulation, EMA, logging, atomic checkpoints, resume.
+"""The training loop shared by every model (Diffuser, value function, confidence function, BC): Adam, gradient
+accumulation, EMA, logging, atomic checkpoints, resume.
 
-Resuming from the last checkpoint restores the weights, the EMA, Adam's moments and both random generators (the
-numpy one that draws windows and the torch one that draws diffusion steps and noise), so an interrupted run ends
-with the same weights as an uninterrupted one with the same seed.
+Resuming from the last checkpoint restores the weights, the EMA, Adam's moments, both random generators (the
+numpy one that draws windows and the torch one that draws diffusion steps and noise) and the position of a
+stateful batch source, so an interrupted run ends with the same weights as an uninterrupted one with the same seed.
+
+Ready for data-parallel training (``torchrun``, a model wrapped in ``DistributedDataParallel``): every rank draws
+its own batches and noise (seeds ``(seed, rank)``; rank 0 of a one-process run keeps the plain seed), the torch
+generator lives on the model's device, only rank 0 writes checkpoints and metrics, and the EMA and checkpoint keys
+are those of the unwrapped module.
 """
 
 from __future__ import annotations
@@ -31,11 +37,25 @@ LossFn = Callable[[Any, torch.Generator], torch.Tensor]
 
 
 class BatchSource(Protocol):
-    """Where batches come from: windows (:class:`~rediffuser.data.windows.WindowDataset`) or transitions (BC)."""
+    """Where batches come from: windows (:class:`~rediffuser.data.windows.WindowDataset`), transitions (BC) or
+    decisions (the confidence function). A source that keeps a position (an epoch order) also has
+    ``state_dict() -> dict`` and ``load_state_dict(dict)`` (JSON-able), saved with every checkpoint."""
 
     def sample(self, batch_size: int, rng: np.random.Generator) -> Batch | Any:
         """A batch (anything with ``.to(device)``) drawn with ``rng``."""
         ...
+
+
+def distributed_rank() -> tuple[int, int]:
+    """``(rank, world size)`` of this process; ``(0, 1)`` outside ``torch.distributed``."""
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        return torch.distributed.get_rank(), torch.distributed.get_world_size()
+    return 0, 1
+
+
+def unwrap(model: nn.Module) -> nn.Module:
+    """The module inside a ``DistributedDataParallel`` / ``DataParallel`` wrapper (the model itself otherwise)."""
+    return model.module if isinstance(model, (nn.parallel.DistributedDataParallel, nn.DataParallel)) else model
 
 
 def pick_device(name: str | None = "auto") -> torch.device:
@@ -89,6 +109,9 @@ class Trainer:
         device: where to train.
         progress: show a progress bar with the loss and the ETA.
         tensorboard: also log to TensorBoard (needs the ``tensorboard`` extra).
+        generator: the torch generator of the loss's noise (default: a new one seeded from ``config.seed``);
+            pass the one that initialised the model to continue its stream.
+        description: the progress bar's label.
     """
 
     def __init__(
@@ -102,9 +125,13 @@ class Trainer:
         device: torch.device | str = "cpu",
         progress: bool = True,
         tensorboard: bool = False,
+        generator: torch.Generator | None = None,
+        description: str = "train",
     ) -> None:
         _check_train_config(config)
-        claim_output(out_dir, TRAINING_RUN, quiet=True)
+        self.rank, self.world_size = distributed_rank()
+        if self.rank == 0:
+            claim_output(out_dir, TRAINING_RUN, quiet=True)
         self.device = torch.device(device)
         self.model = model.to(self.device)
         self.loss_fn = loss_fn
@@ -112,14 +139,19 @@ class Trainer:
         self.config = config
         self.out_dir = Path(out_dir)
         self.meta = meta
-        self.progress = progress
-        self.ema = ExponentialMovingAverage(self.model, config.ema_decay)
+        self.progress = progress and self.rank == 0
+        self.description = description
+        self.ema = ExponentialMovingAverage(unwrap(self.model), config.ema_decay)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.learning_rate)
-        self.rng = np.random.default_rng(config.seed)
-        self.generator = torch.Generator().manual_seed(config.seed)
+        seed = config.seed if self.world_size == 1 else [config.seed, self.rank]
+        self.rng = np.random.default_rng(seed)
+        if generator is None:
+            generator_device = self.device if self.device.type == "cuda" else "cpu"
+            generator = torch.Generator(generator_device).manual_seed(config.seed + 1_000_003 * self.rank)
+        self.generator = generator
         self.step = 0
         self._pending_losses: list[float] = []  # losses since the last log row (kept across a resume)
-        self.writer = _tensorboard_writer(self.out_dir) if tensorboard else None
+        self.writer = _tensorboard_writer(self.out_dir) if tensorboard and self.rank == 0 else None
         self._resume_if_possible()
 
     # -------------------------------------------------------------------------------------------- state
@@ -141,7 +173,7 @@ class Trainer:
                 )
         if checkpoint.trainer_tensors is None or checkpoint.trainer_state is None:
             raise CheckpointError(f"{checkpoint.path} has no trainer state to resume from; choose a new --out folder")
-        self.model.load_state_dict(checkpoint.state_dict("model"))
+        unwrap(self.model).load_state_dict(checkpoint.state_dict("model"))
         self.ema.module.load_state_dict(checkpoint.state_dict("ema"))
         state = checkpoint.trainer_state
         tensors = checkpoint.trainer_tensors
@@ -155,7 +187,10 @@ class Trainer:
         self.rng.bit_generator.state = state["numpy_rng"]
         self.step = int(state["step"])
         self._pending_losses = [float(x) for x in state.get("pending_losses", [])]
-        self._truncate_metrics()
+        if hasattr(self.dataset, "load_state_dict") and "source" in state:
+            self.dataset.load_state_dict(state["source"])
+        if self.rank == 0:
+            self._truncate_metrics()
 
     def _truncate_metrics(self) -> None:
         """Keep the metrics rows up to the resumed step; a row cut short by a kill (a partial line) is dropped."""
@@ -172,9 +207,19 @@ class Trainer:
             with atomic_path(path) as tmp:
                 tmp.write_text("".join(line + "\n" for line in kept))
 
-    def save(self) -> Path:
-        """Write the current state as the run's checkpoint (atomically)."""
-        weights = {f"model.{k}": v for k, v in self.model.state_dict().items()}
+    def logged(self, key: str) -> list[float]:
+        """Every logged value of metric ``key`` in ``metrics.jsonl``, in step order (resumed runs included)."""
+        path = self.out_dir / "metrics.jsonl"
+        if not path.exists():
+            return []
+        rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+        return [float(row[key]) for row in rows if key in row]
+
+    def save(self) -> Path | None:
+        """Write the current state as the run's checkpoint (atomically; rank 0 only, other ranks return None)."""
+        if self.rank != 0:
+            return None
+        weights = {f"model.{k}": v for k, v in unwrap(self.model).state_dict().items()}
         weights.update({f"ema.{k}": v for k, v in self.ema.module.state_dict().items()})
         optimizer = self.optimizer.state_dict()
         tensors = {
@@ -189,6 +234,8 @@ class Trainer:
             "numpy_rng": self.rng.bit_generator.state,
             "pending_losses": list(self._pending_losses),
         }
+        if hasattr(self.dataset, "state_dict"):
+            trainer_state["source"] = self.dataset.state_dict()
         meta = {**self.meta, "step": self.step, "train_steps": self.config.steps}
         return save_checkpoint(self.checkpoint_dir, weights, meta, tensors, trainer_state)
 
@@ -212,13 +259,17 @@ class Trainer:
         self.optimizer.zero_grad(set_to_none=True)
         self.step += 1
         if self.step % self.config.ema_every == 0:
-            self.ema.update(self.model, copy_only=self.step < self.config.ema_start)
+            self.ema.update(unwrap(self.model), copy_only=self.step < self.config.ema_start)
         return total
 
     def iterate(self) -> Iterator[tuple[int, dict[str, float]]]:
         """Train to ``config.steps``, yielding ``(step, metrics)`` every ``log_every`` steps."""
         bar = tqdm(
-            total=self.config.steps, initial=self.step, disable=not self.progress, desc="train", dynamic_ncols=True
+            total=self.config.steps,
+            initial=self.step,
+            disable=not self.progress,
+            desc=self.description,
+            dynamic_ncols=True,
         )
         losses = self._pending_losses
         started, started_step = time.perf_counter(), self.step
@@ -251,6 +302,8 @@ class Trainer:
         return last
 
     def _log(self, metrics: dict[str, float]) -> None:
+        if self.rank != 0:
+            return
         self.out_dir.mkdir(parents=True, exist_ok=True)
         with (self.out_dir / "metrics.jsonl").open("a") as handle:
             handle.write(json.dumps({"step": self.step, **metrics}) + "\n")

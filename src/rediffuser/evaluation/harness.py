@@ -1,0 +1,154 @@
+"""One rollout harness for every planner and task: seeds x episodes in lockstep, the task's control scheme.
+
+Control schemes (:class:`~rediffuser.tasks.ControlScheme`):
+
+* ``plan_once`` (Maze2D, as Diffuser and ReDiffuser evaluate it): plan at t = 0 from the observation (to the goal),
+  then follow the plan for the whole episode with the environment's controller (``batch.follow``);
+* ``replan`` (locomotion): plan at every step for the episodes still running and execute each plan's first action;
+* ``stages`` (KUKA): ``stages`` rounds of plan-and-execute, each executing the whole plan.
+
+Each seed's episodes share one planner call per decision; the planner's random generator is seeded with the
+evaluation seed, so a result is reproducible from (planner, environment, episodes, seed).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from rediffuser.envs.batch import EpisodeBatch
+from rediffuser.errors import ConfigError
+from rediffuser.evaluation.results import check_protocol, summarize_seeds
+from rediffuser.planning.base import Plan, Planner
+from rediffuser.tasks import ControlScheme, Task, task_of_env
+
+
+def plan_actions(batch: EpisodeBatch, plans: list[Plan], t: int) -> np.ndarray:
+    """The actions that execute step ``t`` of each plan: the environment's controller when it has one (Maze2D
+    follows planned states), else the planned actions (the last one once a plan is used up)."""
+    follow = getattr(batch, "follow", None)
+    if follow is not None:
+        return np.asarray(follow(plans, t))
+    return np.stack([plan.actions[min(t, len(plan.actions) - 1)] for plan in plans])
+
+
+class _Decisions:
+    """Counts and times the planner calls of one seed."""
+
+    def __init__(self, planner: Planner, batch: EpisodeBatch, generator: torch.Generator) -> None:
+        self.planner, self.batch, self.generator = planner, batch, generator
+        self.seconds, self.count = 0.0, 0
+        self.first: list[Plan] | None = None
+
+    def __call__(self, rows: np.ndarray) -> list[Plan]:
+        goals = None if self.batch.goals is None else self.batch.goals[rows]
+        began = time.perf_counter()
+        plans = self.planner.plan(self.batch.observations[rows], goals, self.generator)
+        self.seconds += time.perf_counter() - began
+        self.count += len(rows)
+        if self.first is None:
+            self.first = plans
+        return plans
+
+
+def run_episodes(
+    planner: Planner, batch: EpisodeBatch, control: ControlScheme, generator: torch.Generator
+) -> _Decisions:
+    """Roll ``batch`` out under ``control``; returns the planner-call record (first plans, count, seconds)."""
+    decide = _Decisions(planner, batch, generator)
+    if control.kind == "plan_once":
+        rows = np.arange(len(batch.running))
+        plans = decide(rows)
+        for t in range(batch.max_steps):
+            batch.step(rows, plan_actions(batch, plans, t))
+    elif control.kind == "replan":
+        while batch.running.any():
+            rows = np.flatnonzero(batch.running)
+            plans = decide(rows)
+            batch.step(rows, np.stack([plan.actions[0] for plan in plans]))
+    elif control.kind == "stages":
+        for _ in range(control.stages):
+            rows = np.flatnonzero(batch.running)
+            if rows.size == 0:
+                break
+            plans = decide(rows)
+            for t in range(max(plan.horizon for plan in plans) - 1):
+                live = batch.running[rows]
+                if not live.any():
+                    break
+                batch.step(rows[live], plan_actions(batch, [p for p, keep in zip(plans, live, strict=True) if keep], t))
+    else:
+        raise ConfigError(f"unknown control scheme '{control.kind}'; choose plan_once, replan or stages")
+    return decide
+
+
+def rollout_seed(
+    planner: Planner, task: Task, env_name: str, episodes: int, seed: int, multi_task: bool = False
+) -> tuple[dict[str, Any], list[Plan], EpisodeBatch]:
+    """Run ``episodes`` episodes of one seed; return the seed's results, the first decision's plans and the batch."""
+    batch = task.make_episodes(env_name, episodes, seed, multi_task)
+    generator = torch.Generator().manual_seed(seed)
+    began = time.perf_counter()
+    decisions = run_episodes(planner, batch, task.control, generator)
+    first = decisions.first or []
+    result = {"seed": seed, **batch.results()}
+    result["plan_horizons"] = [plan.horizon for plan in first]
+    result["confidences"] = [plan.confidence for plan in first]
+    result["timing"] = {
+        "plan_seconds": decisions.seconds,
+        "decisions": decisions.count,
+        "seconds_per_decision": decisions.seconds / max(decisions.count, 1),
+        "seconds_per_episode": (time.perf_counter() - began) / episodes,
+    }
+    return result, first, batch
+
+
+def evaluate(
+    planner: Planner,
+    env_name: str,
+    episodes: int,
+    seeds: list[int],
+    multi_task: bool = False,
+    progress: bool = True,
+    plot_path: str | Path | None = None,
+    n_plot: int = 6,
+    task: Task | None = None,
+) -> dict[str, Any]:
+    """Evaluate ``planner`` on ``env_name`` over ``seeds`` x ``episodes``: per-seed and overall normalized score
+    (mean, standard error and spread across seeds), success rates and time per decision; optionally a plot of
+    the first seed's first decisions (where the environment draws one)."""
+    check_protocol(episodes, seeds)
+    task = task or task_of_env(env_name)
+    per_seed, first_seed = [], None
+    for seed in tqdm(seeds, desc=f"eval {env_name}", disable=not progress):
+        result, plans, batch = rollout_seed(planner, task, env_name, episodes, seed, multi_task)
+        per_seed.append(result)
+        if first_seed is None:
+            first_seed = (plans, batch)
+    overall = summarize_seeds([r["normalized_scores"] for r in per_seed])
+    for rate in ("success_rate", "reached_rate"):
+        if rate in per_seed[0]:
+            overall[rate] = float(np.mean([r[rate] for r in per_seed]))
+    overall["raw_return_mean"] = float(np.mean([np.mean(r["raw_returns"]) for r in per_seed]))
+    payload = {
+        "env": first_seed[1].env_name if first_seed else env_name,
+        "task": task.name,
+        "multi_task": multi_task,
+        "episodes": episodes,
+        "seeds": list(seeds),
+        "planner": planner.describe(),
+        "overall": overall,
+        "per_seed": per_seed,
+        "timing": {
+            "seconds_per_decision": float(np.mean([r["timing"]["seconds_per_decision"] for r in per_seed])),
+            "seconds_per_episode": float(np.mean([r["timing"]["seconds_per_episode"] for r in per_seed])),
+        },
+    }
+    if plot_path is not None and first_seed is not None and hasattr(first_seed[1], "plot"):
+        first_seed[1].plot(first_seed[0], plot_path, n_plot, planner.describe()["planner"])
+    return payload

@@ -1,0 +1,81 @@
+"""The locomotion tasks (hopper, walker2d, halfcheetah): reward maximisation, replanned at every step.
+
+Facts from Diffuser and ReDiffuser: horizon 32 (HalfCheetah 4), 20 diffusion steps, Gaussian normalizer, padded
+windows conditioned on the first state, value-guided sampling of 64 candidates, the first action executed; the RND
+reads observations in plan order (M = 150 / 250 / 30) and its 4,096 historical decisions are the value-best
+samples at environment reset states. Published scores: the ReDiffuser paper's Table 3 (normalized x100).
+"""
+
+from __future__ import annotations
+
+from rediffuser.config import DataConfig, DiffuserConfig, DiffusionConfig, ModelConfig, TrainConfig
+from rediffuser.tasks.base import ConfidenceSpec, ControlScheme, Task, register_task
+from rediffuser.tasks.maze2d import tiny_train
+
+# name: (Gymnasium id, observation size, action size, D4RL random return, D4RL expert return, RND output size)
+ENVIRONMENTS = {
+    "hopper": ("Hopper-v4", 11, 3, -20.272305, 3234.3, 150),
+    "walker2d": ("Walker2d-v4", 17, 6, 1.629008, 4592.3, 250),
+    "halfcheetah": ("HalfCheetah-v4", 17, 6, -280.178953, 12135.0, 30),
+}
+LEVELS = ("medium", "medium-replay", "medium-expert")
+# Table 3 of the ReDiffuser paper: (Diffuser, ReDiffuser) per dataset level.
+PUBLISHED = {
+    "hopper": {"medium-expert": (102.1, 104.8), "medium": (92.9, 100.2), "medium-replay": (93.2, 94.0)},
+    "walker2d": {"medium-expert": (104.9, 107.4), "medium": (80.0, 82.5), "medium-replay": (80.6, 82.2)},
+    "halfcheetah": {"medium-expert": (86.9, 88.3), "medium": (45.2, 45.2), "medium-replay": (36.6, 38.6)},
+}
+
+
+def locomotion_preset(task: Task, preset: str) -> DiffuserConfig:
+    """``paper``: width 32, 1M steps of batch 2 x 32; ``quick``: width 16, 20k steps of batch 32; ``tiny``: tests.
+    HalfCheetah plans 4 steps with a (1, 4, 8) U-Net and linear attention; the others 32 steps with (1, 2, 4, 8)."""
+    data = DataConfig(normalizer="gaussian", windows="padded", max_path_length=1000)
+    cheetah = task.name == "halfcheetah"
+    mults = (1, 4, 8) if cheetah else (1, 2, 4, 8)
+    diffusion = DiffusionConfig(4 if cheetah else 32, 20, action_weight=10.0)
+    if preset == "paper":
+        return DiffuserConfig(
+            ModelConfig(dim=32, dim_mults=mults, attention=cheetah), diffusion, data, TrainConfig(steps=1_000_000)
+        )
+    if preset == "quick":
+        return DiffuserConfig(
+            ModelConfig(dim=16, dim_mults=mults, attention=cheetah),
+            diffusion,
+            data,
+            TrainConfig(steps=20_000, gradient_accumulation=1, save_every=2_000),
+        )
+    return DiffuserConfig(
+        ModelConfig(dim=16, dim_mults=(1, 2)), DiffusionConfig(8, 8, action_weight=10.0), data, tiny_train()
+    )
+
+
+def _locomotion_task(name: str) -> Task:
+    env_id, observation_dim, action_dim, _, _, output_dim = ENVIRONMENTS[name]
+    published = {level: {"diffuser": scores[0], "rediffuser": scores[1]} for level, scores in PUBLISHED[name].items()}
+    return Task(
+        name=name,
+        family="locomotion",
+        observation_dim=observation_dim,
+        action_dim=action_dim,
+        env_ids=(env_id,),
+        env_pattern=rf"{name}([-_].*)?",
+        datasets=tuple(f"{name}-{level}-v2" for level in LEVELS),
+        dataset_pattern=name,
+        conditioning="first_state",
+        control=ControlScheme("replan"),
+        confidence=ConfidenceSpec(
+            architecture=name,
+            output_dim=output_dim,
+            layout="last_state",
+            collector="value_top_k",
+            paper_decisions=4096,
+            beta=1.0,
+        ),
+        episodes="rediffuser.envs.locomotion:LocomotionEpisodes",
+        presets="rediffuser.tasks.locomotion:locomotion_preset",
+        published=published,
+    )
+
+
+HOPPER, WALKER2D, HALFCHEETAH = (register_task(_locomotion_task(name)) for name in ENVIRONMENTS)

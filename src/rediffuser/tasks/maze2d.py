@@ -1,0 +1,97 @@
+"""The Maze2D tasks (umaze, medium, large): point-mass goal reaching, planned once and followed.
+
+Facts from the Diffuser and ReDiffuser papers: horizon 128 / 256 / 384 with 64 / 256 / 256 diffusion steps,
+limits normalizer, goal-conditioned windows (first and last state inpainted), the open-loop waypoint controller,
+the RND boxes and decision counts of the reference, p = 0.2 / 0.4 / 0.6 and beta = 20 (Sec. 4.2, Table 5).
+"""
+
+from __future__ import annotations
+
+from rediffuser.config import DataConfig, DiffuserConfig, DiffusionConfig, ModelConfig, TrainConfig
+from rediffuser.tasks.base import ConfidenceSpec, ControlScheme, Task, register_task
+
+MAZES = ("umaze", "medium", "large")
+# Published settings per maze: (horizon, diffusion steps).
+PAPER_SETTINGS = {"umaze": (128, 64), "medium": (256, 256), "large": (384, 256)}
+# Quick-preset training steps per maze: a step costs about 2x (medium) and 3x (large) an umaze step.
+QUICK_STEPS = {"umaze": 25_000, "medium": 20_000, "large": 15_000}
+# Boxes (x range, y range) that random starts and targets of historical decisions are drawn from (reference).
+BOXES = {"umaze": ((0.5, 3.5), (0.5, 3.5)), "medium": ((0.5, 6.5), (0.5, 6.5)), "large": ((0.5, 7.5), (0.5, 10.5))}
+OUTPUT_DIMS = {"umaze": 240, "medium": 336, "large": 384}
+PAPER_DECISIONS = {"umaze": 262_144, "medium": 524_288, "large": 1_048_576}
+PAPER_P = {"umaze": 0.2, "medium": 0.4, "large": 0.6}
+# The paper's Table 1 (normalized x100): single-task and multi-task, Diffuser and ReDiffuser.
+PUBLISHED = {
+    "umaze": {"diffuser": 121.8, "rediffuser": 145.3, "diffuser_multi": 129.2, "rediffuser_multi": 154.8},
+    "medium": {"diffuser": 130.7, "rediffuser": 140.3, "diffuser_multi": 128.7, "rediffuser_multi": 149.4},
+    "large": {"diffuser": 130.0, "rediffuser": 159.6, "diffuser_multi": 142.3, "rediffuser_multi": 176.1},
+}
+
+
+def maze2d_preset(task: Task, preset: str) -> DiffuserConfig:
+    """``paper``: width 32, 2M steps of batch 2 x 32. ``quick``: the paper's horizon, steps, windows and
+    normalizer with a width-16 U-Net (0.92M instead of 3.68M parameters, about 2.5x faster per step), batch 32,
+    no accumulation, 25k / 20k / 15k steps (about 40 minutes to an hour and a quarter on 2 CPU cores).
+    ``tiny``: tests."""
+    maze = task.name.removeprefix("maze2d-")
+    data = DataConfig(normalizer="limits", windows="goal", max_path_length=40_000, maze2d_resegment=True)
+    horizon, steps = PAPER_SETTINGS[maze]
+    if preset == "paper":
+        return DiffuserConfig(
+            model=ModelConfig(dim=32, dim_mults=(1, 4, 8)),
+            diffusion=DiffusionConfig(horizon, steps, clip_denoised=True, action_weight=1.0),
+            data=data,
+            train=TrainConfig(steps=2_000_000),
+        )
+    if preset == "quick":
+        return DiffuserConfig(
+            model=ModelConfig(dim=16, dim_mults=(1, 4, 8)),
+            diffusion=DiffusionConfig(horizon, steps, clip_denoised=True, action_weight=1.0),
+            data=data,
+            train=TrainConfig(steps=QUICK_STEPS[maze], gradient_accumulation=1, save_every=1_000, log_every=100),
+        )
+    return DiffuserConfig(
+        model=ModelConfig(dim=16, dim_mults=(1, 2)),
+        diffusion=DiffusionConfig(16, 8, clip_denoised=True, action_weight=1.0),
+        data=data,
+        train=tiny_train(),
+    )
+
+
+def tiny_train() -> TrainConfig:
+    """Seconds-long training for tests (shared by every task's ``tiny`` preset)."""
+    return TrainConfig(
+        steps=200, batch_size=16, gradient_accumulation=1, ema_start=50, ema_every=5, save_every=100, log_every=20
+    )
+
+
+def _maze_task(maze: str) -> Task:
+    return Task(
+        name=f"maze2d-{maze}",
+        family="maze2d",
+        observation_dim=4,
+        action_dim=2,
+        env_ids=(f"maze2d-{maze}-v1", f"maze2d-{maze}-dense-v1"),
+        env_pattern=rf"(rediffuser/)?maze2d-{maze}(-dense)?(-v1)?",
+        datasets=(f"maze2d-{maze}-v1",),
+        dataset_pattern=rf"maze2d-{maze}",
+        conditioning="goal",
+        control=ControlScheme("plan_once"),
+        confidence=ConfidenceSpec(
+            architecture="maze2d",
+            output_dim=OUTPUT_DIMS[maze],
+            layout="target_first",
+            horizon_gap=32,
+            collector="random_boxes",
+            paper_decisions=PAPER_DECISIONS[maze],
+            box=BOXES[maze],
+            p=PAPER_P[maze],
+            beta=20.0,
+        ),
+        episodes="rediffuser.envs.maze2d_control:Maze2DEpisodes",
+        presets="rediffuser.tasks.maze2d:maze2d_preset",
+        published=PUBLISHED[maze],
+    )
+
+
+UMAZE, MEDIUM, LARGE = (register_task(_maze_task(maze)) for maze in MAZES)

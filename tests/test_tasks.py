@@ -1,0 +1,273 @@
+"""The task registry and the one rollout harness: every task trains, plans, rolls out and scores on tiny data."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+from synthetic import locomotion_like, straight_paths
+
+from rediffuser.confidence import confidence_preset, train_confidence
+from rediffuser.confidence.decisions import DecisionSet, decision_inputs
+from rediffuser.confidence.identity import diffuser_identity
+from rediffuser.config import apply_overrides
+from rediffuser.data.normalizers import normalizer_from_dict
+from rediffuser.errors import ConfigError
+from rediffuser.evaluation.harness import evaluate, rollout_seed
+from rediffuser.planning import DiffuserPlanner, PlannerOptions, ReDiffuserPlanner
+from rediffuser.tasks import Task, get_task, register_task, task_names, task_of_dataset, task_of_env
+from rediffuser.training.runs import load_diffusion_model, prepare_diffuser_run
+
+
+# --------------------------------------------------------------------------------------------- registry
+def test_the_registry_holds_every_task_with_its_facts():
+    assert task_names() == (
+        "maze2d-umaze", "maze2d-medium", "maze2d-large", "hopper", "walker2d", "halfcheetah", "kuka"
+    )  # fmt: skip
+    umaze, hopper, kuka = get_task("maze2d-umaze"), get_task("hopper"), get_task("kuka")
+    assert (umaze.observation_dim, umaze.action_dim, umaze.conditioning, umaze.control.kind) == (
+        4,
+        2,
+        "goal",
+        "plan_once",
+    )
+    assert (hopper.observation_dim, hopper.action_dim, hopper.conditioning, hopper.control.kind) == (
+        11, 3, "first_state", "replan"
+    )  # fmt: skip
+    assert (kuka.observation_dim, kuka.control.kind, kuka.control.stages) == (39, "stages", 3)
+    assert (umaze.confidence.layout, kuka.confidence.layout, hopper.confidence.layout) == (
+        "target_first", "last_state", "last_state"
+    )  # fmt: skip
+    assert [get_task(f"maze2d-{m}").confidence.p for m in ("umaze", "medium", "large")] == [0.2, 0.4, 0.6]
+    assert get_task("maze2d-large").published["rediffuser_multi"] == 176.1
+    assert umaze.diffuser_preset("paper").diffusion.horizon == 128
+    assert get_task("maze2d-large").diffuser_preset("paper").diffusion.horizon == 384
+    assert get_task("halfcheetah").diffuser_preset("paper").diffusion.horizon == 4
+
+
+@pytest.mark.parametrize(
+    ("name", "task"),
+    [
+        ("maze2d-umaze-v1", "maze2d-umaze"),
+        ("rediffuser/maze2d-large-dense-v1", "maze2d-large"),
+        ("maze2d-medium", "maze2d-medium"),
+        ("Hopper-v4", "hopper"),
+        ("walker2d-medium-replay-v2", "walker2d"),
+        ("halfcheetah", "halfcheetah"),
+        ("kuka-stacking-v0", "kuka"),
+    ],
+)
+def test_environment_names_resolve_to_their_task(name, task):
+    assert task_of_env(name).name == task
+
+
+def test_dataset_names_resolve_and_unknown_names_are_refused():
+    assert task_of_dataset("/data/hopper_medium-v2.hdf5").name == "hopper"
+    assert task_of_dataset("maze2d-large-v1").name == "maze2d-large"
+    with pytest.raises(ConfigError, match="cannot tell the task of dataset 'pong.hdf5'"):
+        task_of_dataset("pong.hdf5")
+    with pytest.raises(ConfigError, match="unknown environment 'Pong-v5'"):
+        task_of_env("Pong-v5")
+    with pytest.raises(ConfigError, match="unknown task 'pong'"):
+        get_task("pong")
+    with pytest.raises(ConfigError, match="unknown preset 'huge'"):
+        get_task("hopper").diffuser_preset("huge")
+
+
+def test_a_second_task_of_the_same_name_is_refused():
+    hopper = get_task("hopper")
+    assert register_task(hopper) is hopper  # the same facts again: a no-op
+    with pytest.raises(ConfigError, match="a different task named 'hopper'"):
+        register_task(dataclasses.replace(hopper, observation_dim=12))
+
+
+def test_kuka_says_its_environment_is_missing():
+    with pytest.raises(ConfigError, match="KUKA stacking environment is not built yet"):
+        get_task("kuka").make_episodes("kuka-stacking-v0", 2, 0)
+
+
+# --------------------------------------------------------------------------------------------- harness
+def _synthetic(task: Task) -> Task:
+    """The task with the simulator-free episode batch of ``tests/synthetic.py``."""
+    return dataclasses.replace(task, episodes="synthetic:SyntheticEpisodes")
+
+
+def _tiny_run(task: Task, folder) -> DiffuserPlanner:
+    """Train the task's tiny Diffuser for 30 steps on synthetic data of its sizes; its planner."""
+    if task.observation_dim == 4 and task.action_dim == 2:
+        data = straight_paths(n_paths=32, length=24)
+    else:
+        data = locomotion_like(n_episodes=12, max_length=40, obs_dim=task.observation_dim, act_dim=task.action_dim)
+    overrides = ["train.steps=30", "train.save_every=30", "train.log_every=10", "data.maze2d_resegment=false"]
+    config = apply_overrides(task.diffuser_preset("tiny"), overrides)
+    run = prepare_diffuser_run(data, f"synthetic-{task.name}", task.name, config, folder, "cpu", None, progress=False)
+    run.trainer.fit()
+    losses = run.trainer.logged("loss")
+    assert losses[-1] < losses[0]  # it learns
+    diffusion, meta = load_diffusion_model(folder)
+    return DiffuserPlanner(diffusion, normalizer_from_dict(meta["normalizer"]), n_candidates=2)
+
+
+def _own_decisions(task: Task, planner: DiffuserPlanner, n_conditions: int = 16) -> DecisionSet:
+    """Decisions sampled from the planner itself at random states (a stand-in for the task's collector)."""
+    rng = np.random.default_rng(1)
+    starts = rng.uniform(0, 1, (n_conditions, task.observation_dim)).astype(np.float32)
+    targets = rng.uniform(0, 1, starts.shape).astype(np.float32) if task.goal_conditioned else None
+    result = planner.sample(starts, targets, torch.Generator().manual_seed(0))
+    states = planner.unnormalize(result.trajectories)[..., task.action_dim :]
+    return DecisionSet(states, starts, targets, task.name, diffuser_identity(planner.diffusion))
+
+
+@pytest.mark.parametrize("name", task_names())
+def test_every_task_trains_plans_rolls_out_and_scores(name, tmp_path):
+    task = get_task(name)
+    diffuser = _tiny_run(task, tmp_path / "run")
+    decisions = _own_decisions(task, diffuser)
+    np.testing.assert_array_equal(
+        decisions.inputs(), decision_inputs(decisions.states, decisions.horizon, task.confidence.layout)
+    )
+    config = apply_overrides(confidence_preset("tiny"), ["data.horizon_gap=8", "data.min_horizon=8", "train.epochs=2"])
+    confidence, history = train_confidence(decisions, config, tmp_path / "confidence", progress=False)
+    assert len(history) == 2 and np.isfinite(history).all()
+    expected_horizons = [16, 8] if task.diffuser_preset("tiny").diffusion.horizon == 16 else [8]
+    options = PlannerOptions(samples_per_horizon=2, horizon_gap=8)
+    rediffuser = ReDiffuserPlanner(diffuser, confidence, options)
+    assert rediffuser.horizons == expected_horizons
+    synthetic = _synthetic(task)
+    episodes = 3
+    for planner in (diffuser, rediffuser):
+        result, plans, batch = rollout_seed(planner, synthetic, task.name, episodes, seed=5)
+        calls = {"plan_once": 1, "replan": batch.max_steps, "stages": task.control.stages}[task.control.kind]
+        assert result["timing"]["decisions"] == episodes * calls
+        assert len(result["normalized_scores"]) == episodes and np.isfinite(result["raw_returns"]).all()
+        assert (batch.steps == batch.max_steps).all()  # every episode ran to its end under the control scheme
+        again, _, _ = rollout_seed(planner, synthetic, task.name, episodes, seed=5)
+        assert again["raw_returns"] == result["raw_returns"]  # a seed fixes the whole rollout
+    assert all(confidence is not None and confidence <= 0 for confidence in result["confidences"])
+    payload = evaluate(rediffuser, task.name, episodes, [0, 1], progress=False, task=synthetic)
+    assert payload["task"] == task.name and len(payload["per_seed"]) == 2
+    assert payload["overall"]["mean"] == pytest.approx(
+        np.mean([np.mean(r["normalized_scores"]) for r in payload["per_seed"]])
+    )
+    if task.goal_conditioned:
+        with pytest.raises(ConfigError, match="is goal-conditioned"):
+            rediffuser.plan(decisions.starts[:2], None, torch.Generator())
+    else:
+        with pytest.raises(ConfigError, match="plans from the current state only"):
+            rediffuser.plan(decisions.starts[:2], decisions.starts[:2], torch.Generator())
+
+
+# --------------------------------------------------------------------------------------------- value guidance
+@pytest.fixture(scope="module")
+def hopper_runs(tmp_path_factory):
+    """A tiny hopper Diffuser and a value model trained on the same synthetic data (30 steps each)."""
+    from rediffuser.training.runs import prepare_value_run
+
+    folder = tmp_path_factory.mktemp("hopper")
+    data = locomotion_like(n_episodes=12, max_length=40)
+    task = get_task("hopper")
+    steps = ["train.steps=30", "train.save_every=30", "train.log_every=10"]
+    diffuser = apply_overrides(task.diffuser_preset("tiny"), steps)
+    prepare_diffuser_run(
+        data, "synthetic-hopper", "hopper", diffuser, folder / "diffuser", "cpu", progress=False
+    ).trainer.fit()
+    value = apply_overrides(task.value_preset("tiny"), steps)
+    prepare_value_run(data, "synthetic-hopper", "hopper", value, folder / "value", "cpu", progress=False).trainer.fit()
+    return folder / "diffuser", folder / "value", data
+
+
+def test_value_guidance_end_to_end_ranks_candidates_by_value(hopper_runs):
+    from rediffuser.evaluation.loading import build_planner
+    from rediffuser.planning import GuideOptions
+
+    diffuser_dir, value_dir, data = hopper_runs
+    observations = data.observations[:3]
+    unguided = build_planner("diffuser", diffuser_dir, "hopper", torch.device("cpu"), PlannerOptions(candidates=4))
+    guided = build_planner(
+        "diffuser", diffuser_dir, "hopper", torch.device("cpu"), PlannerOptions(candidates=4, value=value_dir)
+    )
+    assert unguided.guide is None and guided.guide is not None
+    plain = unguided.plan(observations, None, torch.Generator().manual_seed(0))
+    plans = guided.plan(observations, None, torch.Generator().manual_seed(0))
+    for plan, before in zip(plans, plain, strict=True):
+        assert plan.values is not None and plan.values.shape == (4,)
+        assert plan.chosen == int(np.argmax(plan.values))  # the best candidate by value is executed
+        np.testing.assert_allclose(plan.observations[0], before.observations[0], atol=1e-5)  # same start
+        assert not np.allclose(plan.candidates, before.candidates)  # the gradient moved the samples
+    flat = build_planner(
+        "diffuser",
+        diffuser_dir,
+        "hopper",
+        torch.device("cpu"),
+        PlannerOptions(candidates=4, value=value_dir, guide=GuideOptions(scale=0.0)),
+    )
+    scored = flat.plan(observations, None, torch.Generator().manual_seed(0))
+    for plan, before in zip(scored, plain, strict=True):  # a zero step: the unguided samples, ranked by value
+        np.testing.assert_array_equal(plan.candidates, before.candidates)
+        assert plan.chosen == int(np.argmax(plan.values)) and before.chosen == 0
+
+
+def test_top_k_by_value_limits_the_confidence_choice(hopper_runs, tmp_path):
+    from rediffuser.evaluation.loading import build_planner
+
+    diffuser_dir, value_dir, data = hopper_runs
+    guided = build_planner(
+        "diffuser", diffuser_dir, "hopper", torch.device("cpu"), PlannerOptions(candidates=8, value=value_dir)
+    )
+    decisions = _own_decisions(get_task("hopper"), guided)
+    config = apply_overrides(confidence_preset("tiny"), ["data.horizon_gap=8"])
+    confidence, _ = train_confidence(decisions, config, tmp_path / "rnd", progress=False)
+    options = PlannerOptions(value=value_dir, samples_per_horizon=8, top_k=2, selection="reference-softmax", beta=1.0)
+    with pytest.raises(ConfigError, match="the value model scores plans of horizon 8 only"):
+        ReDiffuserPlanner(guided, confidence, options.with_(horizon_gap=4))
+    planner = ReDiffuserPlanner(guided, confidence, options)
+    plans = planner.plan(data.observations[:4], None, torch.Generator().manual_seed(0))
+    for plan in plans:
+        assert plan.chosen in np.argsort(-plan.values)[:2]  # only the top 2 by value can be chosen
+    with pytest.raises(ConfigError, match="--top-k ranks candidates by value"):
+        PlannerOptions(top_k=2)
+    with pytest.raises(ConfigError, match=r"--top-k must be in \[1, --samples-per-horizon = 8\]"):
+        PlannerOptions(value=value_dir, samples_per_horizon=8, top_k=9)
+
+
+def test_eval_replans_locomotion_through_the_harness(hopper_runs, tmp_path):
+    import json
+
+    from rediffuser.cli import main
+
+    diffuser_dir, value_dir, _ = hopper_runs
+    out = tmp_path / "eval.json"
+    argv = [
+        "eval",
+        "--checkpoint",
+        str(diffuser_dir),
+        "--env",
+        "hopper",
+        "--candidates",
+        "2",
+        "--value",
+        str(value_dir),
+    ]
+    main(
+        [
+            *argv,
+            "--episodes",
+            "2",
+            "--seeds",
+            "0",
+            "--out",
+            str(out),
+            "--no-progress",
+            "--sampler",
+            "ddim",
+            "--sampling-steps",
+            "2",
+        ]
+    )
+    result = json.loads(out.read_text())
+    seed = result["per_seed"][0]
+    assert result["env"] == "Hopper-v4" and result["task"] == "hopper" and result["planner"]["guided"]
+    assert seed["timing"]["decisions"] == sum(seed["lengths"])  # one decision per step of every episode
+    assert len(seed["raw_returns"]) == 2 and not (tmp_path / "eval.png").exists()
