@@ -18,9 +18,10 @@ import torch
 
 from rediffuser.cli.evaluate import machine
 from rediffuser.evaluation.loading import build_planner
-from rediffuser.evaluation.maze2d import rollout_seed
+from rediffuser.evaluation.harness import rollout_seed
 from rediffuser.planning.diffuser import DiffuserPlanner
 from rediffuser.presets import diffuser_preset
+from rediffuser.tasks import task_of_env
 
 ENV = "maze2d-umaze-v1"
 
@@ -49,16 +50,16 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     planner = make_planner(args.checkpoint)
-    rollout_seed(planner, ENV, 2, seed=99, multi_task=False)  # warm-up
+    rollout_seed(planner, task_of_env(ENV), ENV, 2, seed=99)  # warm-up
 
     start = time.perf_counter()
-    batched, *_ = rollout_seed(planner, ENV, args.episodes, seed=0, multi_task=False)
+    batched, *_ = rollout_seed(planner, task_of_env(ENV), ENV, args.episodes, seed=0)
     batched_s = (time.perf_counter() - start) / args.episodes
 
     start = time.perf_counter()
     plan_s = 0.0
     for episode in range(args.single):
-        single, *_ = rollout_seed(planner, ENV, 1, seed=1000 + episode, multi_task=False)
+        single, *_ = rollout_seed(planner, task_of_env(ENV), ENV, 1, seed=1000 + episode)
         plan_s += single["timing"]["plan_seconds"]
     single_s = (time.perf_counter() - start) / args.single
     result = {

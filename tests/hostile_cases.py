@@ -440,6 +440,20 @@ def _bc_on_data_of_another_task(ws, fx):
             str(ws / "bc"), "--no-progress"]  # fmt: skip
 
 
+def _top_k_without_a_value_model(ws, fx):
+    return eval_args(copy_run(ws, fx), ws, "--planner", "rediffuser", "--confidence", str(ws), "--top-k", "2")
+
+
+def _diffuser_as_value_model(ws, fx):
+    run = copy_run(ws, fx)
+    return eval_args(run, ws, "--value", str(run), "--candidates", "2")
+
+
+def _multi_task_on_locomotion(ws, fx):
+    return ["eval", "--checkpoint", str(copy_run(ws, fx)), "--env", "hopper", "--multi-task", "--out",
+            str(ws / "r.json"), "--no-progress"]  # fmt: skip
+
+
 def _info_on_a_text_file(ws, fx):
     (ws / "d.hdf5").write_text("hello")
     return ["data", "info", str(ws / "d.hdf5")]
@@ -508,5 +522,8 @@ CASES: dict[str, Builder] = {
         _diffuser_on_hopper,
         _bc_on_data_of_another_task,
         _info_on_a_text_file,
+        _top_k_without_a_value_model,
+        _diffuser_as_value_model,
+        _multi_task_on_locomotion,
     )
 }

@@ -92,9 +92,7 @@ def test_ctrl_c_says_what_happened_and_exits_130(monkeypatch, capsys):
     assert err.startswith("interrupted:") and "run the same command again" in err and "\n" not in err
 
 
-@pytest.mark.parametrize(
-    "qpos", [[float("nan"), 1.0], [0.0, 0.0], [1.0, 1.0, 1.0], [9.0, 9.0], [2.0, 1.0]], ids=str
-)
+@pytest.mark.parametrize("qpos", [[float("nan"), 1.0], [0.0, 0.0], [1.0, 1.0, 1.0], [9.0, 9.0], [2.0, 1.0]], ids=str)
 def test_maze2d_reset_refuses_impossible_starts(qpos):
     import gymnasium as gym
 

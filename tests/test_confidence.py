@@ -26,10 +26,10 @@ from rediffuser.confidence import (
 )
 from rediffuser.confidence.decisions import augmentation_index
 from rediffuser.confidence.rnd import ARCHITECTURES, rnd_distance
-from rediffuser.tasks import get_task
 from rediffuser.config import apply_overrides
 from rediffuser.errors import CheckpointError, ConfigError, DatasetError
 from rediffuser.evaluation.loading import build_planner
+from rediffuser.tasks import get_task
 from rediffuser.training.runs import load_diffusion_model
 from tiny_models import straight_decisions, train_tiny_umaze
 
@@ -288,14 +288,60 @@ def _write_raw(path, states: np.ndarray, like: DecisionSet, task: str | None = N
 # --------------------------------------------------------------------------------------------------- CLI
 def test_cli_collect_train_and_probe(tmp_path, tiny_run, capsys):
     out = tmp_path / "d.safetensors"
-    main(["decisions", "collect", "--checkpoint", str(tiny_run), "--n", "64", "--samples-per-condition", "8",
-          "--out", str(out), "--no-progress", "--device", "cpu"])
+    main(
+        [
+            "decisions",
+            "collect",
+            "--checkpoint",
+            str(tiny_run),
+            "--n",
+            "64",
+            "--samples-per-condition",
+            "8",
+            "--out",
+            str(out),
+            "--no-progress",
+            "--device",
+            "cpu",
+        ]
+    )
     assert "collected 64 decisions of horizon 16 for maze2d-umaze" in capsys.readouterr().out
-    main(["train", "confidence", "--decisions", str(out), "--out", str(tmp_path / "conf"), "--preset", "tiny",
-          "--set", "train.epochs=1", "--diffuser", str(tiny_run), "--no-progress", "--device", "cpu"])
+    main(
+        [
+            "train",
+            "confidence",
+            "--decisions",
+            str(out),
+            "--out",
+            str(tmp_path / "conf"),
+            "--preset",
+            "tiny",
+            "--set",
+            "train.epochs=1",
+            "--diffuser",
+            str(tiny_run),
+            "--no-progress",
+            "--device",
+            "cpu",
+        ]
+    )
     assert "trained for 1 epochs" in capsys.readouterr().out
-    main(["decisions", "probe", "--checkpoint", str(tiny_run), "--confidence", str(tmp_path / "conf"),
-          "--episodes", "2", "--samples-per-horizon", "2", "--device", "cpu"])
+    main(
+        [
+            "decisions",
+            "probe",
+            "--checkpoint",
+            str(tiny_run),
+            "--confidence",
+            str(tmp_path / "conf"),
+            "--episodes",
+            "2",
+            "--samples-per-horizon",
+            "2",
+            "--device",
+            "cpu",
+        ]
+    )
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == 3 and "[16, 12, 8, 4]" in lines[0]
 
@@ -321,15 +367,23 @@ def cli_models(tmp_path_factory, tiny_run, tiny_decisions):
         (["decisions", "probe", "--checkpoint", "{run}", "--confidence", "{run}"], "is a 'diffuser' checkpoint"),
         (["decisions", "probe", "--checkpoint", "{run}", "--confidence", "{conf}", "--beta", "-1"], "beta"),
         (["decisions", "probe", "--checkpoint", "{run}", "--confidence", "{conf}", "--p", "1.5"], "must be in [0, 1]"),
-        (["decisions", "probe", "--checkpoint", "{run}", "--confidence", "{conf}", "--horizon-gap", "5"],
-         "gap 5 does not divide the horizon 16"),
+        (
+            ["decisions", "probe", "--checkpoint", "{run}", "--confidence", "{conf}", "--horizon-gap", "5"],
+            "gap 5 does not divide the horizon 16",
+        ),
         (["decisions", "collect", "--checkpoint", "{run}", "--n", "10", "--out", "{tmp}/x"], "multiple of"),
     ],
 )
 def test_cli_bad_input_is_one_line_and_exit_2(cli_models, tiny_run, tmp_path, capsys, argv, message):
     folder, other = cli_models
-    paths = {"bad": folder / "bad.safetensors", "d": folder / "d.safetensors", "other": other,
-             "conf": folder / "conf", "run": tiny_run, "tmp": tmp_path}
+    paths = {
+        "bad": folder / "bad.safetensors",
+        "d": folder / "d.safetensors",
+        "other": other,
+        "conf": folder / "conf",
+        "run": tiny_run,
+        "tmp": tmp_path,
+    }
     argv = [arg.format(**paths) for arg in argv] + ["--device", "cpu"]
     if argv[0] == "train" or argv[1] == "collect":
         argv += ["--no-progress", "--out", str(tmp_path / "out")] if "--out" not in argv else ["--no-progress"]

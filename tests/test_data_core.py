@@ -179,9 +179,7 @@ def test_value_targets_are_discounted_returns_to_the_episode_end_with_terminatio
         expected = sum(gamma**k * r for k, r in enumerate(rewards))
         index = int(np.flatnonzero(windows.starts == start)[0])
         assert windows.values[index] == pytest.approx(expected, rel=1e-5), episode
-    np.testing.assert_allclose(
-        discounted_returns(np.ones(3), np.array([[0, 3]]), 0.5), [1.75, 1.5, 1.0]
-    )
+    np.testing.assert_allclose(discounted_returns(np.ones(3), np.array([[0, 3]]), 0.5), [1.75, 1.5, 1.0])
 
 
 def test_leave_goal_resegmentation():

@@ -236,8 +236,10 @@ def _run(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str,
 
 def test_cli_generate_and_info(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "nested" / "u.hdf5"
-    code, stdout, _ = _run(["data", "generate", "maze2d-umaze", "--size", "3000", "--seed", "4", "--out", str(out),
-                            "--no-progress"], capsys)
+    code, stdout, _ = _run(
+        ["data", "generate", "maze2d-umaze", "--size", "3000", "--seed", "4", "--out", str(out), "--no-progress"],
+        capsys,
+    )
     assert code == 0 and out.is_file() and "3,000 transitions" in stdout
     assert load_d4rl(out).attrs["seed"] == 4
     code, stdout, _ = _run(["data", "info", str(out)], capsys)
@@ -283,11 +285,13 @@ def test_cli_bad_generate_requests(
 def test_cli_unwritable_out(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     blocker = tmp_path / "a-file"
     blocker.write_text("x")
-    line = _one_line_error(*_run(["data", "generate", "maze2d-umaze", "--size", "10",
-                                  "--out", str(blocker / "d.hdf5")], capsys)[::2])
+    line = _one_line_error(
+        *_run(["data", "generate", "maze2d-umaze", "--size", "10", "--out", str(blocker / "d.hdf5")], capsys)[::2]
+    )
     assert "is a file, not a folder" in line
-    line = _one_line_error(*_run(["data", "generate", "maze2d-umaze", "--size", "10", "--out", str(tmp_path)],
-                                 capsys)[::2])
+    line = _one_line_error(
+        *_run(["data", "generate", "maze2d-umaze", "--size", "10", "--out", str(tmp_path)], capsys)[::2]
+    )
     assert "is a folder" in line
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file"]
 

@@ -258,8 +258,14 @@ def test_plot_maze_draws_paths_start_and_goal() -> None:
     fig, ax = plt.subplots()
     planned = np.array([[3.0, 1.0], [3.0, 2.0], [3.0, 3.0], [1.0, 3.0], [1.0, 1.0]])
     executed = planned + 0.05
-    maze2d.plot_maze(ax, "maze2d-umaze-v1", paths={"plan": planned, "rollout": executed}, start=planned[0],
-                     goal=[1.0, 1.0], title="umaze")
+    maze2d.plot_maze(
+        ax,
+        "maze2d-umaze-v1",
+        paths={"plan": planned, "rollout": executed},
+        start=planned[0],
+        goal=[1.0, 1.0],
+        title="umaze",
+    )
     labels = [line.get_label() for line in ax.get_lines()]
     assert "plan" in labels and "rollout" in labels
     assert len(ax.get_lines()) == 4  # two paths, the goal star, the start marker
@@ -318,7 +324,9 @@ def _bfs_distance(walls: np.ndarray, start: tuple[int, int], target: tuple[int, 
     while target not in seen:
         depth += 1
         frontier = [
-            (r + dr, c + dc) for r, c in frontier for dr, dc in GRID_ACTIONS[1:]
+            (r + dr, c + dc)
+            for r, c in frontier
+            for dr, dc in GRID_ACTIONS[1:]
             if not walls[r + dr, c + dc] and (r + dr, c + dc) not in seen
         ]
         seen.update(frontier)

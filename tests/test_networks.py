@@ -11,7 +11,6 @@ from rediffuser.errors import ConfigError
 from rediffuser.presets import PRESETS, TASKS, diffuser_preset, task_dims, value_preset
 
 
-
 @pytest.mark.parametrize("preset", PRESETS)
 @pytest.mark.parametrize("task", TASKS)
 def test_every_preset_builds_and_keeps_shapes(task, preset):
@@ -56,6 +55,20 @@ def test_unet_output_depends_on_the_step():
     assert not torch.allclose(a, b)
 
 
-def test_attention_variant_runs():
+def test_attention_variant_runs_and_its_attention_contributes():
+    from rediffuser.diffusion.networks import LinearAttention
+
+    torch.manual_seed(0)
     unet = TemporalUnet(23, 32, (1, 4, 8), attention=True)
-    assert unet(torch.randn(2, 4, 23), torch.tensor([1, 2])).shape == (2, 4, 23)
+    x, t = torch.randn(2, 4, 23), torch.tensor([1, 2])
+    with torch.no_grad():
+        out = unet(x, t)
+        assert out.shape == (2, 4, 23)
+        attention = [m for m in unet.modules() if isinstance(m, LinearAttention)]
+        assert attention and len(attention) >= len((1, 4, 8))
+        plain = TemporalUnet(23, 32, (1, 4, 8), attention=False)
+        assert sum(p.numel() for p in unet.parameters()) > sum(p.numel() for p in plain.parameters())
+        for module in attention:  # silence every attention layer: the output changes
+            for parameter in module.parameters():
+                parameter.zero_()
+        assert not torch.allclose(unet(x, t), out)

@@ -13,10 +13,10 @@ from rediffuser.config import apply_overrides
 from rediffuser.data.hdf5 import save_d4rl
 from rediffuser.data.maze2d_generator import generate_maze2d
 from rediffuser.envs.maze2d import Maze2DEnv, goal_xy, normalized_score
+from rediffuser.envs.maze2d_control import maze2d_follow_actions
 from rediffuser.evaluation.loading import build_planner
 from rediffuser.evaluation.maze2d import evaluate_maze2d
 from rediffuser.evaluation.results import strip_timing, summarize_seeds
-from rediffuser.envs.maze2d_control import maze2d_follow_actions
 from rediffuser.presets import diffuser_preset
 from rediffuser.training.runs import prepare_diffuser_run
 

@@ -39,17 +39,28 @@ def test_shipped_checkpoint_describes_itself_and_loads():
     assert plans.trajectories.shape == (2, 128, 6)
 
 
-def test_quickstart_with_the_shipped_checkpoint(tmp_path, monkeypatch, capsys):
-    asked = []
-    monkeypatch.setattr(quickstart, "resolve_dataset", lambda name, progress=True: asked.append(name) or "x.hdf5")
+def test_quickstart_with_the_shipped_checkpoint_is_eval_on_the_same_episodes(tmp_path, monkeypatch, capsys):
+    """The quickstart's two results are what ``rediffuser eval`` gives for the shipped models on the same seeds."""
+    monkeypatch.setattr(quickstart, "resolve_dataset", lambda name, progress=True: "x.hdf5")  # planning needs no data
     out = tmp_path / "qs"
     main(["quickstart", "--episodes", "2", "--seeds", "0", "--out", str(out), "--no-progress"])
-    assert asked == ["maze2d-umaze-v1"]  # the dataset is generated when missing (here: stubbed)
+    printed = capsys.readouterr().out
+    common = ["--env", "maze2d-umaze-v1", "--episodes", "2", "--seeds", "0", "--sampler", "ddim"]
+    common += ["--sampling-steps", "16", "--no-progress", "--no-plot"]
+    diffuser = shipped_checkpoint("maze2d-umaze-quick-diffuser")
+    confidence = shipped_checkpoint("maze2d-umaze-quick-confidence")
+    main(["eval", "--checkpoint", str(diffuser), *common, "--out", str(tmp_path / "d.json")])
+    rediffuser = ["eval", "--checkpoint", str(diffuser), "--planner", "rediffuser", "--confidence", str(confidence)]
+    main([*rediffuser, *common, "--out", str(tmp_path / "r.json")])
+    for name, direct in (("diffuser", "d.json"), ("rediffuser", "r.json")):
+        mine = json.loads((out / f"{name}.json").read_text())["per_seed"][0]
+        theirs = json.loads((tmp_path / direct).read_text())["per_seed"][0]
+        assert mine["raw_returns"] == theirs["raw_returns"] and mine["targets"] == theirs["targets"]
+        assert mine["confidences"] == theirs["confidences"]
     result = json.loads((out / "diffuser.json").read_text())
     assert result["checkpoint"].endswith("maze2d-umaze-quick-diffuser") and result["episodes"] == 2
     paired = json.loads((out / "rediffuser.json").read_text())
-    assert paired["per_seed"][0]["targets"] == result["per_seed"][0]["targets"]
     assert all(c <= 0 for c in paired["per_seed"][0]["confidences"])
     assert (out / "diffuser.png").exists() and (out / "rediffuser.png").exists()
-    printed = capsys.readouterr().out
-    assert "quickstart" in printed and "ReDiffuser - Diffuser" in printed
+    gain = paired["overall"]["mean"] - result["overall"]["mean"]
+    assert "quickstart" in printed and f"ReDiffuser - Diffuser: {gain:+.1f}" in printed

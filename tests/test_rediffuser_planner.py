@@ -173,7 +173,15 @@ def test_every_rule_plans_and_the_harness_follows_the_chosen_horizon(models):
     _, diffuser, confidence, _ = models
     for rule in ("reference", "reference-softmax", "guidance", "guidance-argmax"):
         planner = ReDiffuserPlanner(diffuser, confidence, horizon_gap=8, samples_per_horizon=2, selection=rule)
-        assert all(plan.horizon in (8, 16) for plan in planner.plan(STARTS, GOALS, _generator(1)))
+        for plan in planner.plan(STARTS, GOALS, _generator(1)):
+            index = plan.info["horizons"].index(plan.horizon)
+            u = -np.asarray(plan.info["confidences"]) / np.asarray(plan.info["alpha"])[:, None]  # [horizons, K]
+            assert plan.observations.shape[0] == plan.horizon  # the chosen plan keeps its own length
+            assert u[index, plan.chosen] == pytest.approx(-plan.confidence / plan.info["alpha"][index])
+            if rule == "reference":  # lowest mean u across horizons, lowest u within
+                assert index == int(np.argmin(u.mean(axis=1))) and plan.chosen == int(np.argmin(u[index]))
+            if rule == "guidance-argmax":  # lowest u over every candidate of every horizon
+                assert u[index, plan.chosen] == pytest.approx(u.min())
     result = evaluate_maze2d(planner, "maze2d-umaze-v1", episodes=2, seeds=[0], progress=False)
     assert set(result["per_seed"][0]["plan_horizons"]) <= {8, 16}
     assert all(c is not None and c <= 0 for c in result["per_seed"][0]["confidences"])
@@ -297,8 +305,10 @@ def test_fallback_adds_candidates_only_for_low_confidence_decisions(models):
     some = ConfidenceFallback(planner, threshold=middle, max_rounds=1).plan(STARTS, GOALS, _generator(4))
     for first, plan in zip(plain, some, strict=True):
         assert plan.info["fallback_rounds"] == int(first.confidence < middle)
-        if first.confidence < middle:
-            assert plan.confidence >= first.confidence - 1e-9 or plan.horizon != first.horizon
+        index = plan.info["horizons"].index(plan.horizon)
+        chosen_u = -plan.confidence / plan.info["alpha"][index]
+        assert chosen_u == pytest.approx(plan.info["min_u"][index])  # the best of the (enlarged) candidate set
+        assert plan.candidates.shape[0] == (4 if first.confidence < middle else 2)
 
 
 def test_auroc_and_reliability():

@@ -7,7 +7,6 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
-from synthetic import locomotion_like, straight_paths
 
 from rediffuser.confidence import confidence_preset, train_confidence
 from rediffuser.confidence.decisions import DecisionSet, decision_inputs
@@ -19,6 +18,8 @@ from rediffuser.evaluation.harness import evaluate, rollout_seed
 from rediffuser.planning import DiffuserPlanner, PlannerOptions, ReDiffuserPlanner
 from rediffuser.tasks import Task, get_task, register_task, task_names, task_of_dataset, task_of_env
 from rediffuser.training.runs import load_diffusion_model, prepare_diffuser_run
+
+from synthetic import locomotion_like, straight_paths
 
 
 # --------------------------------------------------------------------------------------------- registry
@@ -66,7 +67,7 @@ def test_environment_names_resolve_to_their_task(name, task):
 def test_dataset_names_resolve_and_unknown_names_are_refused():
     assert task_of_dataset("/data/hopper_medium-v2.hdf5").name == "hopper"
     assert task_of_dataset("maze2d-large-v1").name == "maze2d-large"
-    with pytest.raises(ConfigError, match="cannot tell the task of dataset 'pong.hdf5'"):
+    with pytest.raises(ConfigError, match=r"cannot tell the task of dataset 'pong\.hdf5'"):
         task_of_dataset("pong.hdf5")
     with pytest.raises(ConfigError, match="unknown environment 'Pong-v5'"):
         task_of_env("Pong-v5")
@@ -138,7 +139,7 @@ def test_every_task_trains_plans_rolls_out_and_scores(name, tmp_path):
     synthetic = _synthetic(task)
     episodes = 3
     for planner in (diffuser, rediffuser):
-        result, plans, batch = rollout_seed(planner, synthetic, task.name, episodes, seed=5)
+        result, _plans, batch = rollout_seed(planner, synthetic, task.name, episodes, seed=5)
         calls = {"plan_once": 1, "replan": batch.max_steps, "stages": task.control.stages}[task.control.kind]
         assert result["timing"]["decisions"] == episodes * calls
         assert len(result["normalized_scores"]) == episodes and np.isfinite(result["raw_returns"]).all()

@@ -104,10 +104,37 @@ def test_training_loss_falls_with_the_trainer(tmp_path):
     assert losses[-1] < 0.4 * losses[0]
 
 
+def _gradients(model: torch.nn.Module) -> list[torch.Tensor]:
+    return [p.grad.detach().clone() for p in model.parameters() if p.grad is not None]
+
+
 def test_gradient_accumulation_averages_batches(tmp_path):
+    """One optimizer step of accumulation 3 applies the mean gradient of the 3 batches it draws."""
+    import copy
+
     run = _run(tmp_path, "accum", _config(steps=5, gradient_accumulation=3))
-    run.trainer.fit()
-    assert run.trainer.step == 5
+    trainer = run.trainer
+    rng, generator_state = copy.deepcopy(trainer.rng), trainer.generator.get_state()
+    reference = copy.deepcopy(trainer.model)
+    generator = torch.Generator().manual_seed(0)
+    generator.set_state(generator_state)
+    total = sum(
+        reference.loss(batch.trajectories, batch.conditions, generator)
+        for batch in (trainer.dataset.sample(trainer.config.batch_size, rng) for _ in range(3))
+    )
+    (total / 3).backward()
+    captured = []
+    trainer.optimizer.step = lambda: captured.extend(_gradients(trainer.model))  # type: ignore[method-assign]
+    trainer.train_step()
+    expected = _gradients(reference)
+    assert len(captured) == len(expected) > 0
+    for got, want in zip(captured, expected, strict=True):
+        torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-6)
+    single = _run(tmp_path, "single", _config(steps=5, gradient_accumulation=1)).trainer
+    single.optimizer.step = lambda: captured.extend(_gradients(single.model))  # type: ignore[method-assign]
+    captured.clear()
+    single.train_step()
+    assert not all(torch.allclose(a, b) for a, b in zip(captured, expected, strict=True))  # one batch differs
 
 
 def test_ema_copies_then_averages():
@@ -198,12 +225,61 @@ def test_maze2d_windows_need_a_goal(tmp_path):
 
 
 def test_bf16_autocast_training_runs_and_old_checkpoints_without_the_field_resume(tmp_path):
-    run = _run(tmp_path, "bf16", _config(steps=10, bf16=True))
-    run.trainer.fit()
-    assert run.trainer.step == 10
+    runs = {flag: _run(tmp_path, f"bf16-{flag}", _config(steps=10, bf16=flag)).trainer for flag in (True, False)}
+    first = {flag: trainer.train_step() for flag, trainer in runs.items()}  # same weights, batch and noise
+    assert first[True] != first[False] and first[True] == pytest.approx(first[False], rel=5e-2)  # bf16 is on
+    runs[True].fit()
+    assert runs[True].step == 10 and torch.isfinite(torch.tensor(runs[True].logged("loss"))).all()
     folder = tmp_path / "plain" / "checkpoint"
     _run(tmp_path, "plain", _config(steps=10)).trainer.fit()
     meta = json.loads((folder / "meta.json").read_text())
     del meta["config"]["train"]["bf16"]  # as written by a version without the field
     (folder / "meta.json").write_text(json.dumps(meta))
     assert _run(tmp_path, "plain", _config(steps=20)).trainer.step == 10
+
+
+def test_hooks_see_every_log_row_and_add_metrics(tmp_path):
+    seen = []
+
+    def evaluate_during_training(trainer, metrics):
+        seen.append(trainer.step)
+        metrics["probe"] = float(trainer.step) / 10
+
+    run = _run(tmp_path, "hooks", _config(steps=30))
+    run.trainer.hooks.append(evaluate_during_training)
+    run.trainer.fit()
+    assert seen == [10, 20, 30] and run.trainer.logged("probe") == [1.0, 2.0, 3.0]
+
+
+def test_data_parallel_ranks_draw_their_own_batches_and_only_rank_0_writes(tmp_path, monkeypatch):
+    import rediffuser.training.trainer as trainer_module
+
+    rank0 = _run(tmp_path, "rank0", _config(steps=20)).trainer
+    monkeypatch.setattr(trainer_module, "distributed_rank", lambda: (1, 2))
+    rank1 = _run(tmp_path, "rank1", _config(steps=20)).trainer
+    assert (rank0.rank, rank1.rank, rank1.world_size) == (0, 1, 2)
+    a = rank0.dataset.sample(8, copy_rng(rank0.rng)).trajectories
+    b = rank1.dataset.sample(8, copy_rng(rank1.rng)).trajectories
+    assert not torch.equal(a, b)  # per-rank window draws
+    assert not torch.equal(torch.randn(4, generator=rank0.generator), torch.randn(4, generator=rank1.generator))
+    rank1.fit()
+    assert rank1.step == 20 and not (tmp_path / "rank1" / "checkpoint").exists()
+    assert not (tmp_path / "rank1" / "metrics.jsonl").exists()
+
+
+def copy_rng(rng):
+    import copy
+
+    return copy.deepcopy(rng)
+
+
+def test_checkpoint_keys_do_not_depend_on_a_data_parallel_wrapper(tmp_path):
+    plain = _run(tmp_path, "plain", _config(steps=10))
+    plain.trainer.fit()
+    wrapped = _run(tmp_path, "wrapped", _config(steps=10))
+    wrapped.trainer.model = torch.nn.DataParallel(wrapped.trainer.model)
+    wrapped.trainer.fit()
+    keys = set(load_checkpoint(tmp_path / "plain").weights)
+    assert keys == set(load_checkpoint(tmp_path / "wrapped").weights) and not any("module." in k for k in keys)
+    for key, value in load_checkpoint(tmp_path / "plain").weights.items():  # same seed, same weights
+        torch.testing.assert_close(value, load_checkpoint(tmp_path / "wrapped").weights[key])

@@ -12,6 +12,7 @@ from rediffuser.config import field_docs
 from rediffuser.data.hdf5 import OfflineDataset, load_d4rl
 from rediffuser.errors import ConfigError
 from rediffuser.planning.selection import BETA_HELP, SELECTIONS
+from rediffuser.tasks import task_names
 
 
 def open_dataset(spec: str, progress: bool = True) -> tuple[OfflineDataset, str]:
@@ -75,3 +76,11 @@ SamplesPerHorizonOption = Annotated[
     int, typer.Option("--samples-per-horizon", help="Candidates sampled at each horizon (K).")
 ]
 SelectionOption = Annotated[str, typer.Option("--selection", help=f"Selection rule: {', '.join(SELECTIONS)}.")]
+TaskOption = Annotated[
+    str | None,
+    typer.Option(
+        "--task",
+        help=f"The task this is for ({', '.join(task_names())}); inputs of another task are refused. "
+        "Default: read from the input's name or header.",
+    ),
+]

@@ -24,6 +24,7 @@ from rediffuser.cli._common import (
     SamplerOption,
     SamplesPerHorizonOption,
     SelectionOption,
+    TaskOption,
     ValueOption,
     overrides_help,
 )
@@ -112,7 +113,7 @@ def train_confidence_command(
     preset: Annotated[
         str, typer.Option("--preset", help=f"Named settings: {', '.join(CONFIDENCE_PRESETS)}.")
     ] = "quick",
-    task: Annotated[str | None, typer.Option("--task", help="Require the decisions to be of this task.")] = None,
+    task: TaskOption = None,
     diffuser: Annotated[
         Path | None, typer.Option("--diffuser", help="Require the decisions to come from this Diffuser checkpoint.")
     ] = None,

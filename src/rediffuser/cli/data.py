@@ -13,6 +13,7 @@ from typing import Annotated, Any
 import typer
 
 from rediffuser.cli._app import data_app
+from rediffuser.cli._common import ProgressOption
 from rediffuser.errors import ConfigError, DatasetError
 from rediffuser.outputs import DATASET, claim_output
 
@@ -61,7 +62,7 @@ def generate(
             "of the shipped one; the file then goes beside the cache under a tagged name.",
         ),
     ] = None,
-    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar on stderr.")] = True,
+    progress: ProgressOption = True,
 ) -> None:
     """Generate a dataset offline: Maze2D with D4RL's waypoint-expert recipe, locomotion by rolling out a
     behaviour actor with sampled actions (D4RL's layout and flags)."""

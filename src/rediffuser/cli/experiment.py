@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 from rediffuser.cli._app import experiment_app
-from rediffuser.cli._common import unique_seeds
+from rediffuser.cli._common import DeviceOption, ProgressOption, unique_seeds
 from rediffuser.experiments.maze2d import experiment_preset, run_experiment
 from rediffuser.outputs import EXPERIMENT, claim_output
 from rediffuser.training.trainer import pick_device
@@ -35,8 +35,8 @@ def maze2d(
     runs: Annotated[Path, typer.Option("--runs", help="Folder of the model runs (reused when present).")] = Path(
         "runs"
     ),
-    device: Annotated[str, typer.Option("--device", help="auto, cpu or cuda[:N].")] = "auto",
-    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show progress.")] = True,
+    device: DeviceOption = "auto",
+    progress: ProgressOption = True,
 ) -> None:
     """Diffuser vs ReDiffuser (paired), the beta and p ablations, Figure 4, calibration and the fallback rule."""
     config = experiment_preset(preset)

@@ -15,7 +15,7 @@ import typer
 from rediffuser._io import write_json_atomic
 from rediffuser.assets import shipped_checkpoint
 from rediffuser.cli._app import app
-from rediffuser.cli._common import unique_seeds
+from rediffuser.cli._common import DeviceOption, ProgressOption, unique_seeds
 from rediffuser.cli.evaluate import machine
 from rediffuser.confidence import collect_decisions, confidence_preset, train_confidence
 from rediffuser.data.hdf5 import load_d4rl
@@ -68,8 +68,8 @@ def quickstart(
         int | None, typer.Option("--sampling-steps", help="Steps of the ddim sampler (default 16).")
     ] = None,
     diffuser_only: Annotated[bool, typer.Option("--diffuser-only", help="Skip the ReDiffuser evaluation.")] = False,
-    device: Annotated[str, typer.Option("--device", help="auto, cpu or cuda[:N].")] = "auto",
-    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show progress.")] = True,
+    device: DeviceOption = "auto",
+    progress: ProgressOption = True,
 ) -> None:
     """Generate the umaze dataset if missing, get Diffuser + confidence (shipped or trained), evaluate both on
     the same episodes, print the table and plot."""

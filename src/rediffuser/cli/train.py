@@ -9,10 +9,10 @@ import typer
 
 from rediffuser.baselines.bc import BCConfig, bc_preset, prepare_bc_run
 from rediffuser.cli._app import train_app
-from rediffuser.cli._common import open_dataset, overrides_help, task_goal
+from rediffuser.cli._common import DeviceOption, ProgressOption, TaskOption, open_dataset, overrides_help, task_goal
 from rediffuser.config import DiffuserConfig, ValueConfig, apply_overrides
 from rediffuser.outputs import TRAINING_RUN, claim_output
-from rediffuser.presets import PRESETS, TASKS, diffuser_preset, task_of, value_preset
+from rediffuser.presets import PRESETS, diffuser_preset, task_of, value_preset
 from rediffuser.training.runs import TrainingRun, prepare_diffuser_run, prepare_value_run
 from rediffuser.training.trainer import pick_device
 
@@ -20,9 +20,6 @@ DatasetOption = Annotated[
     str, typer.Option("--dataset", help="A D4RL-layout HDF5 file, or a known dataset name (e.g. maze2d-umaze-v1).")
 ]
 PresetOption = Annotated[str, typer.Option("--preset", help=f"Named settings: {', '.join(PRESETS)}.")]
-TaskOption = Annotated[
-    str | None, typer.Option("--task", help=f"Task family ({', '.join(TASKS)}); read from the dataset name if omitted.")
-]
 StepsOption = Annotated[int | None, typer.Option("--steps", help="Optimizer steps (overrides the preset).")]
 SeedOption = Annotated[int | None, typer.Option("--seed", help="Training seed (overrides the preset).")]
 OutOption = Annotated[
@@ -31,8 +28,6 @@ OutOption = Annotated[
         "--out", help="Run folder; an interrupted run in it is resumed. Default: runs/<task>-<preset>-<kind>."
     ),
 ]
-DeviceOption = Annotated[str, typer.Option("--device", help="auto (CUDA if available), cpu, or cuda[:N].")]
-ProgressOption = Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")]
 TensorboardOption = Annotated[bool, typer.Option("--tensorboard", help="Also log to TensorBoard.")]
 
 

@@ -112,6 +112,8 @@ class Trainer:
         generator: the torch generator of the loss's noise (default: a new one seeded from ``config.seed``);
             pass the one that initialised the model to continue its stream.
         description: the progress bar's label.
+        hooks: called as ``hook(trainer, metrics)`` after every log row (e.g. an evaluation during training);
+            a hook may add entries to ``metrics``, which are then logged too.
     """
 
     def __init__(
@@ -127,6 +129,7 @@ class Trainer:
         tensorboard: bool = False,
         generator: torch.Generator | None = None,
         description: str = "train",
+        hooks: list[Callable[[Trainer, dict[str, float]], None]] | None = None,
     ) -> None:
         _check_train_config(config)
         self.rank, self.world_size = distributed_rank()
@@ -141,6 +144,7 @@ class Trainer:
         self.meta = meta
         self.progress = progress and self.rank == 0
         self.description = description
+        self.hooks = list(hooks or [])
         self.ema = ExponentialMovingAverage(unwrap(self.model), config.ema_decay)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.learning_rate)
         seed = config.seed if self.world_size == 1 else [config.seed, self.rank]
@@ -284,6 +288,8 @@ class Trainer:
                         "steps_per_s": (self.step - started_step) / max(elapsed, 1e-9),
                     }
                     losses.clear()
+                    for hook in self.hooks:
+                        hook(self, metrics)
                     bar.set_postfix(loss=f"{metrics['loss']:.4f}")
                     self._log(metrics)
                     yield self.step, metrics
