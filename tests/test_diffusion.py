@@ -47,7 +47,7 @@ def _conditions(batch=4, horizon=16):
     return {0: torch.rand(batch, 4, generator=g) * 2 - 1, horizon - 1: torch.rand(batch, 4, generator=g) * 2 - 1}
 
 
-@pytest.mark.parametrize("sampler,steps", [("ddpm", None), ("ddim", 4), ("ddim", 10)])
+@pytest.mark.parametrize("sampler,steps", [("ddpm", None), ("ddim", 4), ("ddim", 10), ("dpm++2m", 3), ("dpm++2m", 10)])
 def test_conditions_hold_exactly_in_samples(sampler, steps):
     diffusion = _tiny()
     conditions = _conditions()
@@ -95,6 +95,51 @@ class _ShrinkDenoiser(torch.nn.Module):
 
     def forward(self, x, t):
         return 0.9 * x
+
+
+def test_dpm_solver_first_order_is_ddim_and_second_order_differs_deterministically():
+    """DPM-Solver++'s first-order update is DDIM (Lu et al., 2022, Sec. 4.1): with 2 steps both samplers meet."""
+    diffusion, conditions = _tiny(), _conditions()
+
+    def run(sampler, steps, seed=0):
+        return diffusion.sample(conditions, torch.Generator().manual_seed(seed), sampler=sampler, steps=steps)
+
+    torch.testing.assert_close(run("dpm++2m", 2).trajectories, run("ddim", 2).trajectories)
+    second, ddim = run("dpm++2m", 6).trajectories, run("ddim", 6).trajectories
+    assert not torch.allclose(second, ddim, atol=1e-4)
+    assert torch.equal(second, run("dpm++2m", 6).trajectories)  # deterministic given the initial noise
+    assert not torch.equal(second, run("dpm++2m", 6, seed=1).trajectories)
+
+
+def test_dpm_solver_step_matches_its_formula():
+    """One second-order update by hand: x_s = (sigma_s / sigma_t) x - alpha_s (e^-h - 1) D, D from two x0 estimates."""
+    diffusion = _tiny()
+    abar = diffusion.alphas_cumprod.double()
+    x, x0, x0_last = (torch.randn(2, 16, 6, generator=torch.Generator().manual_seed(k)) for k in range(3))
+    lam = lambda t: torch.log(abar[t].sqrt() / (1 - abar[t]).sqrt())  # noqa: E731
+    t, s, h_last = 6, 3, 0.7
+    h = float(lam(s) - lam(t))
+    r = h_last / h
+    expected = ((1 - abar[s]) / (1 - abar[t])).sqrt() * x - abar[s].sqrt() * np.expm1(-h) * (
+        (1 + 1 / (2 * r)) * x0 - 1 / (2 * r) * x0_last
+    )
+    got, got_h = diffusion._dpm_solver_step(x, t, s, x0, (x0_last, h_last), final=False)
+    assert got_h == pytest.approx(h)
+    torch.testing.assert_close(got, expected.float(), rtol=1e-5, atol=1e-6)
+
+
+def test_dpm_solver_works_with_value_guidance():
+    diffusion = GaussianDiffusion(_ShrinkDenoiser(), horizon=16, observation_dim=4, action_dim=2, n_diffusion_steps=20)
+
+    def value(x, t):
+        return x[:, :, 2].mean(dim=1, keepdim=True)
+
+    conditions = {0: torch.zeros(8, 4)}
+    plain = diffusion.sample(conditions, torch.Generator().manual_seed(0), sampler="dpm++2m", steps=5).trajectories
+    guide = Guide(value=value, scale=20.0, n_guide_steps=2, t_stopgrad=0)
+    guided = diffusion.sample(conditions, torch.Generator().manual_seed(0), sampler="dpm++2m", steps=5, guide=guide)
+    assert value(guided.trajectories, None).mean() > value(plain, None).mean()
+    assert torch.equal(guided.trajectories[:, 0, 2:], conditions[0]) and guided.values.shape == (8,)
 
 
 def test_value_guidance_raises_the_value_of_samples():

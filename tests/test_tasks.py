@@ -272,3 +272,25 @@ def test_eval_replans_locomotion_through_the_harness(hopper_runs, tmp_path):
     assert result["env"] == "Hopper-v4" and result["task"] == "hopper" and result["planner"]["guided"]
     assert seed["timing"]["decisions"] == sum(seed["lengths"])  # one decision per step of every episode
     assert len(seed["raw_returns"]) == 2 and not (tmp_path / "eval.png").exists()
+
+
+def test_locomotion_decisions_are_the_value_best_samples_at_reset_states(hopper_runs):
+    from rediffuser.confidence import collect_decisions
+    from rediffuser.envs.locomotion import LocomotionEpisodes
+    from rediffuser.evaluation.loading import build_planner
+
+    diffuser_dir, value_dir, _ = hopper_runs
+    guided = build_planner(
+        "diffuser", diffuser_dir, "hopper", torch.device("cpu"), PlannerOptions(candidates=4, value=value_dir)
+    )
+    decisions = collect_decisions(guided, "hopper", 6, 4, 2, torch.Generator().manual_seed(3), False, keep=2)
+    assert decisions.states.shape == (6, 8, 11) and decisions.targets is None and decisions.samples_per_condition == 2
+    assert decisions.info["collector"] == "value_top_k" and decisions.layout == "last_state"
+    resets = LocomotionEpisodes("hopper", 3, reset_seed=0).observations
+    assert np.abs(decisions.starts[:, 0] - resets[:, 0]).max() < 0.02  # torso heights of fresh resets
+    np.testing.assert_allclose(decisions.states[:, 0], np.repeat(decisions.starts, 2, axis=0), atol=1e-4)
+    again = collect_decisions(guided, "hopper", 6, 4, 2, torch.Generator().manual_seed(3), False, keep=2)
+    np.testing.assert_array_equal(again.states, decisions.states)
+    unguided = build_planner("diffuser", diffuser_dir, "hopper", torch.device("cpu"), PlannerOptions(candidates=4))
+    with pytest.raises(ConfigError, match="keeps the top decisions by value"):
+        collect_decisions(unguided, "hopper", 4, 4, 2, progress=False)

@@ -53,8 +53,13 @@ ProgressOption = Annotated[bool, typer.Option("--progress/--no-progress", help="
 SeedsOption = Annotated[
     list[int] | None, typer.Option("--seeds", help="Evaluation seeds (repeat the option or list them).")
 ]
-SamplerOption = Annotated[str, typer.Option("--sampler", help="ddpm (every diffusion step) or ddim (fewer steps).")]
-SamplingStepsOption = Annotated[int | None, typer.Option("--sampling-steps", help="Steps of the ddim sampler.")]
+SamplerOption = Annotated[
+    str,
+    typer.Option("--sampler", help="ddpm (every diffusion step), ddim or dpm++2m (DPM-Solver++(2M), fewest steps)."),
+]
+SamplingStepsOption = Annotated[
+    int | None, typer.Option("--sampling-steps", help="Model calls of the ddim / dpm++2m sampler.")
+]
 ConfidenceOption = Annotated[
     Path | None, typer.Option("--confidence", help="Confidence (RND) run or checkpoint folder (rediffuser planner).")
 ]

@@ -6,10 +6,11 @@ Notation: ``x_0`` a normalized trajectory ``[B, H, A + O]``; ``q(x_t | x_0) = N(
 Conditioning is inpainting: observation columns at the conditioned time indices are overwritten with the given
 states in training (input and output) and after every reverse step; actions are never overwritten.
 
-Samplers: ``ddpm`` (ancestral, every step) and ``ddim`` (Song et al., 2021, Eq. 12) on any subsequence of the
-training steps, which reuses a DDPM-trained model unchanged. Value guidance (Diffuser Sec. 3.2): before each
-reverse step, ``n_guide_steps`` times ``x_t += scale * beta~_t * grad_x J(x_t, t)`` (zero when ``t < t_stopgrad``),
-re-applying the conditions each time.
+Samplers: ``ddpm`` (ancestral, every step), ``ddim`` (Song et al., 2021, Eq. 12) and ``dpm++2m`` (DPM-Solver++(2M),
+Lu et al., 2022, Algorithm 2: the multistep second-order solver of the diffusion ODE in data prediction) on any
+subsequence of the training steps; both reuse a DDPM-trained model unchanged. Value guidance (Diffuser Sec. 3.2):
+before each reverse step, ``n_guide_steps`` times ``x_t += scale * beta~_t * grad_x J(x_t, t)`` (zero when
+``t < t_stopgrad``), re-applying the conditions each time.
 
 Every sampling call takes an explicit ``torch.Generator``: the same generator state gives the same plan.
 """
@@ -27,7 +28,8 @@ from torch import nn
 from rediffuser.data.windows import Conditions
 from rediffuser.errors import ConfigError
 
-Sampler = Literal["ddpm", "ddim"]
+Sampler = Literal["ddpm", "ddim", "dpm++2m"]
+SAMPLERS = ("ddpm", "ddim", "dpm++2m")
 
 
 def cosine_beta_schedule(steps: int, s: float = 0.008) -> torch.Tensor:
@@ -233,7 +235,8 @@ class GaussianDiffusion(nn.Module):
 
     # ---------------------------------------------------------------------------------------------- sampling
     def timesteps(self, sampler: Sampler, steps: int | None) -> list[int]:
-        """The descending diffusion steps a sampler visits (all T for DDPM; an even subsequence for DDIM)."""
+        """The descending diffusion steps a sampler visits (all T for DDPM; an even subsequence for DDIM and
+        DPM-Solver++)."""
         if sampler == "ddpm":
             if steps not in (None, self.n_timesteps):
                 raise ConfigError(
@@ -241,11 +244,11 @@ class GaussianDiffusion(nn.Module):
                     f"{steps} steps"
                 )
             return list(range(self.n_timesteps - 1, -1, -1))
-        if sampler != "ddim":
-            raise ConfigError(f"unknown sampler '{sampler}'; choose 'ddpm' or 'ddim'")
+        if sampler not in SAMPLERS:
+            raise ConfigError(f"unknown sampler '{sampler}'; choose one of {', '.join(SAMPLERS)}")
         steps = self.n_timesteps if steps is None else steps
         if not 1 <= steps <= self.n_timesteps:
-            raise ConfigError(f"ddim steps must be in [1, {self.n_timesteps}], got {steps}")
+            raise ConfigError(f"{sampler} steps must be in [1, {self.n_timesteps}], got {steps}")
         grid = torch.linspace(0, self.n_timesteps - 1, steps).round().long().unique().tolist()
         return sorted(grid, reverse=True)
 
@@ -293,6 +296,32 @@ class GaussianDiffusion(nn.Module):
             x_prev = x_prev + sigma * noise_like(tuple(x.shape), generator, x.device)
         return x_prev
 
+    def _dpm_solver_step(
+        self,
+        x: torch.Tensor,
+        t: int,
+        t_prev: int,
+        x0: torch.Tensor,
+        history: tuple[torch.Tensor, float] | None,
+        final: bool,
+    ) -> tuple[torch.Tensor, float]:
+        """One DPM-Solver++(2M) update from step ``t`` to the less noisy ``t_prev`` (Lu et al., 2022, Alg. 2).
+
+        With ``alpha = sqrt(abar)``, ``sigma = sqrt(1 - abar)``, ``lambda = log(alpha / sigma)`` and
+        ``h = lambda_prev - lambda_t``: ``x_prev = (sigma_prev / sigma_t) x - alpha_prev (e^{-h} - 1) D``, where
+        ``D = x0`` on the first step (and, for stability, on the last update of a short schedule) and otherwise
+        ``D = (1 + 1 / 2r) x0 - (1 / 2r) x0_last`` with ``r = h_last / h``. Returns ``x_prev`` and ``h``.
+        """
+        abar_t, abar_prev = self.alphas_cumprod[t], self.alphas_cumprod[t_prev]
+        alpha_prev, sigma_t, sigma_prev = abar_prev.sqrt(), (1 - abar_t).sqrt(), (1 - abar_prev).sqrt()
+        h = float(torch.log(alpha_prev / sigma_prev) - torch.log(abar_t.sqrt() / sigma_t))
+        estimate = x0
+        if history is not None and not final:
+            x0_last, h_last = history
+            half_inverse_r = 0.5 * h / h_last
+            estimate = (1.0 + half_inverse_r) * x0 - half_inverse_r * x0_last
+        return (sigma_prev / sigma_t) * x - alpha_prev * math.expm1(-h) * estimate, h
+
     @torch.no_grad()
     def sample(
         self,
@@ -313,7 +342,8 @@ class GaussianDiffusion(nn.Module):
             generator: the random generator that makes the call reproducible.
             batch_size: defaults to the conditions' batch size.
             horizon: defaults to the training horizon; any horizon the network accepts.
-            sampler: ``"ddpm"`` (ancestral, all steps) or ``"ddim"`` (``steps`` of them, ``eta`` noise).
+            sampler: ``"ddpm"`` (ancestral, all steps), ``"ddim"`` (``steps`` of them, ``eta`` noise) or
+                ``"dpm++2m"`` (``steps`` model calls of DPM-Solver++(2M), deterministic after the initial noise).
             guide: optional value guidance; the samples' values are returned for ranking
                 (:meth:`SampleResult.best_per_group`).
             return_chain: also return the intermediate ``x_t``.
@@ -336,15 +366,24 @@ class GaussianDiffusion(nn.Module):
         x = noise_like((batch_size, horizon, self.transition_dim), generator, device)
         x = apply_conditions(x, conditions, self.action_dim)
         chain = [x] if return_chain else None
+        history: tuple[torch.Tensor, float] | None = None
         for position, step in enumerate(schedule):
             t = torch.full((batch_size,), step, dtype=torch.long, device=device)
             if guide is not None:
                 x = self._guide(x, t, conditions, guide)
+            t_prev = schedule[position + 1] if position + 1 < len(schedule) else -1
             if sampler == "ddpm":
                 x = self._ddpm_step(x, t, conditions, generator)
-            else:
-                t_prev = schedule[position + 1] if position + 1 < len(schedule) else -1
+            elif sampler == "ddim":
                 x = self._ddim_step(x, t, t_prev, conditions, eta, generator)
+            else:
+                x0 = self.denoise(x, t, conditions)
+                if t_prev < 0:
+                    x = x0
+                else:
+                    final = position + 2 == len(schedule) and len(schedule) < 15  # lower order at the end
+                    x, h = self._dpm_solver_step(x, step, t_prev, x0, history, final)
+                    history = (x0, h)
             x = apply_conditions(x, conditions, self.action_dim)
             if chain is not None:
                 chain.append(x)

@@ -16,6 +16,7 @@ import gymnasium as gym
 import numpy as np
 
 from rediffuser.errors import ConfigError
+from rediffuser.tasks.locomotion import ENVIRONMENTS
 
 MAX_EPISODE_STEPS = 1000
 
@@ -32,10 +33,10 @@ class LocomotionSpec:
     expert_score: float
 
 
+# The facts live in the task registry (rediffuser.tasks.locomotion); the environment reads them from there.
 LOCOMOTION_ENVS: dict[str, LocomotionSpec] = {
-    "hopper": LocomotionSpec("hopper", "Hopper-v4", 11, 3, -20.272305, 3234.3),
-    "walker2d": LocomotionSpec("walker2d", "Walker2d-v4", 17, 6, 1.629008, 4592.3),
-    "halfcheetah": LocomotionSpec("halfcheetah", "HalfCheetah-v4", 17, 6, -280.178953, 12135.0),
+    name: LocomotionSpec(name, env_id, obs, act, random, expert)
+    for name, (env_id, obs, act, random, expert, _) in ENVIRONMENTS.items()
 }
 
 

@@ -41,6 +41,7 @@ from gymnasium import spaces
 
 from rediffuser._registration import MAZE2D_REWARD_TYPES, MAZE2D_TIME_LIMITS
 from rediffuser.errors import ConfigError
+from rediffuser.tasks.maze2d import REF_SCORES
 
 # --------------------------------------------------------------------------------------------------------------
 # Layouts and constants (spec: Layouts, MuJoCo model, Normalized score)
@@ -92,15 +93,7 @@ GOAL_RADIUS = 0.5
 RESET_POSITION_NOISE = 0.1
 RESET_VELOCITY_STD = 0.1
 
-# (ref_min, ref_max) of D4RL's normalised score, raw return = sum of rewards over a full episode.
-REF_SCORES: dict[str, tuple[float, float]] = {
-    "maze2d-umaze-v1": (23.85, 161.86),
-    "maze2d-medium-v1": (13.13, 277.39),
-    "maze2d-large-v1": (6.7, 273.99),
-    "maze2d-umaze-dense-v1": (68.537689, 193.66285642381482),
-    "maze2d-medium-dense-v1": (44.264742, 297.4552547777125),
-    "maze2d-large-dense-v1": (30.569041, 303.4857382709002),
-}
+# D4RL's (ref_min, ref_max) per environment live in the task registry.
 ENV_NAMES: tuple[str, ...] = tuple(REF_SCORES)
 _ENV_NAME = re.compile(r"^(?:rediffuser/)?maze2d-(umaze|medium|large)(-dense)?(?:-v1)?$")
 

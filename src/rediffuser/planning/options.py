@@ -7,10 +7,9 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from rediffuser.diffusion.gaussian import SAMPLERS
 from rediffuser.errors import ConfigError
 from rediffuser.planning.selection import SELECTIONS, check_beta
-
-SAMPLERS = ("ddpm", "ddim")
 
 
 @dataclass(frozen=True)
@@ -37,8 +36,8 @@ class PlannerOptions:
     """How a planner samples and decides.
 
     Attributes:
-        sampler: ``ddpm`` (every diffusion step) or ``ddim`` (``steps`` of them).
-        steps: DDIM steps (``None``: every step).
+        sampler: ``ddpm`` (every diffusion step), ``ddim`` or ``dpm++2m`` (``steps`` model calls).
+        steps: DDIM / DPM-Solver++ steps (``None``: every step).
         candidates: samples per decision of the Diffuser planner; with a value model the highest-value one is
             executed (locomotion: 64), without one the first.
         value: a value run or checkpoint: guides the samples and ranks the candidates by value.

@@ -20,6 +20,15 @@ BOXES = {"umaze": ((0.5, 3.5), (0.5, 3.5)), "medium": ((0.5, 6.5), (0.5, 6.5)), 
 OUTPUT_DIMS = {"umaze": 240, "medium": 336, "large": 384}
 PAPER_DECISIONS = {"umaze": 262_144, "medium": 524_288, "large": 1_048_576}
 PAPER_P = {"umaze": 0.2, "medium": 0.4, "large": 0.6}
+# (ref_min, ref_max) of D4RL's normalised score, raw return = sum of rewards over a full episode.
+REF_SCORES: dict[str, tuple[float, float]] = {
+    "maze2d-umaze-v1": (23.85, 161.86),
+    "maze2d-medium-v1": (13.13, 277.39),
+    "maze2d-large-v1": (6.7, 273.99),
+    "maze2d-umaze-dense-v1": (68.537689, 193.66285642381482),
+    "maze2d-medium-dense-v1": (44.264742, 297.4552547777125),
+    "maze2d-large-dense-v1": (30.569041, 303.4857382709002),
+}
 # The paper's Table 1 (normalized x100): single-task and multi-task, Diffuser and ReDiffuser.
 PUBLISHED = {
     "umaze": {"diffuser": 121.8, "rediffuser": 145.3, "diffuser_multi": 129.2, "rediffuser_multi": 154.8},
