@@ -1,9 +1,13 @@
-"""Diffuser speed: training steps per second and per-decision sampling latency, with parameter counts.
+"""Diffuser speed: per-decision latency and training steps, every precision / compile / solver path against the
+reference-numerics baseline (eager fp32 DDPM, the reference's settings) measured in the same run.
 
-Settings: locomotion (hopper: H 32, T 20, dim_mults (1, 2, 4, 8), 64 candidates) and Maze2D umaze (H 128, T 64,
-(1, 4, 8), 16 candidates). Samplers: DDPM over every step (the baseline, measured in the same run), DDIM with
-fewer steps on the same DDPM-trained weights, and DDPM under bf16 autocast. Ratios are against the same-run DDPM
-fp32 figure; the spec's reference-code timings on this machine kind are printed beside ours.
+Settings (the published ones, 2-thread CPU): Maze2D umaze (H 128, T 64, (1, 4, 8), 16 candidates), Maze2D large
+(H 384, T 256, 16 candidates) and hopper (H 32, T 20, (1, 2, 4, 8), 64 candidates, value-guided with 2 guide
+steps). Paths: ``ddpm`` (the baseline), ``ddpm-bf16`` (autocast; measured only where the CPU computes bf16
+natively, or with ``--all-bf16``), ``ddpm-compiled`` (torch.compile, inductor; compile time reported apart),
+``ddim-k`` and ``dpm++2m-k`` on the same DDPM-trained weights. Each path reports its latency, its speed-up over
+the baseline, its achieved GFLOP/s (FLOPs counted by ``torch.utils.flop_counter``) and the fraction of a
+2048 x 2048 fp32 matrix product's GFLOP/s measured in the same run.
 
     python benchmarks/diffuser_speed.py --out benchmarks/results/diffuser_speed.json
 """
@@ -17,23 +21,38 @@ import json
 import platform
 import pstats
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 
-from rediffuser.config import DiffuserConfig, DiffusionConfig, ModelConfig
-from rediffuser.diffusion.factory import build_diffusion
+from rediffuser.config import DiffuserConfig, DiffusionConfig, ModelConfig, ValueConfig
+from rediffuser.diffusion.factory import build_diffusion, build_value
+from rediffuser.diffusion.gaussian import Guide
 from rediffuser.diffusion.networks import parameter_count
+from rediffuser.hardware import compile_module, native_bf16
 
 SETTINGS = {
-    "hopper": dict(obs=11, act=3, horizon=32, steps=20, mults=(1, 2, 4, 8), candidates=64, ddim=(10, 5)),
-    "maze2d-umaze": dict(obs=4, act=2, horizon=128, steps=64, mults=(1, 4, 8), candidates=16, ddim=(16, 8)),
+    "maze2d-umaze": dict(obs=4, act=2, horizon=128, steps=64, mults=(1, 4, 8), candidates=16, fast=(16, 8, 4)),
+    "maze2d-large": dict(obs=4, act=2, horizon=384, steps=256, mults=(1, 4, 8), candidates=16, fast=(16, 8)),
+    "hopper": dict(obs=11, act=3, horizon=32, steps=20, mults=(1, 2, 4, 8), candidates=64, fast=(10, 5), guided=True),
 }
-# Reference Diffuser code on this machine kind (../shared/specs/performance.md): train step, one DDPM decision.
-REFERENCE_MS = {"hopper": (73.0, 585.0), "maze2d-umaze": (168.0, 2260.0)}
+# Reference Diffuser code on this machine kind (../shared/specs/performance.md): train step, one DDPM decision (ms).
+REFERENCE_MS = {"hopper": (73.0, 585.0), "maze2d-umaze": (168.0, 2260.0), "maze2d-large": (453.0, 20900.0)}
 
 
-def _best_of(fn, repeats: int) -> float:
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def best_of(fn: Callable[[], object], repeats: int) -> float:
     fn()  # warm-up
     times = []
     for _ in range(repeats):
@@ -43,44 +62,120 @@ def _best_of(fn, repeats: int) -> float:
     return min(times)
 
 
-def measure(name: str, repeats: int) -> dict:
+def gemm_gflops(dtype: torch.dtype, repeats: int = 5) -> float:
+    a, b = torch.randn(2048, 2048, dtype=dtype), torch.randn(2048, 2048, dtype=dtype)
+    seconds = best_of(lambda: a @ b, repeats)
+    return 2 * 2048**3 / seconds / 1e9
+
+
+def count_flops(fn: Callable[[], object]) -> float:
+    with FlopCounterMode(display=False) as counter:
+        fn()
+    return float(counter.get_total_flops())
+
+
+def _kind_steps(path: str) -> tuple[str, int | None]:
+    """``"dpm++2m-4"`` -> ``("dpm++2m", 4)``; ``"ddpm"`` / ``"ddpm-bf16"`` -> ``("ddpm", None)``."""
+    kind, _, steps = path.partition("-")
+    return kind, int(steps) if steps.isdigit() else None
+
+
+def build(name: str):
     s = SETTINGS[name]
-    config = DiffuserConfig(
-        model=ModelConfig(dim=32, dim_mults=s["mults"]),
-        diffusion=DiffusionConfig(horizon=s["horizon"], n_diffusion_steps=s["steps"]),
-    )
+    model = ModelConfig(dim=32, dim_mults=s["mults"])
+    diffusion_config = DiffusionConfig(horizon=s["horizon"], n_diffusion_steps=s["steps"])
     torch.manual_seed(0)
-    diffusion = build_diffusion(config, s["obs"], s["act"])
-    optimizer = torch.optim.Adam(diffusion.parameters(), lr=2e-4)
-    x0 = torch.randn(32, s["horizon"], s["obs"] + s["act"])
-    conditions = {0: x0[:, 0, s["act"] :]}
-    generator = torch.Generator().manual_seed(0)
+    diffusion = build_diffusion(DiffuserConfig(model=model, diffusion=diffusion_config), s["obs"], s["act"]).eval()
+    guide = None
+    if s.get("guided"):
+        value = build_value(ValueConfig(model=model, diffusion=diffusion_config), s["obs"], s["act"]).eval()
+        guide = Guide(value=value, scale=0.1, n_guide_steps=2, t_stopgrad=2)
+    conditions = {0: torch.randn(s["candidates"], s["obs"])}
+    if not s.get("guided"):
+        conditions[s["horizon"] - 1] = torch.randn(s["candidates"], s["obs"])
+    return diffusion, guide, conditions
 
-    def train_step() -> None:
-        loss = diffusion.loss(x0, conditions, generator)
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
 
-    diffusion.train()
-    train_s = _best_of(train_step, repeats)
-    diffusion.eval()
-    plan_conditions = {
-        0: torch.randn(s["candidates"], s["obs"]),
-        s["horizon"] - 1: torch.randn(s["candidates"], s["obs"]),
-    }
+def measure(name: str, repeats: int, gemm: float, all_bf16: bool, compile_paths: bool) -> dict:
+    s = SETTINGS[name]
+    diffusion, guide, conditions = build(name)
+    repeats = 1 if s["steps"] >= 256 else repeats
 
-    def sampler(kind: str, steps: int | None, bf16: bool = False):
-        def run() -> None:
+    def decision(kind: str, steps: int | None, bf16: bool = False, _no_guide: bool = False) -> Callable[[], object]:
+        def run() -> object:
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-                diffusion.sample(plan_conditions, torch.Generator().manual_seed(0), sampler=kind, steps=steps)
+                return diffusion.sample(
+                    conditions,
+                    torch.Generator().manual_seed(0),
+                    sampler=kind,
+                    steps=steps,
+                    guide=None if _no_guide else guide,
+                )
 
         return run
 
-    rows = {"ddpm": _best_of(sampler("ddpm", None), repeats)}
-    for steps in s["ddim"]:
-        rows[f"ddim-{steps}"] = _best_of(sampler("ddim", steps), repeats)
-    rows["ddpm-bf16"] = _best_of(sampler("ddpm", None, bf16=True), repeats)
+    paths: dict[str, Callable[[], object]] = {"ddpm": decision("ddpm", None)}
+    if all_bf16 or native_bf16(torch.device("cpu")):
+        paths["ddpm-bf16"] = decision("ddpm", None, bf16=True)
+    for steps in s["fast"]:
+        paths[f"ddim-{steps}"] = decision("ddim", steps)
+        paths[f"dpm++2m-{steps}"] = decision("dpm++2m", steps)
+
+    def guide_flops(path: str) -> float:
+        """FLOPs of the value gradients of a guided call (counted apart: the counter cannot see autograd.grad)."""
+        if guide is None:
+            return 0.0
+        schedule = diffusion.timesteps(*_kind_steps(path))
+        x = torch.randn(s["candidates"], s["horizon"], s["obs"] + s["act"], requires_grad=True)
+        t = torch.full((s["candidates"],), s["steps"] - 1, dtype=torch.long)
+        gradient = count_flops(lambda: guide.value(x, t).sum().backward())
+        return sum(step >= guide.t_stopgrad for step in schedule) * guide.n_guide_steps * gradient
+
+    rows: dict[str, dict] = {}
+    for path, fn in paths.items():
+        if guide is not None:
+            flops = count_flops(decision(*_kind_steps(path), _no_guide=True)) + guide_flops(path)
+        else:
+            flops = count_flops(fn)
+        seconds = best_of(fn, repeats)
+        rows[path] = {"ms": 1000 * seconds, "gflop": flops / 1e9, "gflops_per_s": flops / seconds / 1e9}
+    compile_seconds = None
+    if compile_paths:
+        began = time.perf_counter()
+        compile_module(diffusion.model)
+        if guide is not None:
+            compile_module(guide.value.model)
+        eager = decision("ddpm", None)  # the same call, now through the compiled forward
+        eager()
+        compile_seconds = time.perf_counter() - began
+        seconds = best_of(eager, repeats)
+        flops = rows["ddpm"]["gflop"] * 1e9
+        rows["ddpm-compiled"] = {"ms": 1000 * seconds, "gflop": flops / 1e9, "gflops_per_s": flops / seconds / 1e9}
+        diffusion, guide, conditions = build(name)  # eager again for the training step
+    baseline = rows["ddpm"]["ms"]
+    for row in rows.values():
+        row["speedup_vs_baseline"] = baseline / row["ms"]
+        row["fraction_of_gemm_peak"] = row["gflops_per_s"] / gemm
+
+    optimizer = torch.optim.Adam(diffusion.parameters(), lr=2e-4)
+    x0 = torch.randn(32, s["horizon"], s["obs"] + s["act"])
+    train_conditions = {0: x0[:, 0, s["act"] :]}
+    generator = torch.Generator().manual_seed(0)
+
+    def train_step(bf16: bool = False) -> Callable[[], None]:
+        def run() -> None:
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+                loss = diffusion.loss(x0, train_conditions, generator)
+            optimizer.zero_grad()
+            loss.float().backward()
+            optimizer.step()
+
+        return run
+
+    diffusion.train()
+    train = {"fp32": 1000 * best_of(train_step(), repeats)}
+    if all_bf16 or native_bf16(torch.device("cpu")):
+        train["bf16"] = 1000 * best_of(train_step(bf16=True), repeats)
     reference_train, reference_decision = REFERENCE_MS[name]
     return {
         "setting": name,
@@ -88,30 +183,25 @@ def measure(name: str, repeats: int) -> dict:
         "diffusion_steps": s["steps"],
         "dim_mults": list(s["mults"]),
         "candidates": s["candidates"],
+        "guided": bool(s.get("guided")),
         "parameters": parameter_count(diffusion.model),
-        "train_step_ms": 1000 * train_s,
-        "train_steps_per_s": 1.0 / train_s,
-        "reference_train_step_ms": reference_train,
-        "decision_ms": {k: 1000 * v for k, v in rows.items()},
-        "speedup_vs_ddpm": {k: rows["ddpm"] / v for k, v in rows.items()},
-        "reference_ddpm_decision_ms": reference_decision,
+        "decision": rows,
+        "compile_seconds": compile_seconds,
+        "train_step_ms": train,
+        "train_speedup_vs_fp32": {k: train["fp32"] / v for k, v in train.items()},
+        "reference_ms_on_an_intel_amx_day": {"train_step": reference_train, "ddpm_decision": reference_decision},
     }
 
 
-def profile_once(name: str) -> str:
-    s = SETTINGS[name]
-    config = DiffuserConfig(
-        model=ModelConfig(dim=32, dim_mults=s["mults"]),
-        diffusion=DiffusionConfig(horizon=s["horizon"], n_diffusion_steps=s["steps"]),
-    )
-    diffusion = build_diffusion(config, s["obs"], s["act"]).eval()
-    conditions = {0: torch.randn(s["candidates"], s["obs"])}
+def profile_fastest(name: str, path: str) -> str:
+    diffusion, guide, conditions = build(name)
+    kind, steps = _kind_steps(path)
     profiler = cProfile.Profile()
     profiler.enable()
-    diffusion.sample(conditions, torch.Generator().manual_seed(0))
+    diffusion.sample(conditions, torch.Generator().manual_seed(0), sampler=kind, steps=steps, guide=guide)
     profiler.disable()
     stream = io.StringIO()
-    pstats.Stats(profiler, stream=stream).sort_stats("tottime").print_stats(6)
+    pstats.Stats(profiler, stream=stream).sort_stats("tottime").print_stats(8)
     return stream.getvalue()
 
 
@@ -120,36 +210,47 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/diffuser_speed.json"))
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--settings", nargs="+", default=list(SETTINGS), choices=list(SETTINGS))
+    parser.add_argument("--all-bf16", action="store_true", help="time bf16 even where the CPU emulates it")
+    parser.add_argument("--no-compile", action="store_true", help="skip the torch.compile paths (minutes each)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    results = [measure(name, args.repeats) for name in SETTINGS]
-    print(
-        f"{'setting':14s} {'params':>9s} {'train ms':>9s} (ref) "
-        + " ".join(f"{k:>10s}" for k in results[0]["decision_ms"])
-    )
-    for r in results:
-        cells = " ".join(f"{v:8.0f}ms" for v in r["decision_ms"].values())
-        print(
-            f"{r['setting']:14s} {r['parameters']:9d} {r['train_step_ms']:9.1f} "
-            f"({r['reference_train_step_ms']:.0f}) {cells}"
-        )
-        ratios = " ".join(f"{k}={v:.2f}x" for k, v in r["speedup_vs_ddpm"].items())
-        print(
-            f"{'':14s} speed-up vs same-run DDPM: {ratios}; "
-            f"reference DDPM decision {r['reference_ddpm_decision_ms']:.0f} ms"
-        )
-    profile = profile_once("maze2d-umaze")
-    print(profile)
+    gemm = {"fp32": gemm_gflops(torch.float32)}
+    if args.all_bf16 or native_bf16(torch.device("cpu")):
+        gemm["bf16"] = gemm_gflops(torch.bfloat16, repeats=1)
+    print(f"{cpu_model()}, {args.threads} threads, {torch.backends.cpu.get_cpu_capability()}; GEMM 2048^2: "
+          + ", ".join(f"{k} {v:.0f} GFLOP/s" for k, v in gemm.items()))  # fmt: skip
+    results = []
+    for name in args.settings:
+        result = measure(name, args.repeats, gemm["fp32"], args.all_bf16, not args.no_compile)
+        results.append(result)
+        print(f"\n{name} ({result['parameters']:,} parameters, {result['candidates']} candidates)")
+        print(f"  {'path':16s} {'ms':>9s} {'speed-up':>9s} {'GFLOP/s':>8s} {'of GEMM':>8s}")
+        for path, row in result["decision"].items():
+            print(
+                f"  {path:16s} {row['ms']:9.1f} {row['speedup_vs_baseline']:8.2f}x {row['gflops_per_s']:8.1f} "
+                f"{row['fraction_of_gemm_peak']:7.0%}"
+            )
+        train = ", ".join(f"{k} {v:.1f} ms" for k, v in result["train_step_ms"].items())
+        print(f"  train step (batch 32): {train}; compile {result['compile_seconds']}")
+    fastest = min(results[0]["decision"], key=lambda path: results[0]["decision"][path]["ms"])
+    profile = profile_fastest(results[0]["setting"], fastest) if "compiled" not in fastest else ""
     payload = {
-        "command": f"python benchmarks/diffuser_speed.py --repeats {args.repeats} --threads {args.threads}",
+        "command": "python benchmarks/diffuser_speed.py "
+        + f"--repeats {args.repeats} --threads {args.threads} --settings {' '.join(args.settings)}"
+        + (" --all-bf16" if args.all_bf16 else "")
+        + (" --no-compile" if args.no_compile else ""),
         "machine": {
+            "cpu": cpu_model(),
+            "capability": torch.backends.cpu.get_cpu_capability(),
+            "native_bf16": native_bf16(torch.device("cpu")),
             "platform": platform.platform(),
-            "processor": platform.processor(),
             "threads": args.threads,
             "torch": torch.__version__,
         },
+        "gemm_gflops_per_s": gemm,
         "results": results,
-        "profile_top_functions_umaze_ddpm": profile.splitlines()[:30],
+        f"profile_{results[0]['setting']}_{fastest}": profile.splitlines()[:30],
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(payload, indent=2) + "\n")

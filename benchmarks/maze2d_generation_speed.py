@@ -77,8 +77,10 @@ def main() -> None:
     args = parser.parse_args()
     cores = pin_to_one_core(args.core)
     results: dict[str, Any] = {"settings": {"steps": args.steps}, "mazes": {}}
-    print(f"{'maze':<7} {'mj_step/s':>11} {'physics/s':>11} {'env.step/s':>11} {'generator/s':>12} "
-          f"{'gen/mj':>7} {'gen/env':>8} {'1M in':>7}")
+    print(
+        f"{'maze':<7} {'mj_step/s':>11} {'physics/s':>11} {'env.step/s':>11} {'generator/s':>12} "
+        f"{'gen/mj':>7} {'gen/env':>8} {'1M in':>7}"
+    )
     for maze in MAZES:
         row = {
             "mj_step_per_s": round(time_mj_step(maze, args.steps)),
@@ -91,9 +93,11 @@ def main() -> None:
         row["generator_vs_env_step"] = round(row["generator_per_s"] / row["env_step_per_s"], 3)
         row["seconds_per_million"] = round(1e6 / row["generator_per_s"], 1)
         results["mazes"][maze] = row
-        print(f"{maze:<7} {row['mj_step_per_s']:>11,} {row['physics_step_per_s']:>11,} {row['env_step_per_s']:>11,} "
-              f"{row['generator_per_s']:>12,} {row['generator_vs_mj_step']:>7.2f} {row['generator_vs_env_step']:>8.2f} "
-              f"{row['seconds_per_million']:>6.1f}s")
+        print(
+            f"{maze:<7} {row['mj_step_per_s']:>11,} {row['physics_step_per_s']:>11,} {row['env_step_per_s']:>11,} "
+            f"{row['generator_per_s']:>12,} {row['generator_vs_mj_step']:>7.2f} {row['generator_vs_env_step']:>8.2f} "
+            f"{row['seconds_per_million']:>6.1f}s"
+        )
     results["provenance"] = provenance(cores)
     write_json_atomic(args.out, results)
     print(f"wrote {args.out}")

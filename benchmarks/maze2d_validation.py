@@ -144,8 +144,11 @@ def main() -> None:
     args = parser.parse_args()
     cores = pin_to_one_core(args.core)
     start = time.perf_counter()
-    report: dict[str, Any] = {"settings": {"episodes": args.episodes, "seed": args.seed,
-                                           "dataset_scale": args.dataset_scale}, "returns": {}, "coverage": {}}
+    report: dict[str, Any] = {
+        "settings": {"episodes": args.episodes, "seed": args.seed, "dataset_scale": args.dataset_scale},
+        "returns": {},
+        "coverage": {},
+    }
     for maze in MAZES:
         env_name = env_name_for(maze)
         report["returns"][maze] = {}

@@ -183,3 +183,49 @@ def test_training_loss_falls_and_a_tiny_model_learns_straight_paths():
     offset = xy - start
     off_line = np.abs(offset[..., 0] * direction[..., 1] - offset[..., 1] * direction[..., 0])
     assert np.median(off_line) < 0.15  # maze units; the data lie exactly on the lines
+
+
+def test_precision_auto_follows_the_hardware(monkeypatch):
+    import rediffuser.hardware as hardware
+
+    cpu = torch.device("cpu")
+    monkeypatch.setattr(hardware, "cpu_flags", lambda: frozenset({"avx2", "fma"}))
+    assert hardware.resolve_precision("auto", cpu) == "fp32"  # AVX2 only: bf16 is emulated there, 16x slower
+    monkeypatch.setattr(hardware, "cpu_flags", lambda: frozenset({"avx512f", "amx_bf16"}))
+    assert hardware.resolve_precision("auto", cpu) == "bf16"
+    assert hardware.resolve_precision("fp32", cpu) == "fp32" and hardware.resolve_precision("bf16", cpu) == "bf16"
+    with pytest.raises(ConfigError, match="unknown precision 'fp16'"):
+        hardware.resolve_precision("fp16", cpu)
+
+
+def test_bf16_planning_keeps_conditions_exact_and_stays_close_to_fp32():
+    from rediffuser.data.normalizers import fit_normalizer
+    from rediffuser.planning.diffuser import DiffuserPlanner
+
+    diffusion = _tiny()
+    normalizer = fit_normalizer("limits", np.random.default_rng(0).uniform(-1, 1, (100, 6)))
+    starts, goals = np.random.default_rng(1).uniform(-0.5, 0.5, (2, 3, 4))
+    plans = {}
+    for precision in ("fp32", "bf16"):
+        planner = DiffuserPlanner(diffusion, normalizer, sampler="ddim", steps=4, precision=precision)
+        assert planner.describe()["precision"] == precision
+        result = planner.sample(starts, goals, torch.Generator().manual_seed(0))
+        assert result.trajectories.dtype == torch.float32
+        conditions = planner.conditions(starts, goals, 16)
+        assert torch.equal(result.trajectories[:, 0, 2:], conditions[0])
+        assert torch.equal(result.trajectories[:, 15, 2:], conditions[15])
+        plans[precision] = result.trajectories
+    assert not torch.equal(plans["bf16"], plans["fp32"])  # autocast was on
+    torch.testing.assert_close(plans["bf16"], plans["fp32"], atol=0.1, rtol=0.1)
+
+
+def test_compiled_denoiser_matches_eager_and_keeps_its_state_dict():
+    from rediffuser.hardware import compile_module
+
+    diffusion, conditions = _tiny(), _conditions()
+    keys = list(diffusion.state_dict())
+    eager = diffusion.sample(conditions, torch.Generator().manual_seed(0), sampler="ddim", steps=3).trajectories
+    compile_module(diffusion.model, backend="aot_eager")  # the graph capture; benchmarks time the inductor backend
+    compiled = diffusion.sample(conditions, torch.Generator().manual_seed(0), sampler="ddim", steps=3).trajectories
+    torch.testing.assert_close(compiled, eager, atol=1e-5, rtol=1e-5)
+    assert list(diffusion.state_dict()) == keys

@@ -45,8 +45,8 @@ def test_quickstart_with_the_shipped_checkpoint_is_eval_on_the_same_episodes(tmp
     out = tmp_path / "qs"
     main(["quickstart", "--episodes", "2", "--seeds", "0", "--out", str(out), "--no-progress"])
     printed = capsys.readouterr().out
-    common = ["--env", "maze2d-umaze-v1", "--episodes", "2", "--seeds", "0", "--sampler", "ddim"]
-    common += ["--sampling-steps", "16", "--no-progress", "--no-plot"]
+    common = ["--env", "maze2d-umaze-v1", "--episodes", "2", "--seeds", "0", "--sampler", "dpm++2m"]
+    common += ["--sampling-steps", "4", "--no-progress", "--no-plot"]
     diffuser = shipped_checkpoint("maze2d-umaze-quick-diffuser")
     confidence = shipped_checkpoint("maze2d-umaze-quick-confidence")
     main(["eval", "--checkpoint", str(diffuser), *common, "--out", str(tmp_path / "d.json")])

@@ -70,6 +70,7 @@ class TrainConfig:
     log_every: int = doc(100, "log metrics every this many steps")
     seed: int = doc(0, "seed of the window sampling and the diffusion noise")
     bf16: bool = doc(False, "compute the loss under bfloat16 autocast (faster on CPUs with AMX and on GPUs)")
+    compile: bool = doc(False, "torch.compile the network's forward (pays on long runs; about a minute to compile)")
 
 
 @dataclass

@@ -11,6 +11,7 @@ import typer
 from rediffuser.config import field_docs
 from rediffuser.data.hdf5 import OfflineDataset, load_d4rl
 from rediffuser.errors import ConfigError
+from rediffuser.hardware import PRECISION_HELP
 from rediffuser.planning.selection import BETA_HELP, SELECTIONS
 from rediffuser.tasks import task_names
 
@@ -88,4 +89,8 @@ TaskOption = Annotated[
         help=f"The task this is for ({', '.join(task_names())}); inputs of another task are refused. "
         "Default: read from the input's name or header.",
     ),
+]
+PrecisionOption = Annotated[str, typer.Option("--precision", help=PRECISION_HELP)]
+CompileOption = Annotated[
+    bool, typer.Option("--compile", help="torch.compile the networks (about a minute to compile; pays on long runs).")
 ]

@@ -13,10 +13,12 @@ from rediffuser._io import write_json_atomic
 from rediffuser.cli._app import app, command_line
 from rediffuser.cli._common import (
     BetaOption,
+    CompileOption,
     ConfidenceOption,
     DeviceOption,
     HorizonGapOption,
     POption,
+    PrecisionOption,
     ProgressOption,
     SamplerOption,
     SamplesPerHorizonOption,
@@ -85,6 +87,8 @@ def evaluate(
     top_k: Annotated[
         int | None, typer.Option("--top-k", help="Keep the top k candidates by value before the confidence chooses.")
     ] = None,
+    precision: PrecisionOption = "fp32",
+    compile_: CompileOption = False,
     plot: Annotated[bool, typer.Option("--plot/--no-plot", help="Plot a few episodes beside the JSON.")] = True,
     device: DeviceOption = "auto",
     progress: ProgressOption = True,
@@ -105,6 +109,8 @@ def evaluate(
         samples_per_horizon=samples_per_horizon,
         selection=selection,
         top_k=top_k,
+        precision=precision,
+        compile=compile_,
     )
     task = task_of_env(env)
     if multi_task and not task.goal_conditioned:

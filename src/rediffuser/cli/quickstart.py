@@ -36,6 +36,11 @@ ENV = "maze2d-umaze-v1"
 TASK = "maze2d-umaze"
 
 
+# Model calls per decision by sampler: the measured fastest settings within a point of DDPM on umaze
+# (results/maze2d/diffuser-quick-umaze-single-dpm4.json, -ddim16.json).
+QUICKSTART_STEPS = {"dpm++2m": 4, "ddim": 16}
+
+
 def train_from_scratch(out: Path, device: torch.device, progress: bool) -> tuple[Path, Path]:
     """Train the quick Diffuser, collect its decisions and train the confidence model (about 50 minutes)."""
     data = load_d4rl(resolve_dataset(ENV, progress=progress))
@@ -63,9 +68,16 @@ def quickstart(
     ] = False,
     episodes: Annotated[int, typer.Option("--episodes", help="Episodes per seed.")] = 100,
     seeds: Annotated[list[int] | None, typer.Option("--seeds", help="Evaluation seeds.")] = None,
-    sampler: Annotated[str, typer.Option("--sampler", help="ddim (fast, default) or ddpm (all 64 steps).")] = "ddim",
+    sampler: Annotated[
+        str,
+        typer.Option(
+            "--sampler",
+            help="dpm++2m (DPM-Solver++(2M), default: 4 model calls, the DDPM score at 1/16 of the cost), ddim "
+            "(default 16 steps) or ddpm (all 64 steps).",
+        ),
+    ] = "dpm++2m",
     sampling_steps: Annotated[
-        int | None, typer.Option("--sampling-steps", help="Steps of the ddim sampler (default 16).")
+        int | None, typer.Option("--sampling-steps", help="Model calls of dpm++2m (default 4) or ddim (default 16).")
     ] = None,
     diffuser_only: Annotated[bool, typer.Option("--diffuser-only", help="Skip the ReDiffuser evaluation.")] = False,
     device: DeviceOption = "auto",
@@ -78,9 +90,9 @@ def quickstart(
     for name in names:  # every file it writes, checked before any work
         claim_output(out / f"{name}.json", RESULT_JSON)
         claim_output(out / f"{name}.png", PLOT, option="the plot")
-    if sampler != "ddim" and sampling_steps is not None:
-        raise ConfigError("--sampling-steps applies to the ddim sampler only; drop it or pass --sampler ddim")
-    steps = (sampling_steps or 16) if sampler == "ddim" else None
+    if sampler == "ddpm" and sampling_steps is not None:
+        raise ConfigError("--sampling-steps applies to the ddim and dpm++2m samplers; drop it or pass --sampler ddim")
+    steps = sampling_steps or QUICKSTART_STEPS.get(sampler)
     dataset_path = resolve_dataset(ENV, progress=progress)
     torch_device = pick_device(device)
     if from_scratch:

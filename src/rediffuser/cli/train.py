@@ -9,8 +9,18 @@ import typer
 
 from rediffuser.baselines.bc import BCConfig, bc_preset, prepare_bc_run
 from rediffuser.cli._app import train_app
-from rediffuser.cli._common import DeviceOption, ProgressOption, TaskOption, open_dataset, overrides_help, task_goal
+from rediffuser.cli._common import (
+    CompileOption,
+    DeviceOption,
+    PrecisionOption,
+    ProgressOption,
+    TaskOption,
+    open_dataset,
+    overrides_help,
+    task_goal,
+)
 from rediffuser.config import DiffuserConfig, ValueConfig, apply_overrides
+from rediffuser.hardware import resolve_precision
 from rediffuser.outputs import TRAINING_RUN, claim_output
 from rediffuser.presets import PRESETS, diffuser_preset, task_of, value_preset
 from rediffuser.training.runs import TrainingRun, prepare_diffuser_run, prepare_value_run
@@ -31,9 +41,14 @@ OutOption = Annotated[
 TensorboardOption = Annotated[bool, typer.Option("--tensorboard", help="Also log to TensorBoard.")]
 
 
-def _configure(config, steps: int | None, seed: int | None, overrides: list[str]):
+def _configure(
+    config, steps: int | None, seed: int | None, overrides: list[str], precision: str, compile_: bool, device: str
+):
     extra = [f"train.steps={steps}"] if steps is not None else []
     extra += [f"train.seed={seed}"] if seed is not None else []
+    if precision != "fp32" or compile_:  # fp32 eager leaves the preset (and any --set) as it is
+        extra += [f"train.bf16={resolve_precision(precision, pick_device(device)) == 'bf16'}"]
+        extra += [f"train.compile={compile_}"]
     return apply_overrides(config, list(overrides) + extra)
 
 
@@ -49,10 +64,12 @@ def train_diffuser(
     device: DeviceOption = "auto",
     progress: ProgressOption = True,
     tensorboard: TensorboardOption = False,
+    precision: PrecisionOption = "fp32",
+    compile_: CompileOption = False,
 ) -> None:
     """Train the Diffuser trajectory model (temporal U-Net, cosine-schedule Gaussian diffusion, EMA)."""
     task = task or task_of(dataset)
-    config = _configure(diffuser_preset(task, preset), steps, seed, overrides or [])
+    config = _configure(diffuser_preset(task, preset), steps, seed, overrides or [], precision, compile_, device)
     out = claim_output(out or Path("runs") / f"{task}-{preset}-diffuser", TRAINING_RUN)
     data, name = open_dataset(dataset, progress)
     _fit(
@@ -75,10 +92,12 @@ def train_value(
     device: DeviceOption = "auto",
     progress: ProgressOption = True,
     tensorboard: TensorboardOption = False,
+    precision: PrecisionOption = "fp32",
+    compile_: CompileOption = False,
 ) -> None:
     """Train the value function J(x_t, t) on noisy trajectories (for value-guided sampling)."""
     task = task or task_of(dataset)
-    config = _configure(value_preset(task, preset), steps, seed, overrides or [])
+    config = _configure(value_preset(task, preset), steps, seed, overrides or [], precision, compile_, device)
     out = claim_output(out or Path("runs") / f"{task}-{preset}-value", TRAINING_RUN)
     data, name = open_dataset(dataset, progress)
     goal = task_goal(task)
@@ -97,10 +116,12 @@ def train_bc(
     device: DeviceOption = "auto",
     progress: ProgressOption = True,
     tensorboard: TensorboardOption = False,
+    precision: PrecisionOption = "fp32",
+    compile_: CompileOption = False,
 ) -> None:
     """Train the behaviour-cloning baseline (MLP, tanh actions, MSE to the dataset's actions)."""
     task = task or task_of(dataset)
-    config = _configure(bc_preset(preset), steps, seed, overrides or [])
+    config = _configure(bc_preset(preset), steps, seed, overrides or [], precision, compile_, device)
     out = claim_output(out or Path("runs") / f"{task}-{preset}-bc", TRAINING_RUN)
     data, name = open_dataset(dataset, progress)
     trainer = prepare_bc_run(data, name, task, config, out, pick_device(device), progress, tensorboard)

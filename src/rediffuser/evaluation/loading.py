@@ -10,6 +10,7 @@ import torch
 from rediffuser.data.normalizers import normalizer_from_dict
 from rediffuser.diffusion.gaussian import Guide
 from rediffuser.errors import ConfigError
+from rediffuser.hardware import compile_module
 from rediffuser.planning.base import Planner
 from rediffuser.planning.diffuser import DiffuserPlanner
 from rediffuser.planning.options import PlannerOptions
@@ -79,6 +80,10 @@ def build_planner(
     diffusion, meta = load_diffusion_model(checkpoint, device)
     _require_task(meta, task, env_name, checkpoint)
     guide = None if options.value is None else value_guide(options.value, meta, options, device)
+    if options.compile:
+        compile_module(diffusion.model)
+        if guide is not None:
+            compile_module(guide.value.model)  # type: ignore[union-attr]
     diffuser = DiffuserPlanner(
         diffusion,
         normalizer_from_dict(meta["normalizer"]),
@@ -86,6 +91,7 @@ def build_planner(
         sampler=options.sampler,  # type: ignore[arg-type]
         steps=options.steps,
         guide=guide,
+        precision=options.precision,
     )
     if planner == "diffuser":
         return diffuser

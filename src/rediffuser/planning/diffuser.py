@@ -10,8 +10,9 @@ import numpy as np
 import torch
 
 from rediffuser.data.normalizers import Normalizer
-from rediffuser.diffusion.gaussian import GaussianDiffusion, Guide, Sampler, SampleResult
+from rediffuser.diffusion.gaussian import GaussianDiffusion, Guide, Sampler, SampleResult, apply_conditions
 from rediffuser.errors import ConfigError
+from rediffuser.hardware import autocast, resolve_precision
 from rediffuser.planning.base import Plan
 
 
@@ -25,6 +26,7 @@ class DiffuserPlanner:
         sampler: ``"ddpm"`` or ``"ddim"``; ``steps`` for DDIM.
         horizon: planning horizon (default: the training horizon).
         guide: value guidance settings (locomotion).
+        precision: ``fp32`` or ``bf16`` (autocast while sampling; results are fp32).
     """
 
     name = "diffuser"
@@ -38,6 +40,7 @@ class DiffuserPlanner:
         steps: int | None = None,
         horizon: int | None = None,
         guide: Guide | None = None,
+        precision: str = "fp32",
     ) -> None:
         if n_candidates < 1:
             raise ConfigError(f"n_candidates must be at least 1, got {n_candidates}")
@@ -49,6 +52,7 @@ class DiffuserPlanner:
         self.steps = steps
         self.horizon = diffusion.horizon if horizon is None else horizon
         self.guide = guide
+        self.precision = resolve_precision(precision, self.device)
         diffusion.timesteps(sampler, steps)  # validate the sampler settings up front
 
     @property
@@ -63,6 +67,7 @@ class DiffuserPlanner:
             "steps": self.steps or self.diffusion.n_timesteps,
             "horizon": self.horizon,
             "guided": self.guide is not None,
+            "precision": self.precision,
         }
 
     def conditions(self, observations: np.ndarray, goals: np.ndarray | None, horizon: int) -> dict[int, torch.Tensor]:
@@ -83,14 +88,20 @@ class DiffuserPlanner:
     ) -> SampleResult:
         """Sample ``n_candidates`` normalized trajectories per episode (one batched model call)."""
         horizon = self.horizon if horizon is None else horizon
-        return self.diffusion.sample(
-            self.conditions(observations, goals, horizon),
-            generator,
-            horizon=horizon,
-            sampler=self.sampler,
-            steps=self.steps,
-            guide=self.guide,
-        )
+        conditions = self.conditions(observations, goals, horizon)
+        with autocast(self.precision, self.device):
+            result = self.diffusion.sample(
+                conditions,
+                generator,
+                horizon=horizon,
+                sampler=self.sampler,
+                steps=self.steps,
+                guide=self.guide,
+            )
+        # fp32 out, the conditions exact again (bf16 rounds what it touches)
+        result.trajectories = apply_conditions(result.trajectories.float(), conditions, self.diffusion.action_dim)
+        result.values = None if result.values is None else result.values.float()
+        return result
 
     def unnormalize(self, trajectories: torch.Tensor) -> np.ndarray:
         """Normalized ``[..., H, A + O]`` trajectories back to environment units, as numpy."""

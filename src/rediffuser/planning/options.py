@@ -9,6 +9,7 @@ from typing import Any
 
 from rediffuser.diffusion.gaussian import SAMPLERS
 from rediffuser.errors import ConfigError
+from rediffuser.hardware import PRECISIONS
 from rediffuser.planning.selection import SELECTIONS, check_beta
 
 
@@ -50,6 +51,8 @@ class PlannerOptions:
         selection: the rule that picks one candidate (:data:`~rediffuser.planning.selection.SELECTIONS`).
         top_k: keep only the ``top_k`` candidates by value before the confidence chooses (value-embedded
             planning, Sec. 3.3.2; needs ``value``).
+        precision: ``fp32``, ``bf16`` (autocast) or ``auto`` (:func:`rediffuser.hardware.resolve_precision`).
+        compile: ``torch.compile`` the denoiser (and the value network) before planning.
     """
 
     sampler: str = "ddpm"
@@ -64,12 +67,16 @@ class PlannerOptions:
     samples_per_horizon: int = 16
     selection: str = "reference"
     top_k: int | None = None
+    precision: str = "fp32"
+    compile: bool = False
 
     def __post_init__(self) -> None:  # checked before any checkpoint is read
         if self.sampler not in SAMPLERS:
             raise ConfigError(f"unknown sampler '{self.sampler}'; choose one of {', '.join(SAMPLERS)}")
         if self.steps is not None and self.steps < 1:
             raise ConfigError(f"--sampling-steps must be at least 1, got {self.steps}")
+        if self.precision not in PRECISIONS:
+            raise ConfigError(f"unknown --precision '{self.precision}'; choose one of {', '.join(PRECISIONS)}")
         if self.candidates < 1:
             raise ConfigError(f"--candidates must be at least 1, got {self.candidates}")
         if self.selection not in SELECTIONS:

@@ -32,6 +32,7 @@ from rediffuser.confidence.identity import diffuser_identity, require_same_diffu
 from rediffuser.confidence.rnd import ConfidenceModel, load_confidence_model
 from rediffuser.diffusion.networks import check_horizon
 from rediffuser.errors import CheckpointError, ConfigError
+from rediffuser.hardware import autocast
 from rediffuser.planning.base import Plan
 from rediffuser.planning.diffuser import DiffuserPlanner
 from rediffuser.planning.options import PlannerOptions
@@ -149,6 +150,7 @@ class ReDiffuserPlanner:
             steps=diffuser.steps,
             horizon=horizon,
             guide=diffuser.guide,
+            precision=diffuser.precision,
         )
 
     def describe(self) -> dict[str, Any]:
@@ -172,7 +174,9 @@ class ReDiffuserPlanner:
         """RND distance of unnormalized trajectories ``[..., h, A + O]`` (padded to ``H`` in the task's layout)."""
         states = trajectories[..., self.diffuser.diffusion.action_dim :]
         inputs = decision_inputs(states, self.horizon, self.layout).reshape(-1, self.horizon, states.shape[-1])
-        return self.confidence.distance(inputs).reshape(states.shape[:-2])
+        with autocast(self.diffuser.precision, self.confidence.device):
+            distances = self.confidence.distance(inputs)
+        return distances.reshape(states.shape[:-2])
 
     def plan(self, observations: np.ndarray, goals: np.ndarray | None, generator: torch.Generator) -> list[Plan]:
         """One plan per row of ``observations`` ``[N, O]``, towards ``goals`` ``[N, O]`` on goal-conditioned tasks."""

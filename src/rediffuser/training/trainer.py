@@ -30,6 +30,7 @@ from rediffuser._io import atomic_path
 from rediffuser.config import TrainConfig
 from rediffuser.data.windows import Batch
 from rediffuser.errors import CheckpointError, ConfigError, DivergenceError
+from rediffuser.hardware import compile_module
 from rediffuser.outputs import TRAINING_RUN, claim_output
 from rediffuser.training.checkpoint import CHECKPOINT_DIR, load_checkpoint, save_checkpoint
 
@@ -146,6 +147,9 @@ class Trainer:
         self.description = description
         self.hooks = list(hooks or [])
         self.ema = ExponentialMovingAverage(unwrap(self.model), config.ema_decay)
+        if config.compile:  # after the EMA copy, which stays eager
+            inner = unwrap(self.model)
+            compile_module(getattr(inner, "model", inner))
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.learning_rate)
         seed = config.seed if self.world_size == 1 else [config.seed, self.rank]
         self.rng = np.random.default_rng(seed)

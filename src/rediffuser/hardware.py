@@ -1,0 +1,67 @@
+"""What the hardware can do fast, decided from the machine itself (never assumed): bf16 and compilation.
+
+bf16 autocast pays only where the hardware computes in bf16 (CPUs with AMX or AVX-512-BF16, CUDA GPUs with bf16
+support); elsewhere PyTorch emulates it and it is many times *slower* than fp32 (16x on an AVX2-only AMD EPYC).
+``auto`` therefore picks bf16 only on such hardware. Model weights, optimizer state and the values returned to
+the caller stay fp32 in every case.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from functools import cache
+from pathlib import Path
+
+import torch
+
+from rediffuser.errors import ConfigError
+
+PRECISIONS = ("auto", "fp32", "bf16")
+PRECISION_HELP = (
+    "fp32, bf16 (autocast; fp32 weights and results) or auto: bf16 only where the hardware computes it natively "
+    "(AMX / AVX-512-BF16 CPUs, bf16-capable GPUs), else fp32."
+)
+
+
+@cache
+def cpu_flags() -> frozenset[str]:
+    """The CPU feature flags of this machine (empty where /proc/cpuinfo cannot be read)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return frozenset()
+    for line in text.splitlines():
+        if line.startswith("flags"):
+            return frozenset(line.split(":", 1)[1].split())
+    return frozenset()
+
+
+def native_bf16(device: torch.device) -> bool:
+    """Whether ``device`` computes bf16 in hardware."""
+    if device.type == "cuda":
+        return bool(torch.cuda.is_available() and torch.cuda.is_bf16_supported())
+    return bool({"amx_bf16", "avx512_bf16"} & cpu_flags())
+
+
+def resolve_precision(precision: str, device: torch.device | str) -> str:
+    """``fp32`` or ``bf16`` for ``precision`` (``auto`` decided by :func:`native_bf16`)."""
+    if precision not in PRECISIONS:
+        raise ConfigError(f"unknown precision '{precision}'; choose one of {', '.join(PRECISIONS)}")
+    if precision == "auto":
+        return "bf16" if native_bf16(torch.device(device)) else "fp32"
+    return precision
+
+
+@contextlib.contextmanager
+def autocast(precision: str, device: torch.device) -> Iterator[None]:
+    """bf16 autocast on ``device`` for ``precision == "bf16"``; nothing for fp32."""
+    with torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bf16"):
+        yield
+
+
+def compile_module(module: torch.nn.Module, backend: str = "inductor") -> torch.nn.Module:
+    """Compile ``module``'s forward in place with ``torch.compile`` (its parameters and state-dict keys unchanged,
+    so checkpoints and EMA copies are unaffected). The first call pays the compilation (about a minute on a CPU)."""
+    module.forward = torch.compile(module.forward, dynamic=False, backend=backend)  # type: ignore[method-assign]
+    return module
