@@ -271,7 +271,9 @@ def test_eval_replans_locomotion_through_the_harness(hopper_runs, tmp_path):
     seed = result["per_seed"][0]
     assert result["env"] == "Hopper-v4" and result["task"] == "hopper" and result["planner"]["guided"]
     assert seed["timing"]["decisions"] == sum(seed["lengths"])  # one decision per step of every episode
-    assert len(seed["raw_returns"]) == 2 and not (tmp_path / "eval.png").exists()
+    assert seed["timing"]["planner_calls"] == max(seed["lengths"])  # the running episodes share one call per step
+    assert np.isfinite(seed["executed_plan_value_mean"])  # the value of each executed plan, averaged
+    assert len(seed["raw_returns"]) == 2 and (tmp_path / "eval.png").stat().st_size > 0  # Figure 5
 
 
 def test_locomotion_decisions_are_the_value_best_samples_at_reset_states(hopper_runs):

@@ -98,6 +98,7 @@ class LocomotionEpisodes:
         self.end_x = self.start_x.copy()
         self.returns, self.lengths = np.zeros(episodes), np.zeros(episodes, dtype=np.int64)
         self.running, self.fell = np.ones(episodes, dtype=bool), np.zeros(episodes, dtype=bool)
+        self.first_states = [self.observations[0].copy()]  # episode 0's visited states (Figure 5)
 
     def step(self, rows: np.ndarray, actions: np.ndarray) -> None:
         for row, k in enumerate(rows):
@@ -108,11 +109,23 @@ class LocomotionEpisodes:
             if terminated or truncated or self.lengths[k] >= self.max_steps:
                 self.running[k], self.fell[k] = False, bool(terminated)
                 self.end_x[k] = forward_position(self.envs[k])
+            if k == 0:
+                self.first_states.append(observation.copy())
 
     @property
     def forward_speed(self) -> np.ndarray:
         """Mean forward speed of each episode (m/s)."""
         return (self.end_x - self.start_x) / (np.maximum(self.lengths, 1) * self.envs[0].unwrapped.dt)
+
+    def plot(self, plans: list, out: object, count: int, title: str) -> object:
+        """Figure 5 for episode 0: its first plan's states against the states it then visited."""
+        from rediffuser.evaluation.plots import plot_planned_vs_executed
+
+        if not plans or len(plans[0].observations) < 2:
+            return None  # a one-step policy plans no trajectory to compare
+        return plot_planned_vs_executed(
+            plans[0].observations, np.stack(self.first_states), out, f"{self.env_name} {title}"
+        )
 
     def results(self) -> dict[str, object]:
         """Raw returns, D4RL-normalized scores, lengths, falls, mean forward speed; success = no fall in 1000 steps."""

@@ -42,8 +42,9 @@ class _Decisions:
 
     def __init__(self, planner: Planner, batch: EpisodeBatch, generator: torch.Generator) -> None:
         self.planner, self.batch, self.generator = planner, batch, generator
-        self.seconds, self.count = 0.0, 0
+        self.seconds, self.count, self.calls = 0.0, 0, 0
         self.first: list[Plan] | None = None
+        self.values: list[float] = []  # the executed (chosen) plan's value, per decision, where guided
 
     def __call__(self, rows: np.ndarray) -> list[Plan]:
         goals = None if self.batch.goals is None else self.batch.goals[rows]
@@ -51,6 +52,8 @@ class _Decisions:
         plans = self.planner.plan(self.batch.observations[rows], goals, self.generator)
         self.seconds += time.perf_counter() - began
         self.count += len(rows)
+        self.calls += 1
+        self.values.extend(float(p.values[p.chosen]) for p in plans if p.values is not None)
         if self.first is None:
             self.first = plans
         return plans
@@ -99,10 +102,14 @@ def rollout_seed(
     result = {"seed": seed, **batch.results()}
     result["plan_horizons"] = [plan.horizon for plan in first]
     result["confidences"] = [plan.confidence for plan in first]
+    if decisions.values:
+        result["executed_plan_value_mean"] = float(np.mean(decisions.values))
     result["timing"] = {
         "plan_seconds": decisions.seconds,
         "decisions": decisions.count,
+        "planner_calls": decisions.calls,
         "seconds_per_decision": decisions.seconds / max(decisions.count, 1),
+        "seconds_per_call": decisions.seconds / max(decisions.calls, 1),
         "seconds_per_episode": (time.perf_counter() - began) / episodes,
     }
     return result, first, batch

@@ -68,3 +68,34 @@ def plot_episodes(
         fig.suptitle(f"{title} on {env_name}")
     fig.tight_layout()
     return save_figure(fig, out, dpi=90)
+
+
+def plot_planned_vs_executed(
+    planned: np.ndarray, executed: np.ndarray, out: str | Path, title: str = "", dims: int = 4
+) -> Path:
+    """The paper's Figure 5: a plan made at t = 0 against the states the agent then visited.
+
+    Args:
+        planned: the first plan's states ``[H, O]`` (the state at t = 0 first).
+        executed: the visited states ``[T, O]`` from t = 0 (T >= 1; compared over ``min(H, T)`` steps).
+        dims: how many observation dimensions get their own panel; the last panel is the mean absolute bias
+            ``|planned - executed|`` over every dimension against time.
+    """
+    plt = pyplot()
+    steps = min(len(planned), len(executed))
+    dims = min(dims, planned.shape[1])
+    fig, axes = plt.subplots(1, dims + 1, figsize=(3.0 * (dims + 1), 2.8))
+    time = np.arange(steps)
+    for d in range(dims):
+        axes[d].plot(time, planned[:steps, d], label="planned at t = 0")
+        axes[d].plot(time, executed[:steps, d], label="executed")
+        axes[d].set_title(f"observation {d}", fontsize=9)
+        axes[d].set_xlabel("step")
+    axes[0].legend(fontsize=7)
+    bias = np.abs(planned[:steps] - executed[:steps]).mean(axis=1)
+    axes[dims].plot(time, bias, color="black")
+    axes[dims].set_title("mean |planned - executed|", fontsize=9)
+    axes[dims].set_xlabel("step")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return save_figure(fig, out)
