@@ -117,16 +117,6 @@ class LocomotionEpisodes:
         """Mean forward speed of each episode (m/s)."""
         return (self.end_x - self.start_x) / (np.maximum(self.lengths, 1) * self.envs[0].unwrapped.dt)
 
-    def plot(self, plans: list, out: object, count: int, title: str) -> object:
-        """Figure 5 for episode 0: its first plan's states against the states it then visited."""
-        from rediffuser.evaluation.plots import plot_planned_vs_executed
-
-        if not plans or len(plans[0].observations) < 2:
-            return None  # a one-step policy plans no trajectory to compare
-        return plot_planned_vs_executed(
-            plans[0].observations, np.stack(self.first_states), out, f"{self.env_name} {title}"
-        )
-
     def results(self) -> dict[str, object]:
         """Raw returns, D4RL-normalized scores, lengths, falls, mean forward speed; success = no fall in 1000 steps."""
         return {

@@ -105,9 +105,3 @@ class Maze2DEpisodes:
     def executed_paths(self) -> np.ndarray:
         """The executed xy paths ``[N, T + 1, 2]``."""
         return np.stack(self.paths, axis=1)
-
-    def plot(self, plans: list[Any], out: Any, count: int, title: str) -> Any:
-        """The maze with the first ``count`` episodes' planned and executed paths."""
-        from rediffuser.evaluation.plots import plot_episodes
-
-        return plot_episodes(self.env_name, plans, self.executed_paths(), self.targets, out, count, title=title)

@@ -156,6 +156,8 @@ def evaluate(
             "seconds_per_episode": float(np.mean([r["timing"]["seconds_per_episode"] for r in per_seed])),
         },
     }
-    if plot_path is not None and first_seed is not None and hasattr(first_seed[1], "plot"):
-        first_seed[1].plot(first_seed[0], plot_path, n_plot, planner.describe()["planner"])
+    if plot_path is not None and first_seed is not None:
+        from rediffuser.evaluation.plots import plot_rollout
+
+        plot_rollout(first_seed[1], first_seed[0], plot_path, n_plot, planner.describe()["planner"])
     return payload

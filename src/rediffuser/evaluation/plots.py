@@ -1,4 +1,5 @@
-"""Figures: Maze2D episodes with the planned and the executed path (as in the paper's Figure 4)."""
+"""Figures: Maze2D episodes with the planned and the executed path (the paper's Figure 4) and planned vs executed
+states of a replanning agent (Figure 5)."""
 
 from __future__ import annotations
 
@@ -99,3 +100,15 @@ def plot_planned_vs_executed(
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return save_figure(fig, out)
+
+
+def plot_rollout(batch: Any, plans: list[Plan], out: str | Path, count: int, title: str) -> Path | None:
+    """The figure of a finished episode batch: Maze2D paths (batches with ``executed_paths``), or Figure 5 for
+    batches that record episode 0's states (``first_states``) when the planner made multi-step plans."""
+    if hasattr(batch, "executed_paths"):
+        return plot_episodes(batch.env_name, plans, batch.executed_paths(), batch.targets, out, count, title=title)
+    if hasattr(batch, "first_states") and plans and len(plans[0].observations) > 1:
+        return plot_planned_vs_executed(
+            plans[0].observations, np.stack(batch.first_states), out, f"{batch.env_name} {title}"
+        )
+    return None
