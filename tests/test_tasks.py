@@ -46,6 +46,10 @@ def test_the_registry_holds_every_task_with_its_facts():
     assert umaze.diffuser_preset("paper").diffusion.horizon == 128
     assert get_task("maze2d-large").diffuser_preset("paper").diffusion.horizon == 384
     assert get_task("halfcheetah").diffuser_preset("paper").diffusion.horizon == 4
+    from rediffuser.envs.maze2d import goal_xy
+
+    np.testing.assert_array_equal(get_task("maze2d-medium").goal(), goal_xy("medium"))  # datasets re-segment there
+    assert hopper.goal() is None and kuka.goal() is None
 
 
 @pytest.mark.parametrize(

@@ -13,7 +13,7 @@ from rediffuser.data.hdf5 import OfflineDataset, load_d4rl
 from rediffuser.errors import ConfigError
 from rediffuser.hardware import PRECISION_HELP
 from rediffuser.planning.selection import BETA_HELP, SELECTIONS
-from rediffuser.tasks import task_names
+from rediffuser.tasks import get_task, task_names
 
 
 def open_dataset(spec: str, progress: bool = True) -> tuple[OfflineDataset, str]:
@@ -25,12 +25,8 @@ def open_dataset(spec: str, progress: bool = True) -> tuple[OfflineDataset, str]
 
 
 def task_goal(task: str) -> np.ndarray | None:
-    """The fixed goal (x, y) of a Maze2D task, used to re-segment its dataset; ``None`` for other tasks."""
-    if not task.startswith("maze2d-"):
-        return None
-    from rediffuser.envs.maze2d import goal_xy
-
-    return np.asarray(goal_xy(task.split("-", 1)[1]), dtype=np.float64)
+    """The fixed goal (x, y) of a task whose datasets are re-segmented at it (Maze2D); ``None`` for other tasks."""
+    return get_task(task).goal()
 
 
 def unique_seeds(seeds: list[int], option: str = "--seeds") -> list[int]:

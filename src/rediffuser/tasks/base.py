@@ -119,6 +119,8 @@ class Task:
         episodes: entry point ``module:callable`` of its episode batch (``(env, episodes, seed, multi_task)``).
         presets: entry point ``module:callable`` of its Diffuser presets (``(task, preset) -> DiffuserConfig``).
         value_steps: value-function training steps per preset.
+        fixed_goal: entry point ``module:callable`` of the task's fixed goal ``(x, y)`` (``(task) -> array``),
+            where its datasets are re-segmented at the goal (Maze2D); ``None`` elsewhere.
     """
 
     name: str
@@ -136,6 +138,7 @@ class Task:
     presets: str
     published: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
     value_steps: Mapping[str, int] = field(default_factory=lambda: {"paper": 200_000, "quick": 10_000, "tiny": 200})
+    fixed_goal: str | None = None
 
     @property
     def goal_conditioned(self) -> bool:
@@ -153,6 +156,10 @@ class Task:
         base = self.diffuser_preset(preset)
         train = TrainConfig(**{**base.train.__dict__, "steps": self.value_steps[preset]})
         return ValueConfig(model=base.model, diffusion=base.diffusion, data=base.data, train=train)
+
+    def goal(self) -> Any:
+        """The task's fixed goal ``(x, y)`` (Maze2D's re-segmentation of its datasets), or None."""
+        return None if self.fixed_goal is None else _entry_point(self.fixed_goal)(self)
 
     def make_episodes(self, env_name: str, episodes: int, seed: int, multi_task: bool = False) -> Any:
         """A fresh episode batch of ``episodes`` episodes of evaluation seed ``seed`` on ``env_name``."""
