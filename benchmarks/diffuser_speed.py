@@ -52,18 +52,34 @@ def cpu_model() -> str:
     return platform.processor()
 
 
+DEVICE = torch.device("cpu")  # set by --device
+
+
+def _sync() -> None:
+    if DEVICE.type == "cuda":
+        torch.cuda.synchronize()
+
+
 def best_of(fn: Callable[[], object], repeats: int) -> float:
     fn()  # warm-up
     times = []
     for _ in range(repeats):
+        _sync()
         start = time.perf_counter()
         fn()
+        _sync()
         times.append(time.perf_counter() - start)
     return min(times)
 
 
+def generator(seed: int = 0) -> torch.Generator:
+    """A generator on the device under test (noise is drawn where the model runs)."""
+    return torch.Generator(DEVICE).manual_seed(seed)
+
+
 def gemm_gflops(dtype: torch.dtype, repeats: int = 5) -> float:
-    a, b = torch.randn(2048, 2048, dtype=dtype), torch.randn(2048, 2048, dtype=dtype)
+    a = torch.randn(2048, 2048, dtype=dtype, device=DEVICE)
+    b = torch.randn(2048, 2048, dtype=dtype, device=DEVICE)
     seconds = best_of(lambda: a @ b, repeats)
     return 2 * 2048**3 / seconds / 1e9
 
@@ -85,14 +101,16 @@ def build(name: str):
     model = ModelConfig(dim=32, dim_mults=s["mults"])
     diffusion_config = DiffusionConfig(horizon=s["horizon"], n_diffusion_steps=s["steps"])
     torch.manual_seed(0)
-    diffusion = build_diffusion(DiffuserConfig(model=model, diffusion=diffusion_config), s["obs"], s["act"]).eval()
+    diffusion = build_diffusion(DiffuserConfig(model=model, diffusion=diffusion_config), s["obs"], s["act"])
+    diffusion = diffusion.to(DEVICE).eval()
     guide = None
     if s.get("guided"):
-        value = build_value(ValueConfig(model=model, diffusion=diffusion_config), s["obs"], s["act"]).eval()
+        value = build_value(ValueConfig(model=model, diffusion=diffusion_config), s["obs"], s["act"])
+        value = value.to(DEVICE).eval()
         guide = Guide(value=value, scale=0.1, n_guide_steps=2, t_stopgrad=2)
-    conditions = {0: torch.randn(s["candidates"], s["obs"])}
+    conditions = {0: torch.randn(s["candidates"], s["obs"], device=DEVICE)}
     if not s.get("guided"):
-        conditions[s["horizon"] - 1] = torch.randn(s["candidates"], s["obs"])
+        conditions[s["horizon"] - 1] = torch.randn(s["candidates"], s["obs"], device=DEVICE)
     return diffusion, guide, conditions
 
 
@@ -103,10 +121,10 @@ def measure(name: str, repeats: int, gemm: float, all_bf16: bool, compile_paths:
 
     def decision(kind: str, steps: int | None, bf16: bool = False, _no_guide: bool = False) -> Callable[[], object]:
         def run() -> object:
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            with torch.autocast(DEVICE.type, dtype=torch.bfloat16, enabled=bf16):
                 return diffusion.sample(
                     conditions,
-                    torch.Generator().manual_seed(0),
+                    generator(0),
                     sampler=kind,
                     steps=steps,
                     guide=None if _no_guide else guide,
@@ -115,7 +133,7 @@ def measure(name: str, repeats: int, gemm: float, all_bf16: bool, compile_paths:
         return run
 
     paths: dict[str, Callable[[], object]] = {"ddpm": decision("ddpm", None)}
-    if all_bf16 or native_bf16(torch.device("cpu")):
+    if all_bf16 or native_bf16(DEVICE):
         paths["ddpm-bf16"] = decision("ddpm", None, bf16=True)
     for steps in s["fast"]:
         paths[f"ddim-{steps}"] = decision("ddim", steps)
@@ -126,8 +144,8 @@ def measure(name: str, repeats: int, gemm: float, all_bf16: bool, compile_paths:
         if guide is None:
             return 0.0
         schedule = diffusion.timesteps(*_kind_steps(path))
-        x = torch.randn(s["candidates"], s["horizon"], s["obs"] + s["act"], requires_grad=True)
-        t = torch.full((s["candidates"],), s["steps"] - 1, dtype=torch.long)
+        x = torch.randn(s["candidates"], s["horizon"], s["obs"] + s["act"], device=DEVICE, requires_grad=True)
+        t = torch.full((s["candidates"],), s["steps"] - 1, dtype=torch.long, device=DEVICE)
         gradient = count_flops(lambda: guide.value(x, t).sum().backward())
         return sum(step >= guide.t_stopgrad for step in schedule) * guide.n_guide_steps * gradient
 
@@ -158,14 +176,14 @@ def measure(name: str, repeats: int, gemm: float, all_bf16: bool, compile_paths:
         row["fraction_of_gemm_peak"] = row["gflops_per_s"] / gemm
 
     optimizer = torch.optim.Adam(diffusion.parameters(), lr=2e-4)
-    x0 = torch.randn(32, s["horizon"], s["obs"] + s["act"])
+    x0 = torch.randn(32, s["horizon"], s["obs"] + s["act"], device=DEVICE)
     train_conditions = {0: x0[:, 0, s["act"] :]}
-    generator = torch.Generator().manual_seed(0)
+    noise = generator(0)
 
     def train_step(bf16: bool = False) -> Callable[[], None]:
         def run() -> None:
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-                loss = diffusion.loss(x0, train_conditions, generator)
+            with torch.autocast(DEVICE.type, dtype=torch.bfloat16, enabled=bf16):
+                loss = diffusion.loss(x0, train_conditions, noise)
             optimizer.zero_grad()
             loss.float().backward()
             optimizer.step()
@@ -174,7 +192,7 @@ def measure(name: str, repeats: int, gemm: float, all_bf16: bool, compile_paths:
 
     diffusion.train()
     train = {"fp32": 1000 * best_of(train_step(), repeats)}
-    if all_bf16 or native_bf16(torch.device("cpu")):
+    if all_bf16 or native_bf16(DEVICE):
         train["bf16"] = 1000 * best_of(train_step(bf16=True), repeats)
     reference_train, reference_decision = REFERENCE_MS[name]
     return {
@@ -198,7 +216,7 @@ def profile_fastest(name: str, path: str) -> str:
     kind, steps = _kind_steps(path)
     profiler = cProfile.Profile()
     profiler.enable()
-    diffusion.sample(conditions, torch.Generator().manual_seed(0), sampler=kind, steps=steps, guide=guide)
+    diffusion.sample(conditions, generator(0), sampler=kind, steps=steps, guide=guide)
     profiler.disable()
     stream = io.StringIO()
     pstats.Stats(profiler, stream=stream).sort_stats("tottime").print_stats(8)
@@ -213,12 +231,16 @@ def main() -> None:
     parser.add_argument("--settings", nargs="+", default=list(SETTINGS), choices=list(SETTINGS))
     parser.add_argument("--all-bf16", action="store_true", help="time bf16 even where the CPU emulates it")
     parser.add_argument("--no-compile", action="store_true", help="skip the torch.compile paths (minutes each)")
+    parser.add_argument("--device", default="cpu", help="cpu or cuda[:N]")
     args = parser.parse_args()
+    global DEVICE
+    DEVICE = torch.device(args.device)
     torch.set_num_threads(args.threads)
     gemm = {"fp32": gemm_gflops(torch.float32)}
-    if args.all_bf16 or native_bf16(torch.device("cpu")):
+    if args.all_bf16 or native_bf16(DEVICE):
         gemm["bf16"] = gemm_gflops(torch.bfloat16, repeats=1)
-    print(f"{cpu_model()}, {args.threads} threads, {torch.backends.cpu.get_cpu_capability()}; GEMM 2048^2: "
+    where = torch.cuda.get_device_name(DEVICE) if DEVICE.type == "cuda" else cpu_model()
+    print(f"{where}, {args.threads} threads, {torch.backends.cpu.get_cpu_capability()}; GEMM 2048^2: "
           + ", ".join(f"{k} {v:.0f} GFLOP/s" for k, v in gemm.items()))  # fmt: skip
     results = []
     for name in args.settings:
@@ -239,11 +261,14 @@ def main() -> None:
         "command": "python benchmarks/diffuser_speed.py "
         + f"--repeats {args.repeats} --threads {args.threads} --settings {' '.join(args.settings)}"
         + (" --all-bf16" if args.all_bf16 else "")
-        + (" --no-compile" if args.no_compile else ""),
+        + (" --no-compile" if args.no_compile else "")
+        + (f" --device {args.device}" if args.device != "cpu" else ""),
         "machine": {
             "cpu": cpu_model(),
+            "device": str(DEVICE),
+            "gpu": torch.cuda.get_device_name(DEVICE) if DEVICE.type == "cuda" else None,
             "capability": torch.backends.cpu.get_cpu_capability(),
-            "native_bf16": native_bf16(torch.device("cpu")),
+            "native_bf16": native_bf16(DEVICE),
             "platform": platform.platform(),
             "threads": args.threads,
             "torch": torch.__version__,
