@@ -156,6 +156,13 @@ def test_every_task_trains_plans_rolls_out_and_scores(name, tmp_path):
     assert payload["overall"]["mean"] == pytest.approx(
         np.mean([np.mean(r["normalized_scores"]) for r in payload["per_seed"]])
     )
+    from rediffuser.planning.fallback import ConfidenceFallback
+
+    fallback = ConfidenceFallback(rediffuser, threshold=1.0, max_rounds=1)  # every c <= 0 < 1: one extra round
+    goals = decisions.targets[:2] if task.goal_conditioned else None
+    assert all(
+        plan.info["fallback_rounds"] == 1 for plan in fallback.plan(decisions.starts[:2], goals, torch.Generator())
+    )
     if task.goal_conditioned:
         with pytest.raises(ConfigError, match="is goal-conditioned"):
             rediffuser.plan(decisions.starts[:2], None, torch.Generator())

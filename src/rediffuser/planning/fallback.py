@@ -61,10 +61,10 @@ class ConfidenceFallback:
         }
 
     def plan(self, observations: np.ndarray, goals: np.ndarray | None, generator: torch.Generator) -> list[Plan]:
-        if goals is None:
-            raise ConfigError("the confidence fallback plans towards goals: give a goal state for every episode")
+        """Plans as the wrapped planner makes them (goals on goal-conditioned tasks, else None), improved."""
         began = time.perf_counter()
-        observations, goals = np.atleast_2d(observations), np.atleast_2d(goals)
+        observations = np.atleast_2d(observations)
+        goals = None if goals is None else np.atleast_2d(goals)
         current = self.planner.propose(observations, goals, generator)
         plans = self.improve(observations, goals, current, self.planner.choose(current, generator), generator)
         seconds = (time.perf_counter() - began) / len(plans)
@@ -75,7 +75,7 @@ class ConfidenceFallback:
     def improve(
         self,
         observations: np.ndarray,
-        goals: np.ndarray,
+        goals: np.ndarray | None,
         current: Proposals,
         plans: list[Plan],
         generator: torch.Generator,
@@ -89,7 +89,7 @@ class ConfidenceFallback:
             if still.size == 0:
                 break
             active = active[still]
-            extra = self.planner.propose(observations[active], goals[active], generator)
+            extra = self.planner.propose(observations[active], None if goals is None else goals[active], generator)
             current = merge_proposals(current, extra, still)
             for episode, plan in zip(active, self.planner.choose(current, generator), strict=True):
                 plans[episode] = plan
