@@ -454,6 +454,15 @@ def _multi_task_on_locomotion(ws, fx):
             str(ws / "r.json"), "--no-progress"]  # fmt: skip
 
 
+def _export_to_an_unknown_format(ws, fx):
+    return ["data", "export", "--dataset", str(fx.dataset), "--out", "x/y/z-v0", "--format", "parquet"]
+
+
+def _minari_dataset_that_is_not_there(ws, fx):
+    dataset = "minari:rediffuser-absent/hopper/medium-v0"
+    return ["train", "bc", "--dataset", dataset, "--preset", "tiny", "--out", str(ws / "bc")]
+
+
 def _info_on_a_text_file(ws, fx):
     (ws / "d.hdf5").write_text("hello")
     return ["data", "info", str(ws / "d.hdf5")]
@@ -525,5 +534,7 @@ CASES: dict[str, Builder] = {
         _top_k_without_a_value_model,
         _diffuser_as_value_model,
         _multi_task_on_locomotion,
+        _export_to_an_unknown_format,
+        _minari_dataset_that_is_not_there,
     )
 }

@@ -16,7 +16,9 @@ from rediffuser.data.locomotion_generator import (
     tanh_gaussian_log_prob,
 )
 from rediffuser.envs.locomotion import locomotion_spec
-from rediffuser.errors import ConfigError
+from rediffuser.errors import ConfigError, DatasetError
+
+from synthetic import locomotion_like
 
 
 def constant_actor(env: str, log_std: float = -1.0, seed: int = 0) -> TanhGaussianActor:
@@ -258,3 +260,28 @@ def test_shipped_hopper_actors_load_and_match_their_manifest():
     assert manifest["until_step"] == medium.metadata["step"]
     expert = load_actor(shipped_actor("hopper", "expert"))
     assert expert.metadata["step"] > medium.metadata["step"] and expert.metadata["env_id"] == "Hopper-v4"
+
+
+def test_minari_export_and_load_round_trip(tmp_path, monkeypatch):
+    """Our D4RL-layout data -> Minari's format -> back: the complete episodes, their flags and observations."""
+    pytest.importorskip("minari")
+    from rediffuser.cli._common import open_dataset
+    from rediffuser.data.minari_io import export_minari, load_minari
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    data = locomotion_like(n_episodes=6, max_length=20)
+    complete = int(np.flatnonzero(data.terminals | data.timeouts)[-1]) + 1  # the trailing partial episode is left out
+    export_minari(data, "rediffuser/hopper/tiny-v0", "Hopper-v4")
+    loaded = load_minari("rediffuser/hopper/tiny-v0")
+    assert len(loaded) == complete
+    np.testing.assert_allclose(loaded.observations, data.observations[:complete])
+    np.testing.assert_allclose(loaded.actions, data.actions[:complete], atol=1e-6)
+    np.testing.assert_allclose(loaded.rewards, data.rewards[:complete], rtol=1e-6)
+    np.testing.assert_array_equal(loaded.terminals, data.terminals[:complete])
+    np.testing.assert_array_equal(loaded.timeouts, data.timeouts[:complete])
+    by_name, name = open_dataset("minari:rediffuser/hopper/tiny-v0")
+    assert name == "minari:rediffuser/hopper/tiny-v0" and len(by_name) == complete
+    with pytest.raises(ConfigError, match="exists already"):
+        export_minari(data, "rediffuser/hopper/tiny-v0", "Hopper-v4")
+    with pytest.raises(DatasetError, match="is not on this machine"):
+        load_minari("rediffuser/hopper/missing-v0")

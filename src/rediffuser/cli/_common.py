@@ -17,8 +17,13 @@ from rediffuser.tasks import get_task, task_names
 
 
 def open_dataset(spec: str, progress: bool = True) -> tuple[OfflineDataset, str]:
-    """Load a dataset given as a file path or a known name (generated once and cached); return it and its name."""
+    """Load a dataset given as a file path, a known name (generated once and cached) or ``minari:<id>`` (a local
+    Minari dataset); return it and its name."""
+    from rediffuser.data.minari_io import load_minari, minari_id
     from rediffuser.data.registry import canonical_dataset_name, resolve_dataset
+
+    if (dataset_id := minari_id(spec)) is not None:
+        return load_minari(dataset_id), spec.strip()
 
     path = resolve_dataset(spec, progress=progress)
     return load_d4rl(path), canonical_dataset_name(spec) or path.name

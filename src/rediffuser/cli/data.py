@@ -104,6 +104,31 @@ def _generate_locomotion(known, size: int | None, seed: int, out: Path | None, a
     typer.echo(f"wrote {target} ({target.stat().st_size / 2**20:.1f} MB): {summary}")
 
 
+@data_app.command("export")
+def export(
+    dataset: Annotated[str, typer.Option("--dataset", help="A D4RL-layout HDF5 file or a known dataset name.")],
+    out: Annotated[str, typer.Option("--out", help="The new Minari dataset id, e.g. rediffuser/hopper/medium-v0.")],
+    format_: Annotated[str, typer.Option("--format", help="Target format: minari.")] = "minari",
+    env: Annotated[
+        str | None, typer.Option("--env", help="Gymnasium id recorded with it (default: the task's, e.g. Hopper-v4).")
+    ] = None,
+    progress: ProgressOption = True,
+) -> None:
+    """Export a dataset to Minari's format (into $MINARI_DATASETS_PATH or ~/.minari/datasets)."""
+    from rediffuser.cli._common import open_dataset
+    from rediffuser.data.minari_io import export_minari
+    from rediffuser.tasks import task_of_dataset
+
+    if format_ != "minari":
+        raise ConfigError(f"unknown --format '{format_}'; the one export format is minari")
+    data, name = open_dataset(dataset, progress)
+    env_id = env or task_of_dataset(name).env_ids[0]
+    exported = export_minari(data, out, env_id, f"{name}, exported by rediffuser")
+    typer.echo(
+        f"exported {name} ({len(data)} transitions) as the Minari dataset {exported}; load it as minari:{exported}"
+    )
+
+
 @data_app.command("info")
 def info(
     path: Annotated[
