@@ -102,7 +102,7 @@ def export_minari(data: OfflineDataset, dataset_id: str, env_id: str | None = No
 
     box = lambda dim, bound: spaces.Box(-bound, bound, shape=(dim,), dtype=np.float32)  # noqa: E731
     with warnings.catch_warnings():  # Minari asks for an author e-mail and an evaluation env: not ours to give
-        warnings.simplefilter("ignore", UserWarning)
+        warnings.simplefilter("ignore")  # and gymnasium's note that v4 ids are old (we use them on purpose)
         _create(minari, dataset_id, buffers, env_id, box(data.observation_dim, np.inf), box(data.action_dim, 1.0),
                 description)  # fmt: skip
     return dataset_id
