@@ -146,7 +146,7 @@ def test_cli_generate_with_a_user_actor(tmp_path, capsys, monkeypatch):
     assert (tmp_path / "w.hdf5.sha256").is_file()
     save_d4rl(tmp_path / "copy.hdf5", data)  # the written file round-trips through the D4RL loader
     with pytest.raises(SystemExit) as done:
-        main(["data", "generate", "walker2d-medium-replay-v2", "--no-progress"])  # no walker2d run shipped yet
+        main(["data", "generate", "halfcheetah-medium-replay-v2", "--no-progress"])  # no halfcheetah run shipped yet
     assert done.value.code == 2
 
 
@@ -247,17 +247,24 @@ def test_medium_replay_rolls_out_the_run_snapshots_in_one_stream():
         generate_replay_dataset(snapshots, "hopper", "x", 100, 900, progress=False)
 
 
-def test_shipped_hopper_actors_load_and_match_their_manifest():
+@pytest.mark.parametrize(
+    ("env", "env_id", "step", "sizes"),
+    [("hopper", "Hopper-v4", 260_000, (11, 3)), ("walker2d", "Walker2d-v4", 360_000, (17, 6))],
+)
+def test_shipped_actors_load_and_match_their_manifest(env, env_id, step, sizes):
     from rediffuser.assets import shipped_actor, shipped_replay
     from rediffuser.behaviour.actor import load_actor
 
-    medium = load_actor(shipped_actor("hopper", "medium"))
-    assert medium.metadata["env_id"] == "Hopper-v4" and medium.metadata["step"] == 260_000
-    assert medium.observation_dim == 11 and medium.action_dim == 3
-    paths, manifest = shipped_replay("hopper")
+    medium = load_actor(shipped_actor(env, "medium"))
+    assert medium.metadata["env_id"] == env_id and medium.metadata["step"] == step
+    assert (medium.observation_dim, medium.action_dim) == sizes
+    paths, manifest = shipped_replay(env)
+    assert manifest["env"] == env
     steps = [load_actor(path).metadata["step"] for path in paths]
     assert steps[0] == manifest["random_steps"] and steps == sorted(steps) and steps[-1] < manifest["until_step"]
     assert manifest["until_step"] == medium.metadata["step"]
+    if env != "hopper":
+        return  # only hopper ships an expert so far
     expert = load_actor(shipped_actor("hopper", "expert"))
     assert expert.metadata["step"] > medium.metadata["step"] and expert.metadata["env_id"] == "Hopper-v4"
 
