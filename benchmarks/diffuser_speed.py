@@ -31,7 +31,7 @@ from rediffuser.config import DiffuserConfig, DiffusionConfig, ModelConfig, Valu
 from rediffuser.diffusion.factory import build_diffusion, build_value
 from rediffuser.diffusion.gaussian import Guide
 from rediffuser.diffusion.networks import parameter_count
-from rediffuser.hardware import compile_module, native_bf16
+from rediffuser.hardware import compile_module, cpu_model, native_bf16
 
 SETTINGS = {
     "maze2d-umaze": dict(obs=4, act=2, horizon=128, steps=64, mults=(1, 4, 8), candidates=16, fast=(16, 8, 4)),
@@ -40,16 +40,6 @@ SETTINGS = {
 }
 # Reference Diffuser code on this machine kind (../shared/specs/performance.md): train step, one DDPM decision (ms).
 REFERENCE_MS = {"hopper": (73.0, 585.0), "maze2d-umaze": (168.0, 2260.0), "maze2d-large": (453.0, 20900.0)}
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
 
 
 DEVICE = torch.device("cpu")  # set by --device

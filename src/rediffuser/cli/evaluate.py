@@ -32,6 +32,7 @@ from rediffuser.errors import ConfigError
 from rediffuser.evaluation.harness import evaluate as evaluate_planner
 from rediffuser.evaluation.loading import PLANNERS, build_planner
 from rediffuser.evaluation.results import print_table
+from rediffuser.hardware import cpu_model
 from rediffuser.outputs import PLOT, RESULT_JSON, claim_output
 from rediffuser.planning.options import GuideOptions, PlannerOptions
 from rediffuser.tasks import task_of_env
@@ -44,6 +45,7 @@ def machine() -> dict[str, object]:
     return {
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),
+        "cpu": cpu_model(),
         "torch": torch.__version__,
         "threads": torch.get_num_threads(),
         "cuda": torch.cuda.get_device_name() if torch.cuda.is_available() else None,

@@ -49,13 +49,12 @@ class EpochBatches:
         decisions: DecisionSet,
         source: np.ndarray,
         cut: np.ndarray,
-        horizons: list[int],
         generator: torch.Generator,
     ) -> None:
         self.states = decisions.states
         self.layout = decisions.layout
         self.horizon = decisions.horizon
-        self.source, self.cut, self.horizons = source, cut, horizons
+        self.source, self.cut = source, cut
         self.generator = generator
         self.order: np.ndarray | None = None
         self.order_state: torch.Tensor | None = None  # the generator's state before this epoch's order was drawn
@@ -148,7 +147,7 @@ def train_confidence(
     )
     model.fit_normalization(decisions.inputs())
     source, cut = augmentation_index(len(decisions), horizons, config.data.augmentation, generator)  # type: ignore[arg-type]
-    batches = EpochBatches(decisions, source, cut, horizons, generator)
+    batches = EpochBatches(decisions, source, cut, generator)
     batches_per_epoch = math.ceil(len(batches) / config.train.batch_size)
     meta = {
         **model.meta(),

@@ -37,6 +37,13 @@ def plan_actions(batch: EpisodeBatch, plans: list[Plan], t: int) -> np.ndarray:
     return np.stack([plan.actions[min(t, len(plan.actions) - 1)] for plan in plans])
 
 
+def follow_plans(batch: EpisodeBatch, plans: list[Plan]) -> None:
+    """Plan once and follow: execute ``plans`` (one per episode) for the batch's whole episode length."""
+    rows = np.arange(len(plans))
+    for t in range(batch.max_steps):
+        batch.step(rows, plan_actions(batch, plans, t))
+
+
 class _Decisions:
     """Counts and times the planner calls of one seed."""
 
@@ -65,10 +72,7 @@ def run_episodes(
     """Roll ``batch`` out under ``control``; returns the planner-call record (first plans, count, seconds)."""
     decide = _Decisions(planner, batch, generator)
     if control.kind == "plan_once":
-        rows = np.arange(len(batch.running))
-        plans = decide(rows)
-        for t in range(batch.max_steps):
-            batch.step(rows, plan_actions(batch, plans, t))
+        follow_plans(batch, decide(np.arange(len(batch.running))))
     elif control.kind == "replan":
         while batch.running.any():
             rows = np.flatnonzero(batch.running)

@@ -23,11 +23,6 @@ from rediffuser.training.runs import load_diffusion_model, load_value_model
 PLANNERS = ("diffuser", "rediffuser", "bc")
 
 
-def env_task(env_name: str) -> str:
-    """The task an environment belongs to (``maze2d-umaze-v1`` -> ``maze2d-umaze``, ``Hopper-v4`` -> ``hopper``)."""
-    return task_of_env(env_name).name
-
-
 def _require_task(meta: dict[str, Any], task: Task, env_name: str, checkpoint: str | Path) -> None:
     dataset = meta["dataset"]
     task.require_dims(dataset["observation_dim"], dataset["action_dim"], f"the checkpoint {checkpoint}")

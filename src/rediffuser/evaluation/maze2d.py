@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from rediffuser.envs.maze2d_control import Maze2DEpisodes, episode_seed, goal_states
-from rediffuser.evaluation.harness import evaluate, plan_actions
+from rediffuser.evaluation.harness import evaluate, follow_plans
 from rediffuser.planning.base import Plan, Planner
 
 __all__ = ["episode_seed", "evaluate_maze2d", "execute_plans", "goal_states", "make_episodes"]
@@ -27,9 +27,7 @@ def make_episodes(
 def execute_plans(batch: Maze2DEpisodes, plans: list[Plan]) -> dict[str, Any]:
     """Follow each plan with the open-loop controller for the full episode; the batch's results plus the plan
     horizons, confidences and the executed paths ``[N, T + 1, 2]`` (under ``"paths"``, not meant for JSON)."""
-    rows = np.arange(len(plans))
-    for t in range(batch.max_steps):
-        batch.step(rows, plan_actions(batch, plans, t))
+    follow_plans(batch, plans)
     return {
         **batch.results(),
         "plan_horizons": [p.observations.shape[0] for p in plans],

@@ -98,8 +98,8 @@ class DiffuserPlanner:
                 steps=self.steps,
                 guide=self.guide,
             )
-        # fp32 out, the conditions exact again (bf16 rounds what it touches)
-        result.trajectories = apply_conditions(result.trajectories.float(), conditions, self.diffusion.action_dim)
+        if self.precision == "bf16":  # fp32 out, the conditions exact again (bf16 rounds what it touches)
+            result.trajectories = apply_conditions(result.trajectories.float(), conditions, self.diffusion.action_dim)
         result.values = None if result.values is None else result.values.float()
         return result
 

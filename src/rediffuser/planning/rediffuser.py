@@ -39,8 +39,6 @@ from rediffuser.planning.options import PlannerOptions
 from rediffuser.planning.selection import confidence_discount, make_selection
 from rediffuser.tasks import get_task
 
-PAPER_BETA = 20.0
-
 
 def default_p(task: str) -> float:
     """The paper's ``p`` for a task (Maze2D 0.2 / 0.4 / 0.6, KUKA 0.8; 0 where there is one horizon)."""
