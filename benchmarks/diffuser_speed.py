@@ -3,11 +3,13 @@ reference-numerics baseline (eager fp32 DDPM, the reference's settings) measured
 
 Settings (the published ones, 2-thread CPU): Maze2D umaze (H 128, T 64, (1, 4, 8), 16 candidates), Maze2D large
 (H 384, T 256, 16 candidates) and hopper (H 32, T 20, (1, 2, 4, 8), 64 candidates, value-guided with 2 guide
-steps). Paths: ``ddpm`` (the baseline), ``ddpm-bf16`` (autocast; measured only where the CPU computes bf16
+steps). Paths: ``ddpm`` (the baseline: the reference numerics, ``use_reference_kernels``), ``ddpm-fast`` (the
+same DDPM with the fast kernels, the default), ``ddpm-bf16`` (autocast; measured only where the CPU computes bf16
 natively, or with ``--all-bf16``), ``ddpm-compiled`` (torch.compile, inductor; compile time reported apart),
 ``ddim-k`` and ``dpm++2m-k`` on the same DDPM-trained weights. Each path reports its latency, its speed-up over
 the baseline, its achieved GFLOP/s (FLOPs counted by ``torch.utils.flop_counter``) and the fraction of a
-2048 x 2048 fp32 matrix product's GFLOP/s measured in the same run.
+2048 x 2048 fp32 matrix product's GFLOP/s measured in the same run. Paths are timed round-robin (every path once
+per round, the best of ``--repeats`` rounds), so that a slow spell of a shared machine hits all of them alike.
 
     python benchmarks/diffuser_speed.py --out benchmarks/results/diffuser_speed.json
 """
@@ -30,7 +32,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from rediffuser.config import DiffuserConfig, DiffusionConfig, ModelConfig, ValueConfig
 from rediffuser.diffusion.factory import build_diffusion, build_value
 from rediffuser.diffusion.gaussian import Guide
-from rediffuser.diffusion.networks import parameter_count
+from rediffuser.diffusion.networks import parameter_count, use_reference_kernels
 from rediffuser.hardware import compile_module, cpu_model, native_bf16
 
 SETTINGS = {
@@ -60,6 +62,21 @@ def best_of(fn: Callable[[], object], repeats: int) -> float:
         _sync()
         times.append(time.perf_counter() - start)
     return min(times)
+
+
+def round_robin(paths: dict[str, Callable[[], object]], repeats: int) -> dict[str, float]:
+    """Best seconds of each path over ``repeats`` rounds that run every path once (after one warm-up each)."""
+    for fn in paths.values():
+        fn()
+    best = dict.fromkeys(paths, float("inf"))
+    for _ in range(repeats):
+        for path, fn in paths.items():
+            _sync()
+            start = time.perf_counter()
+            fn()
+            _sync()
+            best[path] = min(best[path], time.perf_counter() - start)
+    return best
 
 
 def generator(seed: int = 0) -> torch.Generator:
@@ -109,8 +126,16 @@ def measure(name: str, repeats: int, gemm: float, all_bf16: bool, compile_paths:
     diffusion, guide, conditions = build(name)
     repeats = 1 if s["steps"] >= 256 else repeats
 
-    def decision(kind: str, steps: int | None, bf16: bool = False, _no_guide: bool = False) -> Callable[[], object]:
+    def set_reference(enabled: bool) -> None:
+        use_reference_kernels(diffusion.model, enabled)
+        if guide is not None:
+            use_reference_kernels(guide.value.model, enabled)
+
+    def decision(
+        kind: str, steps: int | None, bf16: bool = False, _no_guide: bool = False, reference: bool = False
+    ) -> Callable[[], object]:
         def run() -> object:
+            set_reference(reference)
             with torch.autocast(DEVICE.type, dtype=torch.bfloat16, enabled=bf16):
                 return diffusion.sample(
                     conditions,
@@ -122,7 +147,10 @@ def measure(name: str, repeats: int, gemm: float, all_bf16: bool, compile_paths:
 
         return run
 
-    paths: dict[str, Callable[[], object]] = {"ddpm": decision("ddpm", None)}
+    paths: dict[str, Callable[[], object]] = {
+        "ddpm": decision("ddpm", None, reference=True),
+        "ddpm-fast": decision("ddpm", None),
+    }
     if all_bf16 or native_bf16(DEVICE):
         paths["ddpm-bf16"] = decision("ddpm", None, bf16=True)
     for steps in s["fast"]:
@@ -140,12 +168,13 @@ def measure(name: str, repeats: int, gemm: float, all_bf16: bool, compile_paths:
         return sum(step >= guide.t_stopgrad for step in schedule) * guide.n_guide_steps * gradient
 
     rows: dict[str, dict] = {}
+    timings = round_robin(paths, repeats)
     for path, fn in paths.items():
         if guide is not None:
             flops = count_flops(decision(*_kind_steps(path), _no_guide=True)) + guide_flops(path)
         else:
             flops = count_flops(fn)
-        seconds = best_of(fn, repeats)
+        seconds = timings[path]
         rows[path] = {"ms": 1000 * seconds, "gflop": flops / 1e9, "gflops_per_s": flops / seconds / 1e9}
     compile_seconds = None
     if compile_paths:
@@ -170,8 +199,9 @@ def measure(name: str, repeats: int, gemm: float, all_bf16: bool, compile_paths:
     train_conditions = {0: x0[:, 0, s["act"] :]}
     noise = generator(0)
 
-    def train_step(bf16: bool = False) -> Callable[[], None]:
+    def train_step(bf16: bool = False, reference: bool = False) -> Callable[[], None]:
         def run() -> None:
+            set_reference(reference)
             with torch.autocast(DEVICE.type, dtype=torch.bfloat16, enabled=bf16):
                 loss = diffusion.loss(x0, train_conditions, noise)
             optimizer.zero_grad()
@@ -181,9 +211,10 @@ def measure(name: str, repeats: int, gemm: float, all_bf16: bool, compile_paths:
         return run
 
     diffusion.train()
-    train = {"fp32": 1000 * best_of(train_step(), repeats)}
+    train_paths = {"fp32-reference": train_step(reference=True), "fp32": train_step()}
     if all_bf16 or native_bf16(DEVICE):
-        train["bf16"] = 1000 * best_of(train_step(bf16=True), repeats)
+        train_paths["bf16"] = train_step(bf16=True)
+    train = {path: 1000 * seconds for path, seconds in round_robin(train_paths, max(repeats, 5)).items()}
     reference_train, reference_decision = REFERENCE_MS[name]
     return {
         "setting": name,
@@ -196,7 +227,7 @@ def measure(name: str, repeats: int, gemm: float, all_bf16: bool, compile_paths:
         "decision": rows,
         "compile_seconds": compile_seconds,
         "train_step_ms": train,
-        "train_speedup_vs_fp32": {k: train["fp32"] / v for k, v in train.items()},
+        "train_speedup_vs_reference": {k: train["fp32-reference"] / v for k, v in train.items()},
         "reference_ms_on_an_intel_amx_day": {"train_step": reference_train, "ddpm_decision": reference_decision},
     }
 

@@ -6,7 +6,14 @@ import pytest
 import torch
 
 from rediffuser.diffusion.factory import build_diffusion, build_value
-from rediffuser.diffusion.networks import TemporalUnet, ValueNetwork, check_horizon, parameter_count
+from rediffuser.diffusion.networks import (
+    Mish,
+    TemporalUnet,
+    ValueNetwork,
+    check_horizon,
+    parameter_count,
+    use_reference_kernels,
+)
 from rediffuser.errors import ConfigError
 from rediffuser.presets import PRESETS, TASKS, diffuser_preset, task_dims, value_preset
 
@@ -72,3 +79,52 @@ def test_attention_variant_runs_and_its_attention_contributes():
             for parameter in module.parameters():
                 parameter.zero_()
         assert not torch.allclose(unet(x, t), out)
+
+
+def test_fast_mish_matches_aten_mish_and_its_gradient():
+    x = torch.cat([torch.linspace(-60.0, 60.0, 4001), torch.tensor([0.0, 19.999, 20.0, 20.001, 1e4, -1e4])])
+    fast = Mish()
+    assert torch.allclose(fast(x.clone()), torch.nn.functional.mish(x), atol=2e-6, rtol=1e-6)
+    inplace_input = x.clone()
+    assert torch.allclose(Mish(inplace=True)(inplace_input), torch.nn.functional.mish(x), atol=2e-6, rtol=1e-6)
+    assert torch.equal(Mish()(x), Mish()(x)) and torch.isnan(fast(torch.tensor([float("nan")]))).all()
+    leaf = x.clone().requires_grad_(True)
+    (fast_grad,) = torch.autograd.grad(fast(leaf).sum(), leaf)
+    (aten_grad,) = torch.autograd.grad(torch.nn.functional.mish(leaf).sum(), leaf)
+    assert torch.allclose(fast_grad, aten_grad, atol=3e-6)
+    double = torch.linspace(-8.0, 8.0, 97, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(fast, (double,))
+
+
+def test_in_place_mish_leaves_inputs_that_others_read_untouched():
+    x = torch.randn(3, 4)
+    before = x.clone()
+    Mish()(x)
+    assert torch.equal(x, before)  # only Mish(inplace=True), after GroupNorm, overwrites
+    model = TemporalUnet(transition_dim=6, dim=8, dim_mults=(1, 2))
+    trajectories, steps = torch.randn(2, 16, 6), torch.tensor([1, 3])
+    copy = trajectories.clone()
+    with torch.inference_mode():
+        model(trajectories, steps)
+    assert torch.equal(trajectories, copy)
+
+
+@pytest.mark.parametrize("attention", [False, True])
+def test_fast_kernels_equal_the_reference_numerics(attention):
+    torch.manual_seed(0)
+    model = TemporalUnet(transition_dim=6, dim=8, dim_mults=(1, 2, 4), attention=attention)
+    value = ValueNetwork(transition_dim=6, horizon=16, dim=8, dim_mults=(1, 2))
+    x, t = torch.randn(4, 16, 6), torch.tensor([0, 5, 9, 19])
+    for network in (model, value):
+        with torch.inference_mode():
+            fast = network(x, t)
+            reference = use_reference_kernels(network)(x, t)
+        assert torch.allclose(fast, reference, atol=1e-5, rtol=1e-5)
+        use_reference_kernels(network, False)
+        leaf = x.clone().requires_grad_(True)
+        (fast_grad,) = torch.autograd.grad(network(leaf, t).square().sum(), leaf)
+        use_reference_kernels(network)
+        (reference_grad,) = torch.autograd.grad(network(leaf, t).square().sum(), leaf)
+        assert torch.allclose(fast_grad, reference_grad, atol=1e-4, rtol=1e-4)
+        use_reference_kernels(network, False)
+    assert all(not m.reference for m in model.modules() if isinstance(m, Mish))

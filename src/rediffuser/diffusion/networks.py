@@ -4,6 +4,12 @@ The temporal U-Net convolves over the time axis. Layer for layer it follows the 
 ``docs``/the spec): residual temporal blocks with a time embedding, stride-2 down- and transposed up-sampling,
 optional linear attention. As in the reference, the highest-resolution skip connection is not used by the up
 path, so that parameter counts and behaviour match the published models.
+
+Speed: every Mish is :class:`Mish`, a one-exponential form of ``x tanh(softplus(x))`` that runs in place where its
+input is a temporary (after GroupNorm), with a hand-written backward; on CPUs without a vectorised ``aten::mish``
+it is about 4x faster and agrees with it to 1e-6. :func:`use_reference_kernels` switches a model back to
+PyTorch's ``aten::mish`` and out-of-place residual sums, the reference implementation's numerics (the speed
+benchmark's baseline).
 """
 
 from __future__ import annotations
@@ -15,6 +21,73 @@ import torch
 from torch import nn
 
 from rediffuser.errors import ConfigError
+
+MISH_LINEAR_ABOVE = 20.0  # mish(x) == x in float32 above this; the exponential is clamped there
+
+
+def _fast_mish(x: torch.Tensor, overwrite: bool = False) -> torch.Tensor:
+    """``x tanh(softplus(x))`` with one exponential and in-place passes (into ``x`` itself if ``overwrite``).
+
+    With ``n = e^x`` and ``p = n (n + 2)``: ``tanh(log(1 + n)) = p / (p + 2)``, so ``mish(x) = x p / (p + 2)``.
+    Half-precision inputs are computed in float32 and rounded once, as ``aten::mish`` does.
+    """
+    if x.dtype in (torch.bfloat16, torch.float16):
+        return _fast_mish(x.float()).to(x.dtype) if not overwrite else x.copy_(_fast_mish(x.float()))
+    n = x.clamp(max=MISH_LINEAR_ABOVE).exp_()
+    p = n.add(2.0).mul_(n)
+    ratio = n.copy_(p).add_(2.0).reciprocal_().mul_(p)
+    return x.mul_(ratio) if overwrite else ratio.mul_(x)
+
+
+class _MishFunction(torch.autograd.Function):
+    """Mish with the derivative ``tanh(sp) + x sech^2(sp) sigmoid(x)`` in the same one-exponential terms:
+    ``tanh(sp) = p / (p + 2)``, ``sech^2(sp) = 4 (p + 1) / (p + 2)^2``, ``sigmoid(x) = n / (n + 1)``."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor) -> torch.Tensor:  # noqa: D102
+        ctx.save_for_backward(x)
+        return _fast_mish(x)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:  # noqa: D102
+        (x,) = ctx.saved_tensors
+        x = x.float()
+        n = x.clamp(max=MISH_LINEAR_ABOVE).exp()
+        p = n * (n + 2.0)
+        inverse = 1.0 / (p + 2.0)
+        tanh_sp = p * inverse
+        derivative = tanh_sp + x * 4.0 * (p + 1.0) * inverse * inverse * n / (n + 1.0)
+        return (grad * derivative).to(grad.dtype)
+
+
+class Mish(nn.Module):
+    """Mish (Misra, 2019), ``x tanh(softplus(x))``: the fast one-exponential form, or ``aten::mish`` when
+    ``reference`` is set.
+
+    Args:
+        inplace: overwrite the input when no gradient is needed (only where the input is a temporary).
+    """
+
+    def __init__(self, inplace: bool = False) -> None:
+        super().__init__()
+        self.inplace = inplace
+        self.reference = False
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.reference:
+            return nn.functional.mish(x)
+        if torch.is_grad_enabled() and x.requires_grad:
+            return _MishFunction.apply(x)
+        return _fast_mish(x, overwrite=self.inplace)
+
+
+def use_reference_kernels(model: nn.Module, enabled: bool = True) -> nn.Module:
+    """Run ``model`` with PyTorch's own Mish and out-of-place sums (the reference numerics), or back to the fast
+    kernels; weights and outputs are unchanged up to float rounding. Returns ``model``."""
+    for module in model.modules():
+        if isinstance(module, Mish | ResidualTemporalBlock):
+            module.reference = enabled
+    return model
 
 
 class SinusoidalEmbedding(nn.Module):
@@ -35,7 +108,7 @@ class SinusoidalEmbedding(nn.Module):
 
 def time_mlp(dim: int) -> nn.Sequential:
     """Step embedding: sinusoidal(dim) -> Linear(dim, 4 dim) -> Mish -> Linear(4 dim, dim)."""
-    return nn.Sequential(SinusoidalEmbedding(dim), nn.Linear(dim, dim * 4), nn.Mish(), nn.Linear(dim * 4, dim))
+    return nn.Sequential(SinusoidalEmbedding(dim), nn.Linear(dim, dim * 4), Mish(), nn.Linear(dim * 4, dim))
 
 
 class Conv1dBlock(nn.Sequential):
@@ -45,7 +118,7 @@ class Conv1dBlock(nn.Sequential):
         super().__init__(
             nn.Conv1d(in_channels, out_channels, kernel_size, padding=kernel_size // 2),
             nn.GroupNorm(math.gcd(groups, out_channels), out_channels),
-            nn.Mish(),
+            Mish(inplace=True),
         )
 
 
@@ -56,12 +129,17 @@ class ResidualTemporalBlock(nn.Module):
         super().__init__()
         self.block1 = Conv1dBlock(in_channels, out_channels, kernel_size)
         self.block2 = Conv1dBlock(out_channels, out_channels, kernel_size)
-        self.time_projection = nn.Sequential(nn.Mish(), nn.Linear(embed_dim, out_channels))
+        self.time_projection = nn.Sequential(Mish(), nn.Linear(embed_dim, out_channels))
         self.residual = nn.Conv1d(in_channels, out_channels, 1) if in_channels != out_channels else nn.Identity()
+        self.reference = False
 
     def forward(self, x: torch.Tensor, time_embedding: torch.Tensor) -> torch.Tensor:
-        out = self.block1(x) + self.time_projection(time_embedding)[:, :, None]
-        return self.block2(out) + self.residual(x)
+        if self.reference:
+            out = self.block1(x) + self.time_projection(time_embedding)[:, :, None]
+            return self.block2(out) + self.residual(x)
+        # block outputs are temporaries (the Mish saves its input, not its output): sum into them in place
+        out = self.block1(x).add_(self.time_projection(time_embedding)[:, :, None])
+        return self.block2(out).add_(self.residual(x))
 
 
 class ChannelLayerNorm(nn.Module):
@@ -210,7 +288,7 @@ class ValueNetwork(nn.Module):
             length = (length - 1) // 2 + 1
         flat = (mid // 4) * length
         self.horizon = horizon
-        self.head = nn.Sequential(nn.Linear(flat + dim, flat // 2), nn.Mish(), nn.Linear(flat // 2, 1))
+        self.head = nn.Sequential(nn.Linear(flat + dim, flat // 2), Mish(), nn.Linear(flat // 2, 1))
 
     def forward(self, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         if x.shape[1] != self.horizon:
