@@ -44,12 +44,12 @@ class _MishFunction(torch.autograd.Function):
     ``tanh(sp) = p / (p + 2)``, ``sech^2(sp) = 4 (p + 1) / (p + 2)^2``, ``sigmoid(x) = n / (n + 1)``."""
 
     @staticmethod
-    def forward(ctx, x: torch.Tensor) -> torch.Tensor:  # noqa: D102
+    def forward(ctx, x: torch.Tensor) -> torch.Tensor:
         ctx.save_for_backward(x)
         return _fast_mish(x)
 
     @staticmethod
-    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:  # noqa: D102
+    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
         (x,) = ctx.saved_tensors
         x = x.float()
         n = x.clamp(max=MISH_LINEAR_ABOVE).exp()
