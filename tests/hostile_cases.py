@@ -425,6 +425,17 @@ def _behaviour_garbage_actor(ws, fx):
     return ["behaviour", "evaluate", "--actor", str(ws / "actor.safetensors")]
 
 
+def _pack_a_folder_that_is_no_run(ws, fx):
+    (ws / "notarun").mkdir()
+    return ["behaviour", "pack", "--run", str(ws / "notarun"), "--out", str(ws / "pack")]
+
+
+def _pack_over_a_user_folder(ws, fx):
+    (ws / "run").mkdir()
+    (ws / "run" / "config.json").write_text('{"env": "hopper", "updates_every": 8}')
+    return ["behaviour", "pack", "--run", str(ws / "run"), "--out", str(victim(ws))]
+
+
 def _bc_on_a_maze(ws, fx):
     return eval_args(copy_run(ws, fx), ws, "--planner", "bc")
 
@@ -527,6 +538,8 @@ CASES: dict[str, Builder] = {
         _behaviour_below_a_file,
         _behaviour_unknown_env,
         _behaviour_garbage_actor,
+        _pack_a_folder_that_is_no_run,
+        _pack_over_a_user_folder,
         _bc_on_a_maze,
         _diffuser_on_hopper,
         _bc_on_data_of_another_task,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -139,3 +140,32 @@ def test_behaviour_run_refuses_other_settings_and_foreign_folders(tmp_path):
     assert (foreign / "notes.txt").read_text() == "keep me"
     with pytest.raises(ConfigError, match="multiple of updates_every"):
         BehaviourRun(tiny_config(30).__class__(snapshot_every=30), tmp_path / "x")
+
+
+def test_packed_run_resumes_elsewhere_on_a_rebuilt_buffer(tmp_path):
+    from rediffuser.behaviour.sac import BehaviourRun, build_learner, pack_run, read_curve
+
+    BehaviourRun(tiny_config(64), tmp_path / "run").train()
+    summary = pack_run(tmp_path / "run", tmp_path / "pack", every=32)
+    assert summary["step"] == 64 and summary["snapshots"] == [32, 64]
+    packed = sorted(path.name for path in (tmp_path / "pack" / "snapshots").iterdir())
+    assert packed == ["actor-step0000032.safetensors", "actor-step0000064.safetensors"]
+    assert not (tmp_path / "pack" / "replay").exists()  # the buffer does not travel
+    with pytest.raises(CheckpointError, match="--rebuild-replay"):
+        BehaviourRun(tiny_config(96), tmp_path / "pack").train()
+    rows = BehaviourRun(tiny_config(96), tmp_path / "pack").train(rebuild_replay=True)
+    assert [row["step"] for row in rows] == [96]
+    assert [row["step"] for row in read_curve(tmp_path / "pack" / "curve.jsonl")] == [32, 64, 96]
+    rebuilds = json.loads((tmp_path / "pack" / "replay_rebuilds.json").read_text())
+    assert rebuilds[0]["step"] == 64 and rebuilds[0]["snapshots"] == [32] and rebuilds[0]["transitions"] == 64
+    learner = build_learner(tiny_config(96))  # the rebuilt chunks make later resumes exact again
+    from rediffuser.behaviour.sac import _restore_replay
+
+    _restore_replay(learner, tmp_path / "pack" / "replay", 96)
+    assert learner.replay_buffer.full and (np.abs(learner.replay_buffer.observations[:96]).sum(axis=-1) > 0).all()
+    with pytest.raises(ConfigError, match="multiple of snapshot_every"):
+        pack_run(tmp_path / "run", tmp_path / "pack2", every=20)
+    with pytest.raises(CheckpointError, match="snapshot at step 32"):
+        (tmp_path / "pack" / "snapshots" / "actor-step0000032.safetensors").unlink()
+        shutil.rmtree(tmp_path / "pack" / "replay")
+        BehaviourRun(tiny_config(128), tmp_path / "pack").train(rebuild_replay=True)

@@ -14,6 +14,11 @@ Training runs in chunks of ``snapshot_every`` environment steps; after each chun
 temporary folder, then renamed) and the actor is evaluated. Restarting the same command resumes from the last
 complete snapshot and reproduces the uninterrupted run bit for bit (same machine and library versions).
 
+A run that must outlive its machine is packed (:func:`pack_run`: config, curve, state and a sparse set of
+snapshots, a few MB, small enough to commit); resuming a pack rebuilds the replay buffer by rolling out those
+snapshots in order (:func:`rebuild_replay_buffer`, the medium-replay recipe), so the learner continues exactly but on an
+approximate buffer; ``replay_rebuilds.json`` records each such resume.
+
 One gradient update per environment step, as D4RL's SAC; ``updates_every`` collects that many steps and then
 runs that many updates in one compiled call (same update-to-data ratio, less Python overhead).
 """
@@ -21,6 +26,7 @@ runs that many updates in one compiled call (same update-to-data ratio, less Pyt
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import shutil
 import time
@@ -253,9 +259,112 @@ def _restore_replay(learner: Any, folder: Path, stop: int) -> None:
             raise CheckpointError(f"replay chunk {path} is unreadable ({error}); delete the run folder") from None
         position = end
     if position != stop:
-        raise CheckpointError(f"replay chunks in {folder} end at step {position}, the state at {stop}; use a new --out")
+        raise CheckpointError(
+            f"replay chunks in {folder} end at step {position}, the state at {stop}; pass --rebuild-replay to refill "
+            "the buffer from the run's snapshots (approximate), or use a new --out"
+        )
     buffer.pos = stop % buffer.buffer_size
     buffer.full = stop >= buffer.buffer_size
+
+
+def _first_snapshot_step(config: BehaviourConfig) -> int:
+    """The first snapshot at or after the warm-up's end (the warm-up's end itself when it lies on the grid)."""
+    return max(config.snapshot_every, -(-config.learning_starts // config.snapshot_every) * config.snapshot_every)
+
+
+def _replay_snapshots(run: BehaviourRun, stop: int) -> list[TanhGaussianActor]:
+    """The run's kept snapshots from the first one after the warm-up up to ``stop``, in step order."""
+    from rediffuser.behaviour.actor import load_actor
+
+    first = _first_snapshot_step(run.config)
+    paths = sorted((run.out / "snapshots").glob("actor-step*.safetensors"))
+    actors = [load_actor(path) for path in paths]
+    actors = [a for a in actors if first <= int(a.metadata.get("step", -1)) < stop]
+    if not actors or int(actors[0].metadata["step"]) != first:
+        raise CheckpointError(
+            f"rebuilding the replay buffer needs the snapshot at step {first} (the warm-up's end) in "
+            f"{run.out / 'snapshots'}; pack runs with 'rediffuser behaviour pack', which keeps it"
+        )
+    return actors
+
+
+def rebuild_replay_buffer(learner: Any, run: BehaviourRun, stop: int, progress: bool = True) -> dict[str, Any]:
+    """Refill the learner's buffer with an approximation of what it held at ``stop``.
+
+    Uniform actions up to the first kept snapshot (the warm-up's end), then each kept snapshot (sampled actions) until the next, episodes running
+    across the switches (:func:`~rediffuser.data.locomotion_generator.generate_replay_dataset`). Writes the replay
+    chunks (later resumes are exact again) and appends the record to ``replay_rebuilds.json``.
+    """
+    from rediffuser.data.locomotion_generator import generate_replay_dataset
+
+    config, buffer = run.config, learner.replay_buffer
+    actors = _replay_snapshots(run, stop)
+    dataset, stats = generate_replay_dataset(
+        actors, config.env, f"{config.env} replay", _first_snapshot_step(config), stop, seed=config.seed + 7919,
+        progress=progress,
+    )  # fmt: skip
+    fields = {
+        "observations": dataset.observations,
+        "next_observations": dataset.next_observations,
+        "actions": dataset.actions,
+        "rewards": dataset.rewards,
+        "dones": dataset.terminals | dataset.timeouts,
+        "timeouts": dataset.timeouts,
+    }
+    if stop > buffer.buffer_size:
+        raise ConfigError(f"the buffer holds {buffer.buffer_size} transitions, fewer than step {stop}; raise --steps")
+    for name, values in fields.items():
+        target = getattr(buffer, name)
+        target[:stop, 0] = values.astype(target.dtype)
+    buffer.pos, buffer.full = stop, stop >= buffer.buffer_size
+    replay = run.out / "replay"
+    for old in replay.glob("chunk-*.npz"):
+        old.unlink()
+    bounds = [*range(0, stop, config.snapshot_every), stop]
+    for start, end in itertools.pairwise(bounds):
+        _save_replay_chunk(learner, replay, start, end)
+    record = {
+        "step": stop,
+        "snapshots": [int(a.metadata["step"]) for a in actors],
+        "transitions": stop,
+        "normalized_mean_of_rebuilt_episodes": round(stats["normalized_mean"], 2),
+        "seconds": stats["seconds"],
+    }
+    path = run.out / "replay_rebuilds.json"
+    history = json.loads(path.read_text()) if path.is_file() else []
+    write_json_atomic(path, [*history, record])
+    return record
+
+
+def pack_run(run_dir: Path, out: Path, every: int = 50_000) -> dict[str, Any]:
+    """Copy what a run needs to resume elsewhere into ``out`` (config, curve, state, the snapshots at the warm-up's
+    end, every ``every`` steps and the last one): a few MB that can be committed. Returns a summary."""
+    run_dir, out = Path(run_dir), Path(out)
+    try:
+        config = BehaviourConfig(**json.loads((run_dir / "config.json").read_text()))
+    except (OSError, ValueError, TypeError) as error:
+        raise CheckpointError(f"{run_dir / 'config.json'} is not a behaviour run's config ({error})") from None
+    run = BehaviourRun(config, run_dir)
+    step = run.completed_step()
+    if not step:
+        raise CheckpointError(f"{run_dir} holds no completed snapshot to pack; train it first")
+    if every <= 0 or every % run.config.snapshot_every:
+        raise ConfigError(f"--every must be a positive multiple of snapshot_every ({run.config.snapshot_every})")
+    kept = sorted({_first_snapshot_step(run.config), step, *range(every, step + 1, every)})
+    tmp = out.with_name(out.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    (tmp / "snapshots").mkdir(parents=True)
+    shutil.copytree(run.state_dir, tmp / "state")
+    for name in ("config.json", "curve.jsonl", "replay_rebuilds.json"):
+        if (run_dir / name).is_file():
+            shutil.copy2(run_dir / name, tmp / name)
+    for kept_step in kept:
+        if run.snapshot_path(kept_step).is_file():
+            shutil.copy2(run.snapshot_path(kept_step), tmp / "snapshots" / run.snapshot_path(kept_step).name)
+    if out.exists():
+        shutil.rmtree(out)
+    tmp.rename(out)
+    return {"step": step, "snapshots": kept, "bytes": sum(f.stat().st_size for f in out.rglob("*") if f.is_file())}
 
 
 # ------------------------------------------------------------------------------------------ evaluation
@@ -337,8 +446,14 @@ class BehaviourRun:
                 "use the same settings to resume it or a new --out"
             )
 
-    def train(self, progress: Callable[[dict[str, Any]], None] | None = None) -> list[dict[str, Any]]:
-        """Train (or resume) to ``config.steps``; returns the learning-curve rows written by this call."""
+    def train(
+        self, progress: Callable[[dict[str, Any]], None] | None = None, rebuild_replay: bool = False
+    ) -> list[dict[str, Any]]:
+        """Train (or resume) to ``config.steps``; returns the learning-curve rows written by this call.
+
+        ``rebuild_replay``: when the replay chunks are missing (a packed run), refill the buffer from the
+        snapshots (:func:`rebuild_replay_buffer`) instead of refusing.
+        """
         self.check_config()
         config = self.config
         self.out.mkdir(parents=True, exist_ok=True)
@@ -352,7 +467,12 @@ class BehaviourRun:
         (self.out / "replay").mkdir(exist_ok=True)
         if start:
             _restore_learner(learner, self.state_dir)
-            _restore_replay(learner, self.out / "replay", start)
+            try:
+                _restore_replay(learner, self.out / "replay", start)
+            except CheckpointError:
+                if not rebuild_replay:
+                    raise
+                rebuild_replay_buffer(learner, self, start, progress=progress is not None)
         versions = library_versions()
         rows = []
         spec = locomotion_spec(config.env)

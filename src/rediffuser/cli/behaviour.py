@@ -10,7 +10,7 @@ import typer
 
 from rediffuser.cli._app import behaviour_app
 from rediffuser.errors import ConfigError
-from rediffuser.outputs import BEHAVIOUR_RUN, RESULT_JSON, claim_output
+from rediffuser.outputs import BEHAVIOUR_PACK, BEHAVIOUR_RUN, RESULT_JSON, claim_output
 
 
 def _eta(seconds: float) -> str:
@@ -34,6 +34,14 @@ def train(
     updates_every: Annotated[
         int, typer.Option("--updates-every", help="Collect this many steps, then run as many updates at once.")
     ] = 8,
+    rebuild_replay: Annotated[
+        bool,
+        typer.Option(
+            "--rebuild-replay",
+            help="Resuming a packed run (no replay chunks): refill the buffer by rolling out its snapshots "
+            "(approximate; recorded in replay_rebuilds.json).",
+        ),
+    ] = False,
 ) -> None:
     """Train a Soft Actor-Critic behaviour policy (sbx-rl) that checkpoints, evaluates and exports its actor."""
     from rediffuser.behaviour.sac import BehaviourConfig, BehaviourRun
@@ -63,8 +71,29 @@ def train(
             f"  falls {row['falls']}/{config.eval_episodes}  {row['steps_per_second']:.0f} steps/s  ETA {_eta(eta)}"
         )
 
-    run.train(progress=report)
+    run.train(progress=report, rebuild_replay=rebuild_replay)
     typer.echo(f"done: {config.steps} steps; actors in {run.out / 'snapshots'}, curve in {run.out / 'curve.jsonl'}")
+
+
+@behaviour_app.command("pack")
+def pack(
+    run: Annotated[Path, typer.Option("--run", help="The behaviour run folder to pack.")],
+    out: Annotated[Path, typer.Option("--out", help="Folder for the pack (replaced if it holds an earlier one).")],
+    every: Annotated[
+        int, typer.Option("--every", help="Keep the snapshot every this many steps (and the first and last).")
+    ] = 50_000,
+) -> None:
+    """Pack a run to resume on another machine: config, curve, learner state and sparse snapshots (a few MB, no
+    replay buffer); resume it with 'behaviour train --out PACK --rebuild-replay'."""
+    from rediffuser.behaviour.sac import pack_run
+
+    if not (run / "config.json").is_file():
+        raise ConfigError(f"--run {run} is not a behaviour run (no config.json); give a 'behaviour train' --out")
+    summary = pack_run(run, claim_output(out, BEHAVIOUR_PACK), every=every)
+    typer.echo(
+        f"packed {run} at step {summary['step']} into {out}: {len(summary['snapshots'])} snapshots, "
+        f"{summary['bytes'] / 1e6:.1f} MB"
+    )
 
 
 @behaviour_app.command("evaluate")
