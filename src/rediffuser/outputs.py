@@ -114,7 +114,9 @@ EXPORTED_CHECKPOINT = OutputKind("exported checkpoint", True, _is_exported_check
 TRAINING_RUN = OutputKind("training run", True, _is_training_run, "runs/my-run", "resuming")
 EXPERIMENT = OutputKind("experiment folder", True, _is_experiment, "results/my-experiment", "resuming")
 BEHAVIOUR_RUN = OutputKind("behaviour run", True, _is_behaviour_run, "runs/behaviour/hopper", "resuming")
-BEHAVIOUR_PACK = OutputKind("packed behaviour run", True, _is_behaviour_run, "results/behaviour/runs/hopper", "replacing")
+BEHAVIOUR_PACK = OutputKind(
+    "packed behaviour run", True, _is_behaviour_run, "results/behaviour/runs/hopper", "replacing"
+)
 
 
 def _nearest_existing(path: Path) -> Path:

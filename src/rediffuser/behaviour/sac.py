@@ -291,9 +291,9 @@ def _replay_snapshots(run: BehaviourRun, stop: int) -> list[TanhGaussianActor]:
 def rebuild_replay_buffer(learner: Any, run: BehaviourRun, stop: int, progress: bool = True) -> dict[str, Any]:
     """Refill the learner's buffer with an approximation of what it held at ``stop``.
 
-    Uniform actions up to the first kept snapshot (the warm-up's end), then each kept snapshot (sampled actions) until the next, episodes running
-    across the switches (:func:`~rediffuser.data.locomotion_generator.generate_replay_dataset`). Writes the replay
-    chunks (later resumes are exact again) and appends the record to ``replay_rebuilds.json``.
+    Uniform actions up to the first kept snapshot (the warm-up's end), then each kept snapshot (sampled actions)
+    until the next, episodes running across the switches (``generate_replay_dataset``, the medium-replay recipe).
+    Writes the replay chunks (later resumes are exact again) and appends the record to ``replay_rebuilds.json``.
     """
     from rediffuser.data.locomotion_generator import generate_replay_dataset
 
