@@ -436,6 +436,10 @@ def _pack_over_a_user_folder(ws, fx):
     return ["behaviour", "pack", "--run", str(ws / "run"), "--out", str(victim(ws))]
 
 
+def _scaling_and_beta_together(ws, fx):
+    return eval_args(copy_run(ws, fx), ws, "--scaling", "0.4", "--beta", "1")
+
+
 def _bc_on_a_maze(ws, fx):
     return eval_args(copy_run(ws, fx), ws, "--planner", "bc")
 
@@ -541,6 +545,7 @@ CASES: dict[str, Builder] = {
         _pack_a_folder_that_is_no_run,
         _pack_over_a_user_folder,
         _bc_on_a_maze,
+        _scaling_and_beta_together,
         _diffuser_on_hopper,
         _bc_on_data_of_another_task,
         _info_on_a_text_file,

@@ -307,3 +307,30 @@ def test_locomotion_decisions_are_the_value_best_samples_at_reset_states(hopper_
     unguided = build_planner("diffuser", diffuser_dir, "hopper", torch.device("cpu"), PlannerOptions(candidates=4))
     with pytest.raises(ConfigError, match="keeps the top decisions by value"):
         collect_decisions(unguided, "hopper", 4, 4, 2, progress=False)
+
+
+def test_published_planning_settings_follow_the_dataset():
+    from rediffuser.planning.options import GuideOptions, PlannerOptions
+    from rediffuser.tasks import dataset_level
+
+    assert dataset_level("hopper-medium-replay-v2") == "medium-replay"
+    assert dataset_level("/data/hopper_medium_expert-v2.hdf5") == "medium-expert"
+    assert dataset_level("minari:mujoco/walker2d/medium-v0") == "medium" and dataset_level("maze2d-umaze-v1") is None
+    embedded = PlannerOptions(value="v").resolved(get_task("hopper"), "hopper-medium-v2", confidence_planner=True)
+    assert (embedded.top_k, embedded.beta, embedded.selection, embedded.samples_per_horizon) == (2, 0.4, "guidance", 64)
+    assert (embedded.guide.scale, embedded.guide.t_stopgrad) == (0.1, 2)
+    replay = PlannerOptions(value="v").resolved(get_task("hopper"), "hopper-medium-replay-v2", confidence_planner=True)
+    assert (replay.top_k, replay.beta, replay.guide.scale) == (2, 0.8, 1.0)
+    cheetah = PlannerOptions(value="v").resolved(get_task("halfcheetah"), "halfcheetah-expert-v2")
+    assert (cheetah.guide.scale, cheetah.guide.t_stopgrad, cheetah.top_k) == (0.001, 4, None)  # Diffuser: no top k
+    walker = get_task("walker2d").planning_defaults("walker2d-medium-expert-v2")
+    assert (walker.top_k, walker.scaling, walker.guide_scale) == (8, 0.2, 0.1)
+    chosen = PlannerOptions(value="v", top_k=3, beta=1.5, guide=GuideOptions(scale=0.5), selection="reference-softmax")
+    mine = chosen.resolved(get_task("hopper"), "hopper-medium-v2", confidence_planner=True)
+    assert (mine.top_k, mine.beta, mine.guide.scale, mine.selection) == (3, 1.5, 0.5, "reference-softmax")
+    maze = PlannerOptions().resolved(get_task("maze2d-umaze"), "maze2d-umaze-v1", confidence_planner=True)
+    assert (maze.top_k, maze.beta, maze.selection, maze.samples_per_horizon) == (None, None, "reference", 16)
+    kuka = PlannerOptions().resolved(get_task("kuka"), "kuka-stacking", confidence_planner=True)
+    assert (kuka.selection, kuka.samples_per_horizon) == ("reference-softmax", 8)
+    unguided = PlannerOptions().resolved(get_task("hopper"), "hopper-medium-v2", confidence_planner=True)
+    assert unguided.top_k is None and unguided.beta is None  # no value model: nothing to rank by

@@ -80,9 +80,28 @@ HorizonGapOption = Annotated[
     int | None, typer.Option("--horizon-gap", help="Gap between candidate horizons (default: the confidence model's).")
 ]
 SamplesPerHorizonOption = Annotated[
-    int, typer.Option("--samples-per-horizon", help="Candidates sampled at each horizon (K).")
+    int | None,
+    typer.Option(
+        "--samples-per-horizon",
+        help="Candidates sampled at each horizon (K). Default: the task's (Maze2D 16, KUKA 8, locomotion 64).",
+    ),
 ]
-SelectionOption = Annotated[str, typer.Option("--selection", help=f"Selection rule: {', '.join(SELECTIONS)}.")]
+SelectionOption = Annotated[
+    str | None,
+    typer.Option(
+        "--selection",
+        help=f"Selection rule: {', '.join(SELECTIONS)}. Default: the task's (Maze2D reference, KUKA "
+        "reference-softmax, locomotion guidance = softmax(-scaling d) over the top k).",
+    ),
+]
+ScalingOption = Annotated[
+    float | None,
+    typer.Option(
+        "--scaling",
+        help="Value-embedded planning (locomotion): pick among the top k with probability softmax(-scaling x RND "
+        "distance), Eq. 11's beta. Default: the dataset's published one (e.g. hopper-medium 0.4).",
+    ),
+]
 TaskOption = Annotated[
     str | None,
     typer.Option(

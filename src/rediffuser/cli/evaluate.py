@@ -23,6 +23,7 @@ from rediffuser.cli._common import (
     SamplerOption,
     SamplesPerHorizonOption,
     SamplingStepsOption,
+    ScalingOption,
     SeedsOption,
     SelectionOption,
     ValueOption,
@@ -74,9 +75,15 @@ def evaluate(
         int, typer.Option("--candidates", help="Samples per decision (diffuser); with --value the best by value.")
     ] = 1,
     value: ValueOption = None,
-    guide_scale: Annotated[float, typer.Option("--guide-scale", help="Step size of value guidance.")] = 0.1,
+    guide_scale: Annotated[
+        float | None,
+        typer.Option("--guide-scale", help="Step size of value guidance. Default: the dataset's (mostly 0.1)."),
+    ] = None,
     guide_steps: Annotated[int, typer.Option("--guide-steps", help="Guidance gradient steps per reverse step.")] = 2,
-    t_stopgrad: Annotated[int, typer.Option("--t-stopgrad", help="No guidance below this diffusion step.")] = 2,
+    t_stopgrad: Annotated[
+        int | None,
+        typer.Option("--t-stopgrad", help="No guidance below this diffusion step. Default: the dataset's (mostly 2)."),
+    ] = None,
     scale_grad_by_std: Annotated[
         bool, typer.Option("--scale-grad-by-std", help="Scale the value gradient by the posterior std, not variance.")
     ] = False,
@@ -84,11 +91,17 @@ def evaluate(
     beta: BetaOption = None,
     p: POption = None,
     horizon_gap: HorizonGapOption = None,
-    samples_per_horizon: SamplesPerHorizonOption = 16,
-    selection: SelectionOption = "reference",
+    samples_per_horizon: SamplesPerHorizonOption = None,
+    selection: SelectionOption = None,
     top_k: Annotated[
-        int | None, typer.Option("--top-k", help="Keep the top k candidates by value before the confidence chooses.")
+        int | None,
+        typer.Option(
+            "--top-k",
+            help="Keep the top k candidates by value before the confidence chooses. Default with --value: the "
+            "dataset's published k (e.g. hopper-medium 2).",
+        ),
     ] = None,
+    scaling: ScalingOption = None,
     precision: PrecisionOption = "fp32",
     compile_: CompileOption = False,
     plot: Annotated[bool, typer.Option("--plot/--no-plot", help="Plot a few episodes beside the JSON.")] = True,
@@ -98,6 +111,9 @@ def evaluate(
     """Evaluate a planner with the task's control scheme (Maze2D: plan once and follow; locomotion: replan every
     step): per-seed and overall normalized score, success rate and time per decision."""
     seeds = unique_seeds(seeds or [0])
+    if scaling is not None and beta is not None:
+        raise ConfigError("--scaling is Eq. 11's beta for value-embedded planning: give --scaling or --beta, not both")
+    beta = scaling if scaling is not None else beta
     options = PlannerOptions(
         sampler=sampler,
         steps=sampling_steps,

@@ -16,7 +16,7 @@ from rediffuser.planning.diffuser import DiffuserPlanner
 from rediffuser.planning.options import PlannerOptions
 from rediffuser.planning.policy import PolicyPlanner
 from rediffuser.planning.rediffuser import load_rediffuser_planner
-from rediffuser.tasks import Task, task_of_env
+from rediffuser.tasks import Task, get_task, task_of_env
 from rediffuser.training.checkpoint import require_compatible
 from rediffuser.training.runs import load_diffusion_model, load_value_model
 
@@ -36,10 +36,11 @@ def _require_task(meta: dict[str, Any], task: Task, env_name: str, checkpoint: s
 def value_guide(
     value: str | Path, diffuser_meta: dict[str, Any], options: PlannerOptions, device: torch.device
 ) -> Guide:
-    """The value guide of a value checkpoint, refused when it was trained on other data than the Diffuser."""
+    """The value guide of a value checkpoint, refused when it was trained on other data than the Diffuser; unset
+    guidance settings take the Diffuser's dataset's published ones."""
     model, meta = load_value_model(value, device)
     require_compatible(diffuser_meta, meta)
-    settings = options.guide
+    settings = options.resolved(get_task(diffuser_meta["task"]), diffuser_meta["dataset"]["name"]).guide
     return Guide(
         value=model,
         scale=settings.scale,
@@ -74,6 +75,7 @@ def build_planner(
         return PolicyPlanner(policy.act, {"dataset": meta["dataset"]["name"], "step": meta.get("step")})
     diffusion, meta = load_diffusion_model(checkpoint, device)
     _require_task(meta, task, env_name, checkpoint)
+    options = options.resolved(task, meta["dataset"]["name"], confidence_planner=planner == "rediffuser")
     guide = None if options.value is None else value_guide(options.value, meta, options, device)
     if options.compile:
         compile_module(diffusion.model)

@@ -67,6 +67,14 @@ class DiffuserPlanner:
             "steps": self.steps or self.diffusion.n_timesteps,
             "horizon": self.horizon,
             "guided": self.guide is not None,
+            "guide": None
+            if self.guide is None
+            else {
+                "scale": self.guide.scale,
+                "n_guide_steps": self.guide.n_guide_steps,
+                "t_stopgrad": self.guide.t_stopgrad,
+                "scale_by_variance": self.guide.scale_by_variance,
+            },
             "precision": self.precision,
         }
 

@@ -11,22 +11,27 @@ from rediffuser.diffusion.gaussian import SAMPLERS
 from rediffuser.errors import ConfigError
 from rediffuser.hardware import PRECISIONS
 from rediffuser.planning.selection import SELECTIONS, check_beta
+from rediffuser.tasks import Task
 
 
 @dataclass(frozen=True)
 class GuideOptions:
-    """Value guidance of the Diffuser's samples (Diffuser Sec. 3.2; defaults of the released locomotion models:
-    scale 0.1, 2 guide steps, no guidance below t = 2; HalfCheetah scale 0.001 and t_stopgrad 4)."""
+    """Value guidance of the Diffuser's samples (Diffuser Sec. 3.2).
 
-    scale: float = 0.1
+    ``scale`` and ``t_stopgrad`` left ``None`` take the dataset's published settings
+    (:meth:`rediffuser.tasks.Task.planning_defaults`: scale 0.1 and t_stopgrad 2 for most; HalfCheetah 0.001 and 4;
+    hopper-medium-expert 0.0001 and 4; hopper-medium-replay scale 1.0).
+    """
+
+    scale: float | None = None
     n_guide_steps: int = 2
-    t_stopgrad: int = 2
+    t_stopgrad: int | None = None
     scale_grad_by_std: bool = False
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.scale) and self.scale >= 0):
+        if self.scale is not None and not (math.isfinite(self.scale) and self.scale >= 0):
             raise ConfigError(f"--guide-scale must be a number >= 0, got {self.scale}")
-        if self.n_guide_steps < 0 or self.t_stopgrad < 0:
+        if self.n_guide_steps < 0 or (self.t_stopgrad is not None and self.t_stopgrad < 0):
             raise ConfigError(
                 f"--guide-steps and --t-stopgrad must be >= 0, got {self.n_guide_steps} and {self.t_stopgrad}"
             )
@@ -44,13 +49,17 @@ class PlannerOptions:
         value: a value run or checkpoint: guides the samples and ranks the candidates by value.
         guide: the value-guidance settings.
         confidence: a confidence (RND) run or checkpoint (the ``rediffuser`` planner).
-        beta: the confidence proportion of Eq. 9 (``None``: the task's, 20 for Maze2D and KUKA).
+        beta: the confidence proportion of Eq. 9, or Eq. 11's scaling in value-embedded planning (``None``: the
+            task's, 20 for Maze2D and KUKA; the dataset's scaling for locomotion).
         p: the power of the horizon discount alpha(h) = (h / H)^p of Eq. 9 (``None``: the task's).
         horizon_gap: the gap between candidate horizons (``None``: the confidence model's).
-        samples_per_horizon: K, candidates per horizon and episode (``rediffuser``).
-        selection: the rule that picks one candidate (:data:`~rediffuser.planning.selection.SELECTIONS`).
+        samples_per_horizon: K, candidates per horizon and episode (``rediffuser``; ``None``: the task's, 16 for
+            Maze2D, 8 for KUKA, 64 for locomotion).
+        selection: the rule that picks one candidate (:data:`~rediffuser.planning.selection.SELECTIONS`;
+            ``None``: the task's, ``reference`` for Maze2D, ``reference-softmax`` for KUKA, ``guidance`` for
+            locomotion, i.e. softmax(-scaling d) over the top k).
         top_k: keep only the ``top_k`` candidates by value before the confidence chooses (value-embedded
-            planning, Sec. 3.3.2; needs ``value``).
+            planning, Sec. 3.3.2; needs ``value``; ``None`` with a value model: the dataset's).
         precision: ``fp32``, ``bf16`` (autocast) or ``auto`` (:func:`rediffuser.hardware.resolve_precision`).
         compile: ``torch.compile`` the denoiser (and the value network) before planning.
     """
@@ -64,8 +73,8 @@ class PlannerOptions:
     beta: float | None = None
     p: float | None = None
     horizon_gap: int | None = None
-    samples_per_horizon: int = 16
-    selection: str = "reference"
+    samples_per_horizon: int | None = None
+    selection: str | None = None
     top_k: int | None = None
     precision: str = "fp32"
     compile: bool = False
@@ -79,17 +88,18 @@ class PlannerOptions:
             raise ConfigError(f"unknown --precision '{self.precision}'; choose one of {', '.join(PRECISIONS)}")
         if self.candidates < 1:
             raise ConfigError(f"--candidates must be at least 1, got {self.candidates}")
-        if self.selection not in SELECTIONS:
+        if self.selection is not None and self.selection not in SELECTIONS:
             raise ConfigError(f"unknown selection rule '{self.selection}'; choose one of {', '.join(SELECTIONS)}")
-        check_beta(self.beta, self.selection)
+        if self.selection is not None:
+            check_beta(self.beta, self.selection)
         if self.p is not None and not (math.isfinite(self.p) and 0.0 <= self.p <= 1.0):
             raise ConfigError(f"--p (the horizon discount power) must be in [0, 1], got {self.p}")
-        if self.samples_per_horizon < 1:
+        if self.samples_per_horizon is not None and self.samples_per_horizon < 1:
             raise ConfigError(f"--samples-per-horizon must be at least 1, got {self.samples_per_horizon}")
         if self.horizon_gap is not None and self.horizon_gap < 1:
             raise ConfigError(f"--horizon-gap must be at least 1, got {self.horizon_gap}")
         if self.top_k is not None:
-            if self.top_k < 1 or self.top_k > self.samples_per_horizon:
+            if self.top_k < 1 or (self.samples_per_horizon is not None and self.top_k > self.samples_per_horizon):
                 raise ConfigError(
                     f"--top-k must be in [1, --samples-per-horizon = {self.samples_per_horizon}], got {self.top_k}"
                 )
@@ -98,4 +108,27 @@ class PlannerOptions:
 
     def with_(self, **changes: Any) -> PlannerOptions:
         """A copy with ``changes`` applied (and validated)."""
+        return replace(self, **changes)
+
+    def resolved(self, task: Task, dataset_name: str, confidence_planner: bool = False) -> PlannerOptions:
+        """Every ``None`` setting replaced by the task's and the dataset's published one.
+
+        Value guidance takes the dataset's scale and t_stopgrad; the confidence planner the task's K and rule,
+        and, with a value model on a task with value-embedded planning, the dataset's top k and scaling (beta).
+        """
+        defaults = task.planning_defaults(dataset_name)
+        guide = replace(
+            self.guide,
+            scale=defaults.guide_scale if self.guide.scale is None else self.guide.scale,
+            t_stopgrad=defaults.t_stopgrad if self.guide.t_stopgrad is None else self.guide.t_stopgrad,
+        )
+        changes: dict[str, Any] = {"guide": guide}
+        if confidence_planner:
+            embedded = self.value is not None and defaults.top_k is not None
+            changes["samples_per_horizon"] = self.samples_per_horizon or task.confidence.samples_per_horizon
+            changes["selection"] = self.selection or task.confidence.selection
+            if embedded and self.top_k is None:
+                changes["top_k"] = min(defaults.top_k, changes["samples_per_horizon"])  # type: ignore[type-var]
+            if embedded and self.beta is None:
+                changes["beta"] = defaults.scaling
         return replace(self, **changes)

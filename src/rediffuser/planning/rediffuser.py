@@ -101,8 +101,12 @@ class ReDiffuserPlanner:
             raise ConfigError(f"beta (the confidence proportion of Eq. 9) must be a number >= 0, got {beta}")
         if not 0.0 <= p <= 1.0:
             raise ConfigError(f"p (the power of the confidence discount alpha(h) = (h/H)^p) must be in [0, 1], got {p}")
+        samples_per_horizon = options.samples_per_horizon or task.confidence.samples_per_horizon
+        selection = options.selection or task.confidence.selection
         if options.top_k is not None and diffuser.guide is None:
             raise ConfigError("top_k ranks candidates by value: give the Diffuser planner a value guide (--value)")
+        if options.top_k is not None and not 1 <= options.top_k <= samples_per_horizon:
+            raise ConfigError(f"top_k must be in [1, {samples_per_horizon}] (the candidates), got {options.top_k}")
         horizon = diffuser.horizon
         if confidence.length != horizon:
             raise CheckpointError(
@@ -136,9 +140,9 @@ class ReDiffuserPlanner:
         self.p = float(p)
         self.horizon = horizon
         self.horizon_gap = horizon_gap
-        self.samples_per_horizon = options.samples_per_horizon
+        self.samples_per_horizon = samples_per_horizon
         self.top_k = options.top_k
-        self.rule = make_selection(options.selection, self.beta)
+        self.rule = make_selection(selection, self.beta)
         self.alpha = confidence_discount(np.asarray(self.horizons), horizon, self.p)
         self._sampler = DiffuserPlanner(
             diffuser.diffusion,

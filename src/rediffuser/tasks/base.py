@@ -79,7 +79,10 @@ class ConfidenceSpec:
         paper_decisions: the number of historical decisions in the paper's training set.
         box: ``(x range, y range)`` of random starts and targets (``random_boxes``).
         p: the paper's confidence-discount power of Eq. 9 (``None`` where the task has no horizon choice).
-        beta: the paper's confidence proportion of Eq. 9.
+        beta: the paper's confidence proportion of Eq. 9 (Eq. 11's for value-embedded planning, where a dataset's
+            :class:`PlanningDefaults` may set its own ``scaling``).
+        selection: the selection rule the paper's planner uses (:mod:`rediffuser.planning.selection`).
+        samples_per_horizon: K, candidates sampled per horizon and decision.
     """
 
     architecture: str
@@ -92,12 +95,39 @@ class ConfidenceSpec:
     box: tuple[tuple[float, float], tuple[float, float]] | None = None
     p: float | None = None
     beta: float = 20.0
+    selection: str = "reference"
+    samples_per_horizon: int = 16
 
     def horizons(self, horizon: int, gap: int | None = None, min_horizon: int | None = None) -> list[int]:
         """The horizon set for a Diffuser of horizon ``horizon`` (defaults: this task's gap and minimum)."""
         gap = self.horizon_gap if gap is None else gap
         low = min(min_horizon or self.min_horizon or gap, horizon)  # a short (test) Diffuser: its own horizon
         return horizon_set(low, horizon, gap)
+
+
+@dataclass(frozen=True)
+class PlanningDefaults:
+    """The planning settings the published runs used on one dataset (the reference's per-dataset configs).
+
+    Attributes:
+        guide_scale / t_stopgrad: value-guidance step size and the diffusion step below which guidance stops.
+        top_k / scaling: value-embedded planning (Sec. 3.3.2): keep the ``top_k`` candidates by value, pick one
+            with probability ``softmax(-scaling * RND distance)`` (Eq. 11's ``beta``); ``None`` where unused.
+    """
+
+    guide_scale: float = 0.1
+    t_stopgrad: int = 2
+    top_k: int | None = None
+    scaling: float | None = None
+
+
+LEVEL_PATTERN = re.compile(r"medium[-_]expert|medium[-_]replay|medium|expert|random")
+
+
+def dataset_level(dataset_name: str) -> str | None:
+    """``medium``, ``medium-replay``, ``medium-expert``, ``expert`` or ``random`` in a dataset's name or path."""
+    match = LEVEL_PATTERN.search(Path(str(dataset_name)).name.lower())
+    return None if match is None else match.group(0).replace("_", "-")
 
 
 @dataclass(frozen=True)
@@ -121,6 +151,7 @@ class Task:
         value_steps: value-function training steps per preset.
         fixed_goal: entry point ``module:callable`` of the task's fixed goal ``(x, y)`` (``(task) -> array``),
             where its datasets are re-segmented at the goal (Maze2D); ``None`` elsewhere.
+        planning: per dataset level (``"*"``: every level) the published planning settings.
     """
 
     name: str
@@ -139,6 +170,12 @@ class Task:
     published: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
     value_steps: Mapping[str, int] = field(default_factory=lambda: {"paper": 200_000, "quick": 10_000, "tiny": 200})
     fixed_goal: str | None = None
+    planning: Mapping[str, PlanningDefaults] = field(default_factory=dict)
+
+    def planning_defaults(self, dataset_name: str) -> PlanningDefaults:
+        """The published planning settings for the dataset ``dataset_name`` (by its level; else the task's)."""
+        level = dataset_level(dataset_name)
+        return self.planning.get(level or "", self.planning.get("*", PlanningDefaults()))
 
     @property
     def goal_conditioned(self) -> bool:

@@ -67,6 +67,8 @@ KUKA = register_task(
             paper_decisions=49_152,
             p=0.8,
             beta=20.0,
+            selection="reference-softmax",
+            samples_per_horizon=8,
         ),
         episodes="rediffuser.tasks.kuka:kuka_episodes",
         presets="rediffuser.tasks.kuka:kuka_preset",

@@ -9,7 +9,7 @@ samples at environment reset states. Published scores: the ReDiffuser paper's Ta
 from __future__ import annotations
 
 from rediffuser.config import DataConfig, DiffuserConfig, DiffusionConfig, ModelConfig, TrainConfig
-from rediffuser.tasks.base import ConfidenceSpec, ControlScheme, Task, register_task
+from rediffuser.tasks.base import ConfidenceSpec, ControlScheme, PlanningDefaults, Task, register_task
 from rediffuser.tasks.maze2d import tiny_train
 
 # name: (Gymnasium id, observation size, action size, D4RL random return, D4RL expert return, RND output size)
@@ -25,6 +25,27 @@ PUBLISHED = {
     "walker2d": {"medium-expert": (104.9, 107.4), "medium": (80.0, 82.5), "medium-replay": (80.6, 82.2)},
     "halfcheetah": {"medium-expert": (86.9, 88.3), "medium": (45.2, 45.2), "medium-replay": (36.6, 38.6)},
 }
+
+
+# Planning settings per dataset: value guidance as the reference's locomotion configs (scale 0.1, t_stopgrad 2;
+# halfcheetah 0.001 / 4; hopper-medium-expert 0.0001 / 4; hopper-medium-replay scale 1.0, the ReDiffuser paper's
+# note) and value-embedded planning's (top k, scaling) of the ReDiffuser reference.
+_GUIDE = {"halfcheetah": {"*": (0.001, 4)}, "hopper": {"medium-expert": (0.0001, 4), "medium-replay": (1.0, 2)}}
+_TOP_K_SCALING = {
+    "halfcheetah": {"medium-expert": (4, 0.2), "medium": (2, 0.2), "medium-replay": (8, 0.2)},
+    "hopper": {"medium-expert": (4, 0.2), "medium": (2, 0.4), "medium-replay": (2, 0.8)},
+    "walker2d": {"medium-expert": (8, 0.2), "medium": (4, 0.2), "medium-replay": (4, 0.4)},
+}
+
+
+def planning_defaults(name: str) -> dict[str, PlanningDefaults]:
+    """The published planning settings of each dataset level of ``name`` (``"*"``: the expert level and others)."""
+    guide = _GUIDE.get(name, {})
+    default_guide = guide.get("*", (0.1, 2))
+    table = {"*": PlanningDefaults(*default_guide)}
+    for level, (top_k, scaling) in _TOP_K_SCALING[name].items():
+        table[level] = PlanningDefaults(*guide.get(level, default_guide), top_k=top_k, scaling=scaling)
+    return table
 
 
 def locomotion_preset(task: Task, preset: str) -> DiffuserConfig:
@@ -71,7 +92,10 @@ def _locomotion_task(name: str) -> Task:
             collector="value_top_k",
             paper_decisions=4096,
             beta=1.0,
+            selection="guidance",
+            samples_per_horizon=64,
         ),
+        planning=planning_defaults(name),
         episodes="rediffuser.envs.locomotion:LocomotionEpisodes",
         presets="rediffuser.tasks.locomotion:locomotion_preset",
         published=published,
