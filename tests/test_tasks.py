@@ -284,6 +284,9 @@ def test_eval_replans_locomotion_through_the_harness(hopper_runs, tmp_path):
     assert seed["timing"]["decisions"] == sum(seed["lengths"])  # one decision per step of every episode
     assert seed["timing"]["planner_calls"] == max(seed["lengths"])  # the running episodes share one call per step
     assert np.isfinite(seed["executed_plan_value_mean"])  # the value of each executed plan, averaged
+    assert [len(values) for values in seed["executed_values"]] == seed["lengths"]  # and per step of each episode
+    assert "executed_confidences" not in seed  # the Diffuser has no confidence model
+    assert result["planner"]["guide"] == {"scale": 0.1, "n_guide_steps": 2, "t_stopgrad": 2, "scale_by_variance": True}
     assert len(seed["raw_returns"]) == 2 and (tmp_path / "eval.png").stat().st_size > 0  # Figure 5
 
 
@@ -334,3 +337,37 @@ def test_published_planning_settings_follow_the_dataset():
     assert (kuka.selection, kuka.samples_per_horizon) == ("reference-softmax", 8)
     unguided = PlannerOptions().resolved(get_task("hopper"), "hopper-medium-v2", confidence_planner=True)
     assert unguided.top_k is None and unguided.beta is None  # no value model: nothing to rank by
+
+
+def test_value_embedded_selection_between_uniform_and_most_familiar(hopper_runs, tmp_path):
+    from rediffuser.evaluation.loading import build_planner
+
+    diffuser_dir, value_dir, data = hopper_runs
+    guided = build_planner(
+        "diffuser", diffuser_dir, "hopper", torch.device("cpu"), PlannerOptions(candidates=8, value=value_dir)
+    )
+    decisions = _own_decisions(get_task("hopper"), guided)
+    config = apply_overrides(confidence_preset("tiny"), ["data.horizon_gap=8"])
+    confidence, _ = train_confidence(decisions, config, tmp_path / "rnd", progress=False)
+    options = PlannerOptions(value=value_dir, samples_per_horizon=8, top_k=3, beta=1.0)
+    planner = ReDiffuserPlanner(guided, confidence, options)
+    assert planner.rule.name == "guidance"  # locomotion's rule: softmax(-scaling d) over the top k
+    proposals = planner.propose(data.observations[:4], None, torch.Generator().manual_seed(0))
+    top = [set(np.argsort(-values, kind="stable")[:3]) for values in proposals.values[0]]
+    familiar = planner.choose(proposals, torch.Generator().manual_seed(1), beta=1e9)
+    for episode, plan in enumerate(familiar):  # a large scaling: the most familiar of the top k
+        distances = proposals.distances[episode, 0]
+        assert plan.chosen == min(top[episode], key=lambda k: distances[k])
+    picks = [
+        [plan.chosen for plan in planner.choose(proposals, torch.Generator().manual_seed(s), beta=1e-12)]
+        for s in range(60)
+    ]
+    for episode in range(4):  # a vanishing scaling: uniform over the top k, never outside it
+        counts = np.bincount([row[episode] for row in picks], minlength=8)
+        assert set(np.flatnonzero(counts)) == top[episode] and counts.max() <= 35
+    plain = guided.plan(data.observations[:4], None, torch.Generator().manual_seed(5))
+    zero = ReDiffuserPlanner(guided, confidence, options.with_(beta=0.0))
+    same = zero.plan(data.observations[:4], None, torch.Generator().manual_seed(5))
+    for a, b in zip(plain, same, strict=True):  # beta = 0 is the Diffuser, exactly, only annotated
+        np.testing.assert_array_equal(a.candidates, b.candidates)
+        assert a.chosen == b.chosen and b.confidence is not None

@@ -104,7 +104,15 @@ def evaluate(
     scaling: ScalingOption = None,
     precision: PrecisionOption = "fp32",
     compile_: CompileOption = False,
-    plot: Annotated[bool, typer.Option("--plot/--no-plot", help="Plot a few episodes beside the JSON.")] = True,
+    plot: Annotated[
+        bool,
+        typer.Option(
+            "--plot/--no-plot",
+            "--figure5",
+            help="Plot beside the JSON: Maze2D planned and executed paths (Figure 4); locomotion planned vs executed "
+            "states of the first episode (Figure 5; --figure5 is the same switch).",
+        ),
+    ] = True,
     device: DeviceOption = "auto",
     progress: ProgressOption = True,
 ) -> None:

@@ -45,13 +45,17 @@ def follow_plans(batch: EpisodeBatch, plans: list[Plan]) -> None:
 
 
 class _Decisions:
-    """Counts and times the planner calls of one seed."""
+    """Counts and times the planner calls of one seed, and keeps every executed plan's value and confidence per
+    episode (in decision order), where the planner gives them."""
 
     def __init__(self, planner: Planner, batch: EpisodeBatch, generator: torch.Generator) -> None:
         self.planner, self.batch, self.generator = planner, batch, generator
         self.seconds, self.count, self.calls = 0.0, 0, 0
         self.first: list[Plan] | None = None
         self.values: list[float] = []  # the executed (chosen) plan's value, per decision, where guided
+        episodes = len(batch.running)
+        self.per_episode_values: list[list[float]] = [[] for _ in range(episodes)]
+        self.per_episode_confidences: list[list[float]] = [[] for _ in range(episodes)]
 
     def __call__(self, rows: np.ndarray) -> list[Plan]:
         goals = None if self.batch.goals is None else self.batch.goals[rows]
@@ -60,7 +64,13 @@ class _Decisions:
         self.seconds += time.perf_counter() - began
         self.count += len(rows)
         self.calls += 1
-        self.values.extend(float(p.values[p.chosen]) for p in plans if p.values is not None)
+        for row, plan in zip(rows, plans, strict=True):
+            if plan.values is not None:
+                value = float(plan.values[plan.chosen])
+                self.values.append(value)
+                self.per_episode_values[row].append(round(value, 5))
+            if plan.confidence is not None:
+                self.per_episode_confidences[row].append(round(float(plan.confidence), 6))
         if self.first is None:
             self.first = plans
         return plans
@@ -108,6 +118,11 @@ def rollout_seed(
     result["confidences"] = [plan.confidence for plan in first]
     if decisions.values:
         result["executed_plan_value_mean"] = float(np.mean(decisions.values))
+    if task.control.kind == "replan":  # one decision per step: the per-step record of every episode
+        if decisions.values:
+            result["executed_values"] = decisions.per_episode_values
+        if any(decisions.per_episode_confidences):
+            result["executed_confidences"] = decisions.per_episode_confidences
     result["timing"] = {
         "plan_seconds": decisions.seconds,
         "decisions": decisions.count,
