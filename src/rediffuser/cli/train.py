@@ -86,7 +86,10 @@ def train_value(
     seed: SeedOption = None,
     out: OutOption = None,
     diffuser: Annotated[
-        Path | None, typer.Option("--diffuser", help="Diffuser checkpoint this value model must pair with (checked).")
+        Path | None,
+        typer.Option(
+            "--diffuser", "--checkpoint", help="Diffuser run or checkpoint this value model must pair with (checked)."
+        ),
     ] = None,
     overrides: Annotated[list[str] | None, typer.Option("--set", help=overrides_help(ValueConfig))] = None,
     device: DeviceOption = "auto",
