@@ -19,11 +19,23 @@ ENVIRONMENTS = {
     "halfcheetah": ("HalfCheetah-v4", 17, 6, -280.178953, 12135.0, 30),
 }
 LEVELS = ("medium", "medium-replay", "medium-expert")
-# Table 3 of the ReDiffuser paper: (Diffuser, ReDiffuser) per dataset level.
+# Table 3 of the ReDiffuser paper: (BC, Diffuser, ReDiffuser) per dataset level.
 PUBLISHED = {
-    "hopper": {"medium-expert": (102.1, 104.8), "medium": (92.9, 100.2), "medium-replay": (93.2, 94.0)},
-    "walker2d": {"medium-expert": (104.9, 107.4), "medium": (80.0, 82.5), "medium-replay": (80.6, 82.2)},
-    "halfcheetah": {"medium-expert": (86.9, 88.3), "medium": (45.2, 45.2), "medium-replay": (36.6, 38.6)},
+    "hopper": {
+        "medium-expert": (52.5, 102.1, 104.8),
+        "medium": (52.9, 92.9, 100.2),
+        "medium-replay": (18.1, 93.2, 94.0),
+    },
+    "walker2d": {
+        "medium-expert": (107.5, 104.9, 107.4),
+        "medium": (75.3, 80.0, 82.5),
+        "medium-replay": (26.0, 80.6, 82.2),
+    },
+    "halfcheetah": {
+        "medium-expert": (55.2, 86.9, 88.3),
+        "medium": (42.6, 45.2, 45.2),
+        "medium-replay": (36.6, 36.6, 38.6),
+    },
 }
 
 
@@ -73,7 +85,10 @@ def locomotion_preset(task: Task, preset: str) -> DiffuserConfig:
 
 def _locomotion_task(name: str) -> Task:
     env_id, observation_dim, action_dim, _, _, output_dim = ENVIRONMENTS[name]
-    published = {level: {"diffuser": scores[0], "rediffuser": scores[1]} for level, scores in PUBLISHED[name].items()}
+    published = {
+        level: dict(zip(("bc", "diffuser", "rediffuser"), scores, strict=True))
+        for level, scores in PUBLISHED[name].items()
+    }
     return Task(
         name=name,
         family="locomotion",
