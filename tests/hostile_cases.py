@@ -407,6 +407,10 @@ def _experiment_into_a_user_folder(ws, fx):
     return ["experiment", "maze2d", "--preset", "tiny", "--out", str(victim(ws)), "--runs", str(ws / "runs")]
 
 
+def _locomotion_experiment_on_a_maze(ws, fx):
+    return ["experiment", "locomotion", "--preset", "tiny", "--datasets", "maze2d-umaze-v1", "--out", str(ws / "x")]
+
+
 def _behaviour_into_a_user_folder(ws, fx):
     return ["behaviour", "train", "--env", "hopper", "--out", str(victim(ws)), "--steps", "64"]
 
@@ -538,6 +542,7 @@ CASES: dict[str, Builder] = {
         _quickstart_duplicate_seeds,
         _quickstart_ddpm_with_steps,
         _experiment_into_a_user_folder,
+        _locomotion_experiment_on_a_maze,
         _behaviour_into_a_user_folder,
         _behaviour_below_a_file,
         _behaviour_unknown_env,

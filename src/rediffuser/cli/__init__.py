@@ -24,7 +24,7 @@ _registered = (_behaviour, _confidence, _data, _evaluate, _experiment, _quicksta
 
 
 # Options that take several values after one flag (``--seeds 0 1 2``); Click wants the flag repeated.
-MULTI_VALUE_OPTIONS = ("--seeds", "--betas", "--ps", "--mazes", "--modes")
+MULTI_VALUE_OPTIONS = ("--seeds", "--betas", "--ps", "--mazes", "--modes", "--datasets")
 
 
 def expand_multi_value_options(argv: list[str]) -> list[str]:

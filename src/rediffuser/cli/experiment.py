@@ -1,4 +1,4 @@
-"""``rediffuser experiment maze2d``: the paper's Maze2D experiment set, resumable."""
+"""``rediffuser experiment maze2d|locomotion``: the paper's experiment sets, resumable."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import typer
 
 from rediffuser.cli._app import experiment_app
 from rediffuser.cli._common import DeviceOption, ProgressOption, unique_seeds
+from rediffuser.experiments import locomotion as locomotion_experiment
 from rediffuser.experiments.maze2d import experiment_preset, run_experiment
 from rediffuser.outputs import EXPERIMENT, claim_output
 from rediffuser.training.trainer import pick_device
@@ -58,3 +59,45 @@ def maze2d(
     run_experiment(preset, out, runs, pick_device(device), config, progress)
     typer.echo((out / "tables.md").read_text())
     typer.echo(f"wrote {out / 'summary.json'}, {out / 'tables.md'} and the figures under {out}")
+
+
+@experiment_app.command("locomotion")
+def locomotion(
+    preset: Annotated[str, typer.Option("--preset", help="quick (this machine), paper, or tiny (tests).")] = "quick",
+    datasets: Annotated[
+        list[str] | None, typer.Option("--datasets", help="Datasets to run, e.g. hopper-medium-v2 (default all nine).")
+    ] = None,
+    seeds: Annotated[list[int] | None, typer.Option("--seeds", help="Evaluation seeds (default the preset's).")] = None,
+    episodes: Annotated[int | None, typer.Option("--episodes", help="Episodes per seed.")] = None,
+    candidates: Annotated[int | None, typer.Option("--candidates", help="Value-guided samples per decision.")] = None,
+    sampler: Annotated[str | None, typer.Option("--sampler", help="ddpm, ddim or dpm++2m.")] = None,
+    sampling_steps: Annotated[int | None, typer.Option("--sampling-steps", help="Model calls of ddim / dpm.")] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", help="Results folder. Default: results/locomotion/experiment-<preset>."),
+    ] = None,
+    runs: Annotated[Path, typer.Option("--runs", help="Folder of the model runs (reused when present).")] = Path(
+        "runs"
+    ),
+    device: DeviceOption = "auto",
+    progress: ProgressOption = True,
+) -> None:
+    """Diffuser vs ReDiffuser (value-embedded planning) on paired episodes: Table 3 beside the published columns."""
+    config = locomotion_experiment.experiment_preset(preset)
+    out = claim_output(out or Path("results/locomotion") / f"experiment-{preset}", EXPERIMENT)
+    if seeds:
+        unique_seeds(seeds)
+    changes = {
+        "datasets": datasets,
+        "seeds": seeds,
+        "episodes": episodes,
+        "candidates": candidates,
+        "sampler": sampler,
+        "sampling_steps": sampling_steps,
+    }
+    config = dataclasses.replace(
+        config, **{k: (tuple(v) if isinstance(v, list) else v) for k, v in changes.items() if v}
+    )
+    locomotion_experiment.run_experiment(preset, out, runs, pick_device(device), config, progress)
+    typer.echo((out / "tables.md").read_text())
+    typer.echo(f"wrote {out / 'summary.json'} and {out / 'tables.md'}")

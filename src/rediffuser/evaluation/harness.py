@@ -105,10 +105,17 @@ def run_episodes(
 
 
 def rollout_seed(
-    planner: Planner, task: Task, env_name: str, episodes: int, seed: int, multi_task: bool = False
+    planner: Planner,
+    task: Task,
+    env_name: str,
+    episodes: int,
+    seed: int,
+    multi_task: bool = False,
+    batch: EpisodeBatch | None = None,
 ) -> tuple[dict[str, Any], list[Plan], EpisodeBatch]:
-    """Run ``episodes`` episodes of one seed; return the seed's results, the first decision's plans and the batch."""
-    batch = task.make_episodes(env_name, episodes, seed, multi_task)
+    """Run ``episodes`` episodes of one seed (the task's episode batch for the seed, or ``batch``); return the
+    seed's results, the first decision's plans and the batch."""
+    batch = task.make_episodes(env_name, episodes, seed, multi_task) if batch is None else batch
     generator = torch.Generator().manual_seed(seed)
     began = time.perf_counter()
     decisions = run_episodes(planner, batch, task.control, generator)

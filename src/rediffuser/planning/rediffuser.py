@@ -115,6 +115,8 @@ class ReDiffuserPlanner:
             )
         require_same_diffuser(confidence.source, diffuser_identity(diffuser.diffusion), "the confidence model")
         horizon_gap = options.horizon_gap
+        if horizon_gap is None and diffuser.guide is not None:  # the value scores full-horizon plans only
+            horizon_gap = horizon
         if horizon_gap is None:
             horizon_gap = int(confidence.info.get("horizon_gap", min(task.confidence.horizon_gap, horizon)))
         trained = confidence.info.get("horizons") or [None]

@@ -1,0 +1,354 @@
+"""ReDiffuser on locomotion: the paper's Table 3 (BC, Diffuser, ReDiffuser) on the D4RL-style datasets, resumable.
+
+For every dataset: train (or reuse) the preset's Diffuser and value function, collect the value-guided historical
+decisions (``candidates`` samples at environment reset states, the top ``keep`` by value: the reference code;
+``keep = 1`` is the paper's sentence), train the confidence model, then for every seed run *paired* episodes (the
+same reset states, ``1000 * seed + k``) with
+
+* ``diffuser``: at every step, ``candidates`` value-guided plans from the current state, the first action of the
+  best by value executed (Diffuser's locomotion protocol); every executed decision is scored by the confidence
+  model (ReDiffuser with beta = 0 is exactly this planner, only annotated);
+* ``rediffuser``: value-embedded planning (Sec. 3.3.2, Eq. 10-11): the same candidates, the top ``k`` by value
+  kept, one drawn with probability ``softmax(-scaling * d)`` (the dataset's published k and scaling unless set).
+
+Each seed's result is written as soon as it exists and reused when the experiment runs again with the same
+settings (an interrupted experiment resumes; so do the training runs it starts).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from rediffuser._io import atomic_path, write_json_atomic
+from rediffuser.confidence import DecisionSet, collect_decisions, confidence_preset, train_confidence
+from rediffuser.confidence.identity import diffuser_identity
+from rediffuser.config import apply_overrides, doc, to_dict
+from rediffuser.data.hdf5 import load_d4rl
+from rediffuser.data.registry import recipe, resolve_dataset, write_locomotion
+from rediffuser.envs.locomotion import MAX_EPISODE_STEPS, LocomotionEpisodes
+from rediffuser.errors import ConfigError
+from rediffuser.evaluation.harness import rollout_seed
+from rediffuser.evaluation.loading import build_planner
+from rediffuser.evaluation.results import summarize_seeds
+from rediffuser.outputs import EXPERIMENT, claim_output
+from rediffuser.planning.diffuser import DiffuserPlanner
+from rediffuser.planning.options import PlannerOptions
+from rediffuser.planning.rediffuser import ReDiffuserPlanner, load_rediffuser_planner
+from rediffuser.tasks import Task, dataset_level, task_of_dataset
+from rediffuser.tasks.locomotion import ENVIRONMENTS, LEVELS
+from rediffuser.training.checkpoint import CHECKPOINT_DIR, load_checkpoint
+from rediffuser.training.runs import prepare_diffuser_run, prepare_value_run
+from rediffuser.training.trainer import same_run_setting
+
+DATASETS = tuple(f"{env}-{level}-v2" for level in LEVELS for env in ENVIRONMENTS)
+
+
+@dataclass
+class LocomotionExperimentConfig:
+    """Settings of the locomotion experiment (Table 3)."""
+
+    datasets: tuple[str, ...] = doc(DATASETS, "datasets to run (the nine D4RL-style names)")
+    seeds: tuple[int, ...] = doc((0, 1, 2), "evaluation seeds")
+    episodes: int = doc(10, "episodes per seed (the paper's 10)")
+    max_episode_steps: int = doc(MAX_EPISODE_STEPS, "steps after which an episode ends (1000 as D4RL)")
+    candidates: int = doc(64, "value-guided samples per decision, for both planners and the decisions")
+    sampler: str = doc("ddpm", "sampler of both planners: ddpm (the reference), ddim or dpm++2m")
+    sampling_steps: int | None = doc(None, "model calls of ddim / dpm++2m")
+    decisions: int = doc(4096, "historical decisions for the confidence model (the paper's 4,096)")
+    keep: int = doc(4, "decisions kept per reset state, the top ones by value (the reference code 4; paper 1)")
+    confidence_preset: str = doc("quick", "preset of the confidence model")
+    top_k: int | None = doc(None, "value-embedded planning's k (None: the dataset's published one)")
+    scaling: float | None = doc(None, "value-embedded planning's scaling (None: the dataset's published one)")
+    diffuser_overrides: tuple[str, ...] = field(default=(), metadata={"help": "overrides of the Diffuser preset"})
+    value_overrides: tuple[str, ...] = field(default=(), metadata={"help": "overrides of the value preset"})
+    dataset_size: int | None = doc(None, "transitions of a smaller training dataset (None: the full named one)")
+
+
+def experiment_preset(preset: str) -> LocomotionExperimentConfig:
+    """``quick`` (this machine: DPM-Solver++ 5 steps), ``paper`` (the published protocol) or ``tiny`` (tests)."""
+    if preset == "quick":
+        return LocomotionExperimentConfig(sampler="dpm++2m", sampling_steps=5)
+    if preset == "paper":
+        return LocomotionExperimentConfig(confidence_preset="paper")
+    if preset == "tiny":
+        steps = ("train.steps=20", "train.save_every=20", "train.log_every=10")
+        return LocomotionExperimentConfig(
+            datasets=("hopper-medium-v2",),
+            seeds=(0, 1),
+            episodes=2,
+            max_episode_steps=6,
+            candidates=4,
+            sampler="ddim",
+            sampling_steps=2,
+            decisions=8,
+            keep=2,
+            confidence_preset="tiny",
+            diffuser_overrides=steps,
+            value_overrides=steps,
+            dataset_size=3000,
+        )
+    raise ConfigError(f"unknown experiment preset '{preset}'; choose quick, paper or tiny")
+
+
+@dataclass
+class DatasetModels:
+    """What the planners of one dataset are built from."""
+
+    diffuser_dir: Path
+    value_dir: Path
+    confidence_dir: Path
+    decisions: DecisionSet
+    diffuser: DiffuserPlanner
+    rediffuser: ReDiffuserPlanner
+
+
+def _log(message: str) -> None:
+    print(message, flush=True)
+
+
+def training_data(name: str, config: LocomotionExperimentConfig, runs: Path, progress: bool) -> Path:
+    """The dataset's file: the cached named dataset, or a smaller one generated into ``runs`` (tests)."""
+    if config.dataset_size is None:
+        return resolve_dataset(name, progress=progress)
+    path = runs / f"{name}-{config.dataset_size}.hdf5"
+    if not path.exists():
+        with atomic_path(path, suffix=".hdf5") as tmp:
+            write_locomotion(tmp, recipe(name), size=config.dataset_size, progress=progress)
+    return path
+
+
+def _finished(folder: Path, wanted: dict[str, Any]) -> bool:
+    """Whether ``folder`` holds a run of exactly these settings that reached its last step (else: train it)."""
+    meta_path = folder / CHECKPOINT_DIR / "meta.json"
+    if not meta_path.exists():
+        return False
+    stored = load_checkpoint(folder).meta
+    if not same_run_setting(stored.get("config"), json.loads(json.dumps(wanted))):
+        raise ConfigError(
+            f"{folder} holds a run trained with other settings than this experiment asks for; pass another "
+            "--runs folder or move that run away"
+        )
+    return stored.get("step", 0) >= wanted["train"]["steps"]
+
+
+def ensure_models(
+    name: str, preset: str, config: LocomotionExperimentConfig, out: Path, runs: Path, device: torch.device,
+    progress: bool,
+) -> DatasetModels:  # fmt: skip
+    """Train (or reuse, or finish) the dataset's Diffuser, value function and confidence model."""
+    task = task_of_dataset(name)
+    diffuser_config = apply_overrides(task.diffuser_preset(preset), list(config.diffuser_overrides))
+    value_config = apply_overrides(task.value_preset(preset), list(config.value_overrides))
+    stem = name if config.dataset_size is None else f"{name}-{config.dataset_size}"
+    diffuser_dir, value_dir = runs / f"{stem}-{preset}-diffuser", runs / f"{stem}-{preset}-value"
+    data = None
+    if not _finished(diffuser_dir, to_dict(diffuser_config)):
+        _log(f"[{name}] training the {preset} Diffuser in {diffuser_dir}")
+        data = load_d4rl(training_data(name, config, runs, progress))
+        prepare_diffuser_run(
+            data, name, task.name, diffuser_config, diffuser_dir, device, progress=progress
+        ).trainer.fit()
+    if not _finished(value_dir, to_dict(value_config)):
+        _log(f"[{name}] training the {preset} value function in {value_dir}")
+        data = data or load_d4rl(training_data(name, config, runs, progress))
+        run = prepare_value_run(
+            data, name, task.name, value_config, value_dir, device, diffuser_checkpoint=diffuser_dir, progress=progress
+        )
+        run.trainer.fit()
+    diffuser = _diffuser_planner(diffuser_dir, value_dir, task, config, device)
+    decisions_path = out / name / "decisions.safetensors"
+    decisions = _ensure_decisions(name, task, config, diffuser, diffuser_dir, decisions_path, progress)
+    confidence_dir = runs / f"{stem}-{preset}-confidence"
+    _ensure_confidence(name, decisions, config, confidence_dir, device, progress)
+    options = PlannerOptions(
+        value=value_dir,
+        samples_per_horizon=config.candidates,
+        top_k=config.top_k,
+        beta=config.scaling,
+    ).resolved(task, name, confidence_planner=True)
+    rediffuser = load_rediffuser_planner(diffuser, confidence_dir / CHECKPOINT_DIR, task.name, options)
+    return DatasetModels(diffuser_dir, value_dir, confidence_dir / CHECKPOINT_DIR, decisions, diffuser, rediffuser)
+
+
+def _diffuser_planner(
+    diffuser_dir: Path, value_dir: Path, task: Task, config: LocomotionExperimentConfig, device: torch.device
+) -> DiffuserPlanner:
+    options = PlannerOptions(
+        sampler=config.sampler, steps=config.sampling_steps, candidates=config.candidates, value=value_dir
+    )
+    planner = build_planner("diffuser", diffuser_dir, task.env_ids[0], device, options)
+    assert isinstance(planner, DiffuserPlanner)
+    return planner
+
+
+def _ensure_decisions(
+    name: str, task: Task, config: LocomotionExperimentConfig, planner: DiffuserPlanner, diffuser_dir: Path,
+    path: Path, progress: bool,
+) -> DecisionSet:  # fmt: skip
+    """The value-guided historical decisions (collected unless a file of the same Diffuser and counts exists)."""
+    meta = load_checkpoint(diffuser_dir).meta
+    identity = diffuser_identity(planner.diffusion, meta)
+    if path.exists():
+        decisions = DecisionSet.load(path, task=task.name)
+        if (
+            len(decisions) == config.decisions
+            and decisions.samples_per_condition == config.keep
+            and decisions.source.get("weights_sha256") == identity["weights_sha256"]
+        ):
+            return decisions
+        _log(f"[{name}] {path} was collected with other settings or another Diffuser; collecting anew")
+    _log(f"[{name}] collecting {config.decisions} value-guided decisions (top {config.keep} of {config.candidates})")
+    decisions = collect_decisions(
+        planner, task, config.decisions, config.candidates, max(1, 256 // config.candidates),
+        torch.Generator().manual_seed(12345), progress=progress, source_meta=meta, keep=config.keep,
+    )  # fmt: skip
+    decisions.save(path)
+    return decisions
+
+
+def _ensure_confidence(
+    name: str, decisions: DecisionSet, config: LocomotionExperimentConfig, folder: Path, device: torch.device,
+    progress: bool,
+) -> None:  # fmt: skip
+    meta_path = folder / CHECKPOINT_DIR / "meta.json"
+    stored = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    trained_on = stored.get("info", {}).get("decisions", {})
+    wanted = confidence_preset(config.confidence_preset)
+    same = trained_on.get("fingerprint") == decisions.fingerprint() and stored.get("config") == json.loads(
+        json.dumps(to_dict(wanted))
+    )
+    if same and stored.get("step") in (None, stored.get("train_steps")):
+        return
+    if not same and folder.exists():  # the experiment's own run of other settings: start it afresh
+        shutil.rmtree(folder)
+    _log(f"[{name}] training the confidence model in {folder}")
+    train_confidence(decisions, wanted, folder, device, progress)
+
+
+def seed_settings(config: LocomotionExperimentConfig, models: DatasetModels) -> dict[str, Any]:
+    """Everything a seed's results depend on besides the seed; stored results are reused only when it matches."""
+    keys = ("episodes", "max_episode_steps", "candidates", "sampler", "sampling_steps")
+    settings: dict[str, Any] = {key: getattr(config, key) for key in keys}
+    settings["rediffuser"] = {k: models.rediffuser.describe()[k] for k in ("beta", "top_k", "selection")}
+    settings["decisions"] = models.decisions.fingerprint()
+    folders = {
+        "diffuser": models.diffuser_dir / CHECKPOINT_DIR,
+        "value": models.value_dir / CHECKPOINT_DIR,
+        "confidence": models.confidence_dir,
+    }
+    for role, folder in folders.items():
+        settings[role] = hashlib.sha256((folder / "weights.safetensors").read_bytes()).hexdigest()[:16]
+    return json.loads(json.dumps(settings))
+
+
+def run_seed(name: str, seed: int, config: LocomotionExperimentConfig, models: DatasetModels) -> dict[str, Any]:
+    """Both planners on the paired episodes of one seed (same reset states, same generator seed)."""
+    task = task_of_dataset(name)
+    env = task.env_ids[0]
+    scored_diffuser = ReDiffuserPlanner(
+        models.diffuser, models.rediffuser.confidence, beta=0.0, samples_per_horizon=config.candidates
+    )
+    variants = {}
+    for label, planner in (("diffuser", scored_diffuser), ("rediffuser", models.rediffuser)):
+        batch = LocomotionEpisodes(env, config.episodes, seed, max_steps=config.max_episode_steps)
+        result, _, _ = rollout_seed(planner, task, env, config.episodes, seed, batch=batch)
+        variants[label] = result
+    return {"dataset": name, "env": env, "seed": seed, "episodes": config.episodes, "variants": variants}
+
+
+def summarize(results: list[dict[str, Any]], bc_dir: Path | None = None) -> dict[str, Any]:
+    """Per dataset and planner: score statistics over seeds, falls, ms per step, beside the published columns."""
+    summary: dict[str, Any] = {}
+    for name in dict.fromkeys(r["dataset"] for r in results):
+        rows = [r for r in results if r["dataset"] == name]
+        task = task_of_dataset(name)
+        level = dataset_level(name) or ""
+        entry: dict[str, Any] = {"published": dict(task.published.get(level, {}))}
+        for label in ("diffuser", "rediffuser"):
+            seeds = [r["variants"][label] for r in rows]
+            stats = summarize_seeds([s["normalized_scores"] for s in seeds])
+            stats["falls"] = int(sum(s["falls"] for s in seeds))
+            stats["ms_per_step"] = 1000 * float(np.mean([s["timing"]["seconds_per_call"] for s in seeds]))
+            stats["per_seed_means"] = [float(np.mean(s["normalized_scores"])) for s in seeds]
+            entry[label] = stats
+        bc_path = None if bc_dir is None else bc_dir / f"{name}.json"
+        if bc_path is not None and bc_path.exists():
+            entry["bc"] = json.loads(bc_path.read_text())["overall"]
+        summary[name] = entry
+    return summary
+
+
+def table_markdown(summary: dict[str, Any], preset: str, config: LocomotionExperimentConfig) -> str:
+    """Table 3 beside the published columns (normalized score, mean +- spread across seeds)."""
+    lines = [
+        f"Locomotion, preset {preset}: {len(config.seeds)} seeds x {config.episodes} paired episodes, "
+        f"{config.candidates} candidates, sampler {config.sampler}"
+        + (f" ({config.sampling_steps} steps)" if config.sampling_steps else ""),
+        "",
+        "| dataset | BC (ours) | Diffuser (ours) | ReDiffuser (ours) | BC / Diffuser / ReDiffuser (paper) | "
+        "ms per step (Diffuser / ReDiffuser) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, entry in summary.items():
+        published = entry["published"]
+        paper = " / ".join(f"{published[k]:.1f}" if k in published else "-" for k in ("bc", "diffuser", "rediffuser"))
+        bc = f"{entry['bc']['mean']:.1f}" if "bc" in entry else "-"
+
+        def cell(stats: dict[str, Any]) -> str:
+            return f"{stats['mean']:.1f} ± {stats['std_across_seeds']:.1f}"
+
+        lines.append(
+            f"| {name} | {bc} | {cell(entry['diffuser'])} | {cell(entry['rediffuser'])} | {paper} | "
+            f"{entry['diffuser']['ms_per_step']:.0f} / {entry['rediffuser']['ms_per_step']:.0f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def run_experiment(
+    preset: str,
+    out: Path,
+    runs: Path,
+    device: torch.device,
+    config: LocomotionExperimentConfig | None = None,
+    progress: bool = True,
+    report: Callable[[str], None] = _log,
+    bc_dir: Path | None = Path("results/locomotion/bc"),
+) -> dict[str, Any]:
+    """Run (or resume) the experiment and write per-seed JSON, ``summary.json`` and ``tables.md``."""
+    config = config or experiment_preset(preset)
+    for name in config.datasets:
+        if name not in DATASETS:
+            raise ConfigError(f"'{name}' is not one of the locomotion datasets; choose from {', '.join(DATASETS)}")
+    claim_output(out, EXPERIMENT, quiet=True)
+    if not (out / "experiment.json").exists():  # marks the folder as this experiment's (resumable) output
+        write_json_atomic(out / "experiment.json", {"preset": preset, "config": config.__dict__})
+    results = []
+    for name in config.datasets:
+        models = ensure_models(name, preset, config, out, runs, device, progress)
+        settings = seed_settings(config, models)
+        for seed in config.seeds:
+            path = out / name / f"seed{seed}.json"
+            if path.exists():
+                stored = json.loads(path.read_text())
+                if stored.get("settings") == settings:
+                    results.append(stored)
+                    continue
+            report(f"[{name}] seed {seed}: {config.episodes} paired episodes")
+            result = run_seed(name, seed, config, models)
+            result["settings"] = settings
+            write_json_atomic(path, result)
+            results.append(result)
+    summary = summarize(results, bc_dir)
+    write_json_atomic(out / "summary.json", {"preset": preset, "config": config.__dict__, "summary": summary})
+    with atomic_path(out / "tables.md") as tmp:
+        tmp.write_text(table_markdown(summary, preset, config))
+    return summary

@@ -1,0 +1,43 @@
+"""The locomotion experiment (Table 3) on the tiny preset: paired episodes, published planning settings, resume."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from rediffuser.errors import ConfigError
+from rediffuser.experiments.locomotion import experiment_preset, run_experiment
+
+
+def test_tiny_locomotion_experiment_pairs_planners_and_resumes(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("REDIFFUSER_DATA", str(tmp_path / "data"))
+    out, runs = tmp_path / "out", tmp_path / "runs"
+    summary = run_experiment("tiny", out, runs, "cpu", progress=False, bc_dir=None)
+    entry = summary["hopper-medium-v2"]
+    assert entry["published"] == {"bc": 52.9, "diffuser": 92.9, "rediffuser": 100.2}
+    assert entry["diffuser"]["seeds"] == 2 and entry["rediffuser"]["episodes"] == 4
+    seed = json.loads((out / "hopper-medium-v2" / "seed0.json").read_text())
+    assert seed["settings"]["rediffuser"]["top_k"] == 2  # hopper-medium's published k and scaling
+    assert seed["settings"]["rediffuser"]["selection"] == {"rule": "guidance", "beta": 0.4}
+    diffuser, rediffuser = seed["variants"]["diffuser"], seed["variants"]["rediffuser"]
+    for variant in (diffuser, rediffuser):  # one executed decision per step, each with its value and confidence
+        assert [len(c) for c in variant["executed_confidences"]] == variant["lengths"]
+        assert [len(v) for v in variant["executed_values"]] == variant["lengths"]
+        assert all(c <= 0 for episode in variant["executed_confidences"] for c in episode)
+        assert max(variant["lengths"]) <= 6  # the tiny preset's episode cap
+    table = (out / "tables.md").read_text()
+    assert "| hopper-medium-v2 |" in table and "52.9 / 92.9 / 100.2" in table
+    capsys.readouterr()
+    again = run_experiment("tiny", out, runs, "cpu", progress=False, bc_dir=None)
+    assert "training" not in capsys.readouterr().out  # every model and seed reused
+    assert again == summary
+
+
+def test_locomotion_experiment_refuses_unknown_datasets_and_presets(tmp_path):
+    config = experiment_preset("tiny")
+    config.datasets = ("maze2d-umaze-v1",)
+    with pytest.raises(ConfigError, match="not one of the locomotion datasets"):
+        run_experiment("tiny", tmp_path / "out", tmp_path / "runs", "cpu", config, progress=False)
+    with pytest.raises(ConfigError, match="unknown experiment preset 'fast'"):
+        experiment_preset("fast")
