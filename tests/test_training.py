@@ -251,20 +251,92 @@ def test_hooks_see_every_log_row_and_add_metrics(tmp_path):
     assert seen == [10, 20, 30] and run.trainer.logged("probe") == [1.0, 2.0, 3.0]
 
 
-def test_data_parallel_ranks_draw_their_own_batches_and_only_rank_0_writes(tmp_path, monkeypatch):
-    import rediffuser.training.trainer as trainer_module
+def test_sharded_batches_rebuild_the_global_batch_and_weigh_uneven_slices():
+    from rediffuser.data.windows import Batch
+    from rediffuser.training.trainer import shard_batch
 
-    rank0 = _run(tmp_path, "rank0", _config(steps=20)).trainer
-    monkeypatch.setattr(trainer_module, "distributed_rank", lambda: (1, 2))
-    rank1 = _run(tmp_path, "rank1", _config(steps=20)).trainer
-    assert (rank0.rank, rank1.rank, rank1.world_size) == (0, 1, 2)
-    a = rank0.dataset.sample(8, copy_rng(rank0.rng)).trajectories
-    b = rank1.dataset.sample(8, copy_rng(rank1.rng)).trajectories
-    assert not torch.equal(a, b)  # per-rank window draws
-    assert not torch.equal(torch.randn(4, generator=rank0.generator), torch.randn(4, generator=rank1.generator))
-    rank1.fit()
-    assert rank1.step == 20 and not (tmp_path / "rank1" / "checkpoint").exists()
-    assert not (tmp_path / "rank1" / "metrics.jsonl").exists()
+    batch = Batch(torch.arange(6.0)[:, None, None], {0: torch.arange(6.0)[:, None]}, torch.arange(6.0)[:, None])
+    parts = [shard_batch(batch, rank, 2) for rank in range(2)]
+    assert torch.equal(torch.cat([p.trajectories for p, _ in parts]), batch.trajectories)
+    assert torch.equal(torch.cat([p.conditions[0] for p, _ in parts]), batch.conditions[0])
+    assert [p.shard for p, _ in parts] == [(0, 2), (1, 2)] and [w for _, w in parts] == [1.0, 1.0]
+    uneven = [shard_batch(Batch(torch.zeros(5, 1, 1), {}), rank, 2)[1] for rank in range(2)]
+    assert uneven == pytest.approx([0.8, 1.2])  # 2 and 3 rows of 5: the ranks' mean is the global mean
+    assert shard_batch(batch, 0, 1) == (batch, 1.0)
+    with pytest.raises(ConfigError, match="cannot be split over 8 processes"):
+        shard_batch(batch, 0, 8)
+
+
+def test_sharded_noise_is_the_global_batch_noise():
+    from rediffuser.diffusion.gaussian import noisy_training_input
+
+    diffusion = _run_model()
+    x0 = torch.randn(8, 8, 14)
+    whole = noisy_training_input(diffusion, x0, {}, torch.Generator().manual_seed(3))
+    halves = [noisy_training_input(diffusion, x0[r * 4 : (r + 1) * 4], {}, torch.Generator().manual_seed(3), (r, 2))
+              for r in range(2)]  # fmt: skip
+    for index in range(3):  # x_t, t and eps of the two slices are the global batch's
+        torch.testing.assert_close(torch.cat([h[index] for h in halves]), whole[index])
+
+
+def _run_model():
+    from rediffuser.config import DiffuserConfig, DiffusionConfig, ModelConfig
+    from rediffuser.diffusion.factory import build_diffusion
+
+    config = DiffuserConfig(ModelConfig(dim=8, dim_mults=(1, 2)), DiffusionConfig(8, 8))
+    return build_diffusion(config, 11, 3)
+
+
+def _torchrun(tmp_path, dataset, out, processes, steps, *extra):
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "REDIFFUSER_DIST_TIMEOUT": "60"}
+    command = [
+        sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", str(processes),
+        "-m", "rediffuser", "train", "diffuser", "--dataset", str(dataset), "--preset", "tiny", "--steps",
+        str(steps), "--out", str(out), "--no-progress", "--set", "train.log_every=5", "--set", "train.save_every=10",
+        "--device", "cpu", *extra,
+    ]  # fmt: skip
+    return subprocess.run(command, capture_output=True, text=True, env=env, timeout=300, cwd=tmp_path)
+
+
+def test_torchrun_two_processes_follow_one_process_and_resume_under_another_world_size(tmp_path):
+    from rediffuser.data.hdf5 import save_d4rl
+    from rediffuser.training.runs import load_diffusion_model
+
+    from synthetic import locomotion_like
+
+    dataset = save_d4rl(tmp_path / "hopper_toy-v2.hdf5", locomotion_like())
+    single = _torchrun(tmp_path, dataset, tmp_path / "one", 1, 20)
+    double = _torchrun(tmp_path, dataset, tmp_path / "two", 2, 20)
+    assert single.returncode == 0 and double.returncode == 0, single.stderr[-2000:] + double.stderr[-2000:]
+    assert double.stdout.count("trained to step 20") == 1  # rank 0 alone reports
+    losses = [[json.loads(line)["loss"] for line in (tmp_path / run / "metrics.jsonl").read_text().splitlines()]
+              for run in ("one", "two")]  # fmt: skip
+    assert len(losses[0]) == 4 and losses[0] == pytest.approx(losses[1], rel=1e-4)  # the same global batches
+    one, _ = load_diffusion_model(tmp_path / "one")
+    two, _ = load_diffusion_model(tmp_path / "two")  # a data-parallel checkpoint loads in one process
+    for a, b in zip(one.state_dict().values(), two.state_dict().values(), strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-3, atol=1e-5)
+    resumed = _torchrun(tmp_path, dataset, tmp_path / "two", 1, 30)  # the 2-process run, finished by 1 process
+    straight = _torchrun(tmp_path, dataset, tmp_path / "one", 2, 30)  # and the other way round
+    assert resumed.returncode == 0 and straight.returncode == 0, resumed.stderr[-2000:] + straight.stderr[-2000:]
+    tail = [[json.loads(line)["loss"] for line in (tmp_path / run / "metrics.jsonl").read_text().splitlines()][-2:]
+            for run in ("one", "two")]  # fmt: skip
+    assert tail[0] == pytest.approx(tail[1], rel=1e-3)
+    odd = _torchrun(tmp_path, dataset, tmp_path / "odd", 2, 5, "--set", "train.batch_size=5")
+    assert odd.returncode != 0 and "must be divisible by the 2 processes" in odd.stderr
+
+
+def test_commands_other_than_train_refuse_torchrun(monkeypatch, capsys):
+    from rediffuser.cli import main
+
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    with pytest.raises(SystemExit) as info:
+        main(["eval", "--checkpoint", "x", "--env", "hopper"])
+    assert info.value.code == 2 and "launch it without torchrun" in capsys.readouterr().err
 
 
 def copy_rng(rng):

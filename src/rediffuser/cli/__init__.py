@@ -43,6 +43,15 @@ def expand_multi_value_options(argv: list[str]) -> list[str]:
     return expanded
 
 
+def _refuse_torchrun_outside_training(argv: list[str]) -> None:
+    """Under ``torchrun`` only ``train`` runs data-parallel; every other command would run N times side by side."""
+    from rediffuser.training.trainer import refuse_torchrun
+
+    command = next((token for token in argv if not token.startswith("-")), None)
+    if command not in (None, "train"):
+        refuse_torchrun(f"rediffuser {command}")
+
+
 def _say_interrupted() -> None:
     print(INTERRUPTED, file=sys.stderr)
 
@@ -52,6 +61,7 @@ def main(argv: list[str] | None = None) -> None:
     argv = expand_multi_value_options(sys.argv[1:] if argv is None else list(argv))
     INVOCATION[:] = argv
     try:
+        _refuse_torchrun_outside_training(argv)
         code = app(args=argv, standalone_mode=False)
     except RediffuserError as error:
         print(f"error: {error}", file=sys.stderr)

@@ -41,7 +41,7 @@ from rediffuser.planning.diffuser import DiffuserPlanner
 from rediffuser.planning.options import PlannerOptions
 from rediffuser.planning.rediffuser import load_rediffuser_planner
 from rediffuser.training.runs import load_diffusion_model
-from rediffuser.training.trainer import pick_device
+from rediffuser.training.trainer import pick_device, setup_device
 
 CheckpointOption = Annotated[
     Path, typer.Option("--checkpoint", "--diffuser", help="Diffuser run or checkpoint folder.")
@@ -130,7 +130,7 @@ def train_confidence_command(
         require_same_diffuser(data.source, diffuser_identity(model, meta), f"the decisions file {decisions}")
     config = apply_overrides(confidence_preset(preset), overrides or [])
     out = claim_output(out or Path("runs") / f"{data.task}-{preset}-confidence", TRAINING_RUN)
-    _, history = train_confidence(data, config, out, pick_device(device), progress)
+    _, history = train_confidence(data, config, out, setup_device(device), progress)
     typer.echo(f"trained for {len(history)} epochs, last loss {history[-1]:.4g}; checkpoint: {out / 'checkpoint'}")
 
 

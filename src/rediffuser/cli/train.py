@@ -24,7 +24,7 @@ from rediffuser.hardware import resolve_precision
 from rediffuser.outputs import TRAINING_RUN, claim_output
 from rediffuser.presets import PRESETS, diffuser_preset, task_of, value_preset
 from rediffuser.training.runs import TrainingRun, prepare_diffuser_run, prepare_value_run
-from rediffuser.training.trainer import pick_device
+from rediffuser.training.trainer import Trainer, pick_device, setup_device
 
 DatasetOption = Annotated[
     str, typer.Option("--dataset", help="A D4RL-layout HDF5 file, or a known dataset name (e.g. maze2d-umaze-v1).")
@@ -73,7 +73,9 @@ def train_diffuser(
     out = claim_output(out or Path("runs") / f"{task}-{preset}-diffuser", TRAINING_RUN)
     data, name = open_dataset(dataset, progress)
     _fit(
-        prepare_diffuser_run(data, name, task, config, out, pick_device(device), task_goal(task), progress, tensorboard)
+        prepare_diffuser_run(
+            data, name, task, config, out, setup_device(device), task_goal(task), progress, tensorboard
+        )
     )
 
 
@@ -104,7 +106,7 @@ def train_value(
     out = claim_output(out or Path("runs") / f"{task}-{preset}-value", TRAINING_RUN)
     data, name = open_dataset(dataset, progress)
     goal = task_goal(task)
-    _fit(prepare_value_run(data, name, task, config, out, pick_device(device), goal, diffuser, progress, tensorboard))
+    _fit(prepare_value_run(data, name, task, config, out, setup_device(device), goal, diffuser, progress, tensorboard))
 
 
 @train_app.command("bc")
@@ -127,14 +129,16 @@ def train_bc(
     config = _configure(bc_preset(preset), steps, seed, overrides or [], precision, compile_, device)
     out = claim_output(out or Path("runs") / f"{task}-{preset}-bc", TRAINING_RUN)
     data, name = open_dataset(dataset, progress)
-    trainer = prepare_bc_run(data, name, task, config, out, pick_device(device), progress, tensorboard)
-    metrics = trainer.fit()
-    loss = f", last loss {metrics['loss']:.4f}" if metrics else ""
-    typer.echo(f"trained to step {trainer.step}{loss}; checkpoint: {trainer.checkpoint_dir}")
+    trainer = prepare_bc_run(data, name, task, config, out, setup_device(device), progress, tensorboard)
+    _report(trainer, trainer.fit())
 
 
 def _fit(run: TrainingRun) -> None:
     """Train to the end (resuming when the folder holds an interrupted run) and say where the checkpoint is."""
-    metrics = run.trainer.fit()
-    loss = f", last loss {metrics['loss']:.4f}" if metrics else ""
-    typer.echo(f"trained to step {run.trainer.step}{loss}; checkpoint: {run.trainer.checkpoint_dir}")
+    _report(run.trainer, run.trainer.fit())
+
+
+def _report(trainer: Trainer, metrics: dict[str, float]) -> None:
+    if trainer.rank == 0:  # one line per run, not per process
+        loss = f", last loss {metrics['loss']:.4f}" if metrics else ""
+        typer.echo(f"trained to step {trainer.step}{loss}; checkpoint: {trainer.checkpoint_dir}")

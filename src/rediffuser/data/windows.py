@@ -31,17 +31,20 @@ Conditions = dict[int, torch.Tensor]
 
 @dataclass
 class Batch:
-    """A training batch: normalized trajectories ``[B, H, A + O]``, their conditions and optional values."""
+    """A training batch: normalized trajectories ``[B, H, A + O]``, their conditions and optional values; under
+    data parallelism the rank's slice of the global batch, with the slice named in ``shard``."""
 
     trajectories: torch.Tensor
     conditions: Conditions
     values: torch.Tensor | None = None
+    shard: tuple[int, int] = (0, 1)  # (rank, world size): this batch is that slice of a global batch
 
     def to(self, device: torch.device | str) -> Batch:
         return Batch(
             trajectories=self.trajectories.to(device),
             conditions={k: v.to(device) for k, v in self.conditions.items()},
             values=None if self.values is None else self.values.to(device),
+            shard=self.shard,
         )
 
 

@@ -76,17 +76,25 @@ def noise_like(shape: tuple[int, ...], generator: torch.Generator, device: torch
 
 
 def noisy_training_input(
-    module: nn.Module, x0: torch.Tensor, conditions: Conditions, generator: torch.Generator
+    module: nn.Module,
+    x0: torch.Tensor,
+    conditions: Conditions,
+    generator: torch.Generator,
+    shard: tuple[int, int] = (0, 1),
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Forward noising (DDPM Eq. 4): draw ``t ~ U{0..T-1}`` and ``eps``, return ``(x_t, t, eps)``.
 
-    The conditions are inpainted into ``x_t``.
-
-    ``module`` carries the schedule buffers (``n_timesteps``, ``sqrt_alphas_cumprod``, ...).
+    The conditions are inpainted into ``x_t``. ``module`` carries the schedule buffers (``n_timesteps``,
+    ``sqrt_alphas_cumprod``, ...). With ``shard = (rank, world)``, ``x0`` is that slice of a global batch of
+    ``world`` equal slices: the steps and noise of the whole global batch are drawn and the slice's are used, so
+    data-parallel training sees the noise of the one-process run.
     """
+    rank, world = shard
     batch = x0.shape[0]
-    t = torch.randint(0, module.n_timesteps, (batch,), generator=generator, device=generator.device).to(x0.device)
-    noise = noise_like(tuple(x0.shape), generator, x0.device)
+    rows = slice(rank * batch, (rank + 1) * batch)
+    t = torch.randint(0, module.n_timesteps, (batch * world,), generator=generator, device=generator.device)
+    t = t[rows].to(x0.device)
+    noise = noise_like((batch * world, *x0.shape[1:]), generator, x0.device)[rows]
     x_t = _at(module.sqrt_alphas_cumprod, t) * x0 + _at(module.sqrt_one_minus_alphas_cumprod, t) * noise
     return apply_conditions(x_t, conditions, module.action_dim), t, noise
 
@@ -215,9 +223,12 @@ class GaussianDiffusion(nn.Module):
         return apply_conditions(x0, conditions, self.action_dim)
 
     # ---------------------------------------------------------------------------------------------- training
-    def loss(self, x0: torch.Tensor, conditions: Conditions, generator: torch.Generator) -> torch.Tensor:
-        """Weighted L2 between the network output and ``x_0`` (or ``eps``) at a uniformly drawn step (DDPM Eq. 14)."""
-        x_t, t, noise = noisy_training_input(self, x0, conditions, generator)
+    def loss(
+        self, x0: torch.Tensor, conditions: Conditions, generator: torch.Generator, shard: tuple[int, int] = (0, 1)
+    ) -> torch.Tensor:
+        """Weighted L2 between the network output and ``x_0`` (or ``eps``) at a uniformly drawn step (DDPM Eq. 14);
+        ``shard`` as in :func:`noisy_training_input`."""
+        x_t, t, noise = noisy_training_input(self, x0, conditions, generator, shard)
         output = self.model(x_t, t)
         if self.predict_epsilon:
             target = noise
@@ -413,8 +424,13 @@ class ValueDiffusion(nn.Module):
         return self.model(x, t)
 
     def loss(
-        self, x0: torch.Tensor, conditions: Conditions, values: torch.Tensor, generator: torch.Generator
+        self,
+        x0: torch.Tensor,
+        conditions: Conditions,
+        values: torch.Tensor,
+        generator: torch.Generator,
+        shard: tuple[int, int] = (0, 1),
     ) -> torch.Tensor:
         """MSE between ``J(x_t, t)`` and the target values, ``x_t`` drawn by forward noising at uniform t."""
-        x_t, t, _ = noisy_training_input(self, x0, conditions, generator)
+        x_t, t, _ = noisy_training_input(self, x0, conditions, generator, shard)
         return ((self.model(x_t, t) - values) ** 2).mean()

@@ -95,7 +95,7 @@ def prepare_diffuser_run(
         diffusion = build_diffusion(config, data.observation_dim, data.action_dim)
 
     def loss(batch: Any, generator: torch.Generator) -> torch.Tensor:
-        return diffusion.loss(batch.trajectories, batch.conditions, generator)
+        return diffusion.loss(batch.trajectories, batch.conditions, generator, batch.shard)
 
     meta = _run_meta("diffuser", task, config, windows, data, dataset_name)
     trainer = Trainer(diffusion, loss, windows, config.train, out_dir, meta, device, progress, tensorboard)
@@ -121,7 +121,7 @@ def prepare_value_run(
         value = build_value(config, data.observation_dim, data.action_dim)
 
     def loss(batch: Any, generator: torch.Generator) -> torch.Tensor:
-        return value.loss(batch.trajectories, batch.conditions, batch.values, generator)
+        return value.loss(batch.trajectories, batch.conditions, batch.values, generator, batch.shard)
 
     meta = _run_meta("value", task, config, windows, data, dataset_name)
     if diffuser_checkpoint is not None:

@@ -5,17 +5,24 @@ Resuming from the last checkpoint restores the weights, the EMA, Adam's moments,
 numpy one that draws windows and the torch one that draws diffusion steps and noise) and the position of a
 stateful batch source, so an interrupted run ends with the same weights as an uninterrupted one with the same seed.
 
-Ready for data-parallel training (``torchrun``, a model wrapped in ``DistributedDataParallel``): every rank draws
-its own batches and noise (seeds ``(seed, rank)``; rank 0 of a one-process run keeps the plain seed), the torch
-generator lives on the model's device, only rank 0 writes checkpoints and metrics, and the EMA and checkpoint keys
-are those of the unwrapped module.
+Data parallel (``torchrun --nproc-per-node N -m rediffuser train ...``, :func:`setup_device`): the loss runs inside
+``DistributedDataParallel`` (gloo on CPU, NCCL on GPUs). Every rank holds the same random generators and draws the
+same *global* batch (``train.batch_size`` rows, which the world size must divide) and the same noise for it, then
+trains on its own slice (:func:`shard_batch`); the gradients are averaged. So a run's batches and noise do not
+depend on the number of processes: N processes follow the one-process run up to float rounding, and a checkpoint
+resumes under any world size. Only rank 0 writes checkpoints, metrics and progress; the logged loss is the
+average over ranks; the EMA and checkpoint keys are those of the unwrapped module.
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
+import dataclasses
+import datetime
 import json
 import math
+import os
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -57,6 +64,83 @@ def distributed_rank() -> tuple[int, int]:
 def unwrap(model: nn.Module) -> nn.Module:
     """The module inside a ``DistributedDataParallel`` / ``DataParallel`` wrapper (the model itself otherwise)."""
     return model.module if isinstance(model, (nn.parallel.DistributedDataParallel, nn.DataParallel)) else model
+
+
+def launched_world_size() -> int:
+    """The number of processes ``torchrun`` started (its ``WORLD_SIZE``; 1 for a plain command)."""
+    try:
+        return int(os.environ.get("WORLD_SIZE", "1"))
+    except ValueError:
+        raise ConfigError(f"WORLD_SIZE={os.environ['WORLD_SIZE']!r} is not a number; launch with torchrun") from None
+
+
+def setup_device(name: str | None = "auto") -> torch.device:
+    """:func:`pick_device`, and under ``torchrun`` the process group: gloo for the CPU, NCCL for CUDA (each rank on
+    ``cuda:LOCAL_RANK``). Collectives time out after ``REDIFFUSER_DIST_TIMEOUT`` seconds (default 300), so a
+    killed rank ends the others with an error instead of a hang."""
+    device = pick_device(name)
+    if launched_world_size() <= 1 or (torch.distributed.is_available() and torch.distributed.is_initialized()):
+        return device
+    if not torch.distributed.is_available():
+        raise ConfigError("this PyTorch build has no torch.distributed; run without torchrun")
+    timeout = datetime.timedelta(seconds=float(os.environ.get("REDIFFUSER_DIST_TIMEOUT", "300")))
+    if device.type == "cuda":
+        local = int(os.environ.get("LOCAL_RANK", "0"))
+        if local >= torch.cuda.device_count():
+            raise ConfigError(
+                f"LOCAL_RANK {local} has no GPU ({torch.cuda.device_count()} visible); use --nproc-per-node "
+                f"<= {torch.cuda.device_count()}"
+            )
+        device = torch.device("cuda", local)
+        torch.cuda.set_device(device)
+    torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo", timeout=timeout)
+    return device
+
+
+def refuse_torchrun(command: str) -> None:
+    """Refuse a command that does not run data-parallel when ``torchrun`` launched several processes."""
+    if launched_world_size() > 1:
+        raise ConfigError(f"'{command}' runs in one process; launch it without torchrun (torchrun is for training)")
+
+
+def shard_batch(batch: Any, rank: int, world: int) -> tuple[Any, float]:
+    """This rank's slice of a global batch (every tensor field, and the tensors of dict fields, cut along rows) and
+    the weight ``world * rows / global rows`` that makes the ranks' averaged gradient the global batch's."""
+    if world == 1:
+        return batch, 1.0
+    first = next(v for v in (getattr(batch, f.name) for f in dataclasses.fields(batch)) if torch.is_tensor(v))
+    total = first.shape[0]
+    if total < world:
+        raise ConfigError(
+            f"a batch of {total} rows cannot be split over {world} processes; use a larger batch or fewer processes"
+        )
+    bounds = np.linspace(0, total, world + 1).round().astype(int)
+    rows = slice(int(bounds[rank]), int(bounds[rank + 1]))
+
+    def cut(value: Any) -> Any:
+        if torch.is_tensor(value):
+            return value[rows]
+        if isinstance(value, dict):
+            return {key: cut(item) for key, item in value.items()}
+        return value
+
+    changes = {f.name: cut(getattr(batch, f.name)) for f in dataclasses.fields(batch)}
+    if any(f.name == "shard" for f in dataclasses.fields(batch)):
+        changes["shard"] = (rank, world)
+    return dataclasses.replace(batch, **changes), world * (rows.stop - rows.start) / total
+
+
+class _LossModule(nn.Module):
+    """The model and its loss as one module, so that ``DistributedDataParallel`` sees the loss computation as a
+    forward pass (its gradient hooks are set up per forward)."""
+
+    def __init__(self, model: nn.Module, loss_fn: LossFn) -> None:
+        super().__init__()
+        self.model = model
+        self.loss_fn = loss_fn
+
+    def forward(self, batch: Any, generator: torch.Generator) -> torch.Tensor:
+        return self.loss_fn(batch, generator)
 
 
 def pick_device(name: str | None = "auto") -> torch.device:
@@ -134,6 +218,11 @@ class Trainer:
     ) -> None:
         _check_train_config(config)
         self.rank, self.world_size = distributed_rank()
+        if config.batch_size % self.world_size:
+            raise ConfigError(
+                f"train.batch_size {config.batch_size} is the global batch and must be divisible by the "
+                f"{self.world_size} processes; choose a multiple of {self.world_size} or another --nproc-per-node"
+            )
         if self.rank == 0:
             claim_output(out_dir, TRAINING_RUN, quiet=True)
         self.device = torch.device(device)
@@ -151,12 +240,18 @@ class Trainer:
             inner = unwrap(self.model)
             compile_module(getattr(inner, "model", inner))
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.learning_rate)
-        seed = config.seed if self.world_size == 1 else [config.seed, self.rank]
-        self.rng = np.random.default_rng(seed)
+        self.rng = np.random.default_rng(config.seed)  # the same on every rank: they draw one global batch
         if generator is None:
             generator_device = self.device if self.device.type == "cuda" else "cpu"
-            generator = torch.Generator(generator_device).manual_seed(config.seed + 1_000_003 * self.rank)
+            generator = torch.Generator(generator_device).manual_seed(config.seed)
         self.generator = generator
+        self.parallel: nn.Module | None = None
+        if self.world_size > 1:
+            self.parallel = nn.parallel.DistributedDataParallel(
+                _LossModule(self.model, loss_fn),
+                device_ids=[self.device.index] if self.device.type == "cuda" else None,
+                broadcast_buffers=False,
+            )
         self.step = 0
         self._pending_losses: list[float] = []  # losses since the last log row (kept across a resume)
         self.writer = _tensorboard_writer(self.out_dir) if tensorboard and self.rank == 0 else None
@@ -251,24 +346,35 @@ class Trainer:
     def train_step(self) -> float:
         """One optimizer step over ``gradient_accumulation`` batches; returns the mean loss."""
         self.model.train()
-        total = 0.0
-        for _ in range(self.config.gradient_accumulation):
-            batch = self.dataset.sample(self.config.batch_size, self.rng).to(self.device)
-            with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.config.bf16):
-                loss = self.loss_fn(batch, self.generator).float() / self.config.gradient_accumulation
-            if not torch.isfinite(loss):
-                raise DivergenceError(
-                    f"the training loss became {loss.item()} at step {self.step}; lower train.learning_rate "
-                    "(the last checkpoint is kept and resumes)"
-                )
-            loss.backward()
-            total += float(loss.detach())
+        total = torch.zeros((), device=self.device)
+        accumulation = self.config.gradient_accumulation
+        for micro in range(accumulation):
+            batch = self.dataset.sample(self.config.batch_size, self.rng)
+            batch, weight = shard_batch(batch, self.rank, self.world_size)
+            batch = batch.to(self.device)
+            syncing = self.parallel is None or micro == accumulation - 1
+            with (
+                contextlib.nullcontext() if syncing else self.parallel.no_sync(),  # type: ignore[union-attr]
+                torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.config.bf16),
+            ):
+                compute = self.loss_fn if self.parallel is None else self.parallel
+                loss = compute(batch, self.generator).float() * weight / accumulation
+                loss.backward()
+            total += loss.detach()
+        if self.world_size > 1:
+            torch.distributed.all_reduce(total)
+            total /= self.world_size
+        if not torch.isfinite(total):
+            raise DivergenceError(
+                f"the training loss became {total.item()} at step {self.step}; lower train.learning_rate "
+                "(the last checkpoint is kept and resumes)"
+            )
         self.optimizer.step()
         self.optimizer.zero_grad(set_to_none=True)
         self.step += 1
         if self.step % self.config.ema_every == 0:
             self.ema.update(unwrap(self.model), copy_only=self.step < self.config.ema_start)
-        return total
+        return float(total)
 
     def iterate(self) -> Iterator[tuple[int, dict[str, float]]]:
         """Train to ``config.steps``, yielding ``(step, metrics)`` every ``log_every`` steps."""
