@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -14,6 +14,11 @@ from rediffuser.experiments import locomotion as locomotion_experiment
 from rediffuser.experiments.maze2d import experiment_preset, run_experiment
 from rediffuser.outputs import EXPERIMENT, claim_output
 from rediffuser.training.trainer import pick_device
+
+
+def with_changes(config: Any, changes: dict[str, Any]) -> Any:
+    """The preset's config with the options the user gave (lists as tuples); options left unset keep the preset's."""
+    return dataclasses.replace(config, **{k: (tuple(v) if isinstance(v, list) else v) for k, v in changes.items() if v})
 
 
 @experiment_app.command("maze2d")
@@ -53,9 +58,7 @@ def maze2d(
         "sampling_steps": sampling_steps,
         "decisions": decisions,
     }
-    config = dataclasses.replace(
-        config, **{k: (tuple(v) if isinstance(v, list) else v) for k, v in changes.items() if v}
-    )
+    config = with_changes(config, changes)
     run_experiment(preset, out, runs, pick_device(device), config, progress)
     typer.echo((out / "tables.md").read_text())
     typer.echo(f"wrote {out / 'summary.json'}, {out / 'tables.md'} and the figures under {out}")
@@ -95,9 +98,7 @@ def locomotion(
         "sampler": sampler,
         "sampling_steps": sampling_steps,
     }
-    config = dataclasses.replace(
-        config, **{k: (tuple(v) if isinstance(v, list) else v) for k, v in changes.items() if v}
-    )
+    config = with_changes(config, changes)
     locomotion_experiment.run_experiment(preset, out, runs, pick_device(device), config, progress)
     typer.echo((out / "tables.md").read_text())
     typer.echo(f"wrote {out / 'summary.json'} and {out / 'tables.md'}")

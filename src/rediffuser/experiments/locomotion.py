@@ -39,7 +39,7 @@ from rediffuser.errors import ConfigError
 from rediffuser.evaluation.harness import rollout_seed
 from rediffuser.evaluation.loading import build_planner
 from rediffuser.evaluation.results import summarize_seeds
-from rediffuser.outputs import EXPERIMENT, claim_output
+from rediffuser.experiments._resume import open_experiment, store_result, stored_result
 from rediffuser.planning.diffuser import DiffuserPlanner
 from rediffuser.planning.options import PlannerOptions
 from rediffuser.planning.rediffuser import ReDiffuserPlanner, load_rediffuser_planner
@@ -328,24 +328,17 @@ def run_experiment(
     for name in config.datasets:
         if name not in DATASETS:
             raise ConfigError(f"'{name}' is not one of the locomotion datasets; choose from {', '.join(DATASETS)}")
-    claim_output(out, EXPERIMENT, quiet=True)
-    if not (out / "experiment.json").exists():  # marks the folder as this experiment's (resumable) output
-        write_json_atomic(out / "experiment.json", {"preset": preset, "config": config.__dict__})
+    open_experiment(out, preset, config)
     results = []
     for name in config.datasets:
         models = ensure_models(name, preset, config, out, runs, device, progress)
         settings = seed_settings(config, models)
         for seed in config.seeds:
             path = out / name / f"seed{seed}.json"
-            if path.exists():
-                stored = json.loads(path.read_text())
-                if stored.get("settings") == settings:
-                    results.append(stored)
-                    continue
-            report(f"[{name}] seed {seed}: {config.episodes} paired episodes")
-            result = run_seed(name, seed, config, models)
-            result["settings"] = settings
-            write_json_atomic(path, result)
+            result = stored_result(path, settings)
+            if result is None:
+                report(f"[{name}] seed {seed}: {config.episodes} paired episodes")
+                result = store_result(path, run_seed(name, seed, config, models), settings)
             results.append(result)
     summary = summarize(results, bc_dir)
     write_json_atomic(out / "summary.json", {"preset": preset, "config": config.__dict__, "summary": summary})

@@ -43,7 +43,7 @@ from rediffuser.evaluation.calibration import calibration_report, plot_reliabili
 from rediffuser.evaluation.loading import build_planner
 from rediffuser.evaluation.maze2d import execute_plans, goal_states, make_episodes
 from rediffuser.evaluation.results import summarize_seeds
-from rediffuser.outputs import EXPERIMENT, claim_output
+from rediffuser.experiments._resume import open_experiment, store_result, stored_result
 from rediffuser.planning.base import Plan
 from rediffuser.planning.diffuser import DiffuserPlanner
 from rediffuser.planning.fallback import ConfidenceFallback
@@ -539,9 +539,7 @@ def run_experiment(
     for mode in config.modes:
         if mode not in MODES:
             raise ConfigError(f"unknown mode '{mode}'; choose single or multi")
-    claim_output(out, EXPERIMENT, quiet=True)
-    if not (out / "experiment.json").exists():  # marks the folder as this experiment's (resumable) output
-        write_json_atomic(out / "experiment.json", {"preset": preset, "config": config.__dict__})
+    open_experiment(out, preset, config)
     results = []
     history: dict[str, np.ndarray] = {}
     for maze in config.mazes:
@@ -554,17 +552,13 @@ def run_experiment(
             for seed in config.seeds:
                 path = out / maze / mode / f"seed{seed}.json"
                 settings = seed_settings(config, models)
-                if path.exists():
-                    result = json.loads(path.read_text())
-                    if result.get("settings") == settings:
-                        results.append(result)
-                        continue
-                report(f"[{maze}/{mode}] seed {seed}: {config.episodes} paired episodes")
-                result, extras = run_seed(maze, mode, seed, config, diffuser, rediffuser, models.threshold)
-                result["settings"] = settings
-                write_json_atomic(path, result)
-                if seed == config.seeds[0]:
-                    plot_paired_paths(env_name_for(maze), extras, out / maze / f"figure4-{mode}.png")
+                result = stored_result(path, settings)
+                if result is None:
+                    report(f"[{maze}/{mode}] seed {seed}: {config.episodes} paired episodes")
+                    result, extras = run_seed(maze, mode, seed, config, diffuser, rediffuser, models.threshold)
+                    store_result(path, result, settings)
+                    if seed == config.seeds[0]:
+                        plot_paired_paths(env_name_for(maze), extras, out / maze / f"figure4-{mode}.png")
                 results.append(result)
     summary = summarize(results, history)
     write_json_atomic(out / "summary.json", {"preset": preset, "config": config.__dict__, "summary": summary})
