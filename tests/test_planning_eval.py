@@ -14,6 +14,7 @@ from rediffuser.data.hdf5 import save_d4rl
 from rediffuser.data.maze2d_generator import generate_maze2d
 from rediffuser.envs.maze2d import Maze2DEnv, goal_xy, normalized_score
 from rediffuser.envs.maze2d_control import maze2d_follow_actions
+from rediffuser.errors import ConfigError
 from rediffuser.evaluation.loading import build_planner
 from rediffuser.evaluation.maze2d import evaluate_maze2d
 from rediffuser.evaluation.results import strip_timing, summarize_seeds
@@ -174,3 +175,15 @@ def test_the_committed_umaze_ddim16_result_reproduces_with_the_shipped_checkpoin
     result = evaluate_maze2d(planner, "maze2d-umaze-v1", committed["episodes"], [0], progress=False)
     assert result["per_seed"][0]["raw_returns"] == committed["per_seed"][0]["raw_returns"]
     assert result["per_seed"][0]["normalized_mean"] == pytest.approx(committed["per_seed"][0]["normalized_mean"])
+
+
+def test_fall_warning_ranks_the_steps_before_a_fall():
+    from rediffuser.evaluation.calibration import fall_warning
+
+    confidences = [[-1.0, -1.0, -5.0, -6.0], [-1.0, -1.2, -0.9, -1.1]]  # episode 0 falls after its 4th step
+    report = fall_warning(confidences, [4, 4], [True, False], window=2)
+    assert report["auroc"] == 1.0 and report["steps_before_a_fall"] == 2 and report["steps"] == 8
+    assert report["mean_confidence_before_a_fall"] == -5.5
+    assert fall_warning(confidences, [4, 4], [False, False])["auroc"] is None  # no fall: nothing to predict
+    with pytest.raises(ConfigError, match="has 4 confidences"):
+        fall_warning(confidences, [5, 4], [True, False])

@@ -124,6 +124,7 @@ class LocomotionEpisodes:
             "normalized_scores": np.asarray(normalized_score(self.spec.name, self.returns)).round(4).tolist(),
             "lengths": self.lengths.tolist(),
             "falls": int(self.fell.sum()),
+            "fell": self.fell.tolist(),
             "forward_speed": float(self.forward_speed.mean()),
             "success_rate": float(np.mean(~self.fell & (self.lengths >= self.max_steps))),
         }

@@ -84,3 +84,30 @@ def plot_reliability(reports: dict[str, dict[str, Any]], out: str | Path, title:
         ax.set_title(title)
     fig.tight_layout()
     return save_figure(fig, out, dpi=100)
+
+
+def fall_warning(
+    confidences: list[list[float]], lengths: list[int], fell: list[bool], window: int = 20
+) -> dict[str, Any]:
+    """Does a low confidence of the executed decision announce a fall? (replanning tasks, one decision per step)
+
+    Every step of every episode is labelled positive when the episode falls within the next ``window`` steps;
+    the score is the negated confidence. Returns the AUROC (None without falls or without safe steps), the counts,
+    and the mean confidence of warned and of safe steps.
+    """
+    scores, labels = [], []
+    for episode, length, fall in zip(confidences, lengths, fell, strict=True):
+        if len(episode) != length:
+            raise ConfigError(f"an episode of {length} steps has {len(episode)} confidences; record one per step")
+        steps = np.arange(length)
+        labels.append(fall & (steps >= length - window))
+        scores.append(-np.asarray(episode, dtype=np.float64))
+    label, score = np.concatenate(labels).astype(bool), np.concatenate(scores)
+    return {
+        "window": window,
+        "auroc": auroc(score, label),
+        "steps": int(label.size),
+        "steps_before_a_fall": int(label.sum()),
+        "mean_confidence_before_a_fall": float(-score[label].mean()) if label.any() else None,
+        "mean_confidence_elsewhere": float(-score[~label].mean()) if (~label).any() else None,
+    }

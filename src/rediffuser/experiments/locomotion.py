@@ -36,6 +36,7 @@ from rediffuser.data.hdf5 import load_d4rl
 from rediffuser.data.registry import recipe, resolve_dataset, write_locomotion
 from rediffuser.envs.locomotion import MAX_EPISODE_STEPS, LocomotionEpisodes
 from rediffuser.errors import ConfigError
+from rediffuser.evaluation.calibration import fall_warning
 from rediffuser.evaluation.harness import rollout_seed
 from rediffuser.evaluation.loading import build_planner
 from rediffuser.evaluation.results import summarize_seeds
@@ -279,6 +280,11 @@ def summarize(results: list[dict[str, Any]], bc_dir: Path | None = None) -> dict
             stats["falls"] = int(sum(s["falls"] for s in seeds))
             stats["ms_per_step"] = 1000 * float(np.mean([s["timing"]["seconds_per_call"] for s in seeds]))
             stats["per_seed_means"] = [float(np.mean(s["normalized_scores"])) for s in seeds]
+            stats["fall_warning"] = fall_warning(
+                [c for s in seeds for c in s["executed_confidences"]],
+                [n for s in seeds for n in s["lengths"]],
+                [f for s in seeds for f in s["fell"]],
+            )
             entry[label] = stats
         bc_path = None if bc_dir is None else bc_dir / f"{name}.json"
         if bc_path is not None and bc_path.exists():
