@@ -13,7 +13,7 @@ from rediffuser.confidence.decisions import DecisionSet, decision_inputs
 from rediffuser.confidence.identity import diffuser_identity
 from rediffuser.config import apply_overrides
 from rediffuser.data.normalizers import normalizer_from_dict
-from rediffuser.errors import ConfigError
+from rediffuser.errors import CheckpointError, ConfigError
 from rediffuser.evaluation.harness import evaluate, rollout_seed
 from rediffuser.planning import DiffuserPlanner, PlannerOptions, ReDiffuserPlanner
 from rediffuser.tasks import Task, get_task, register_task, task_names, task_of_dataset, task_of_env
@@ -371,3 +371,17 @@ def test_value_embedded_selection_between_uniform_and_most_familiar(hopper_runs,
     for a, b in zip(plain, same, strict=True):  # beta = 0 is the Diffuser, exactly, only annotated
         np.testing.assert_array_equal(a.candidates, b.candidates)
         assert a.chosen == b.chosen and b.confidence is not None
+
+
+def test_the_shipped_hopper_models_load_by_name_and_pair():
+    from rediffuser.evaluation.loading import build_planner
+    from rediffuser.training.checkpoint import resolve_checkpoint_dir
+
+    folder = resolve_checkpoint_dir("shipped:hopper-medium-quick-diffuser")
+    assert folder.name == "hopper-medium-quick-diffuser" and (folder / "README.md").exists()
+    options = PlannerOptions(candidates=4, value="shipped:hopper-medium-quick-value", sampler="ddim", steps=2)
+    planner = build_planner("diffuser", "shipped:hopper-medium-quick-diffuser", "hopper", torch.device("cpu"), options)
+    plans = planner.plan(np.zeros((2, 11)) + 1.25 * np.eye(11)[0], None, torch.Generator().manual_seed(0))
+    assert plans[0].actions.shape == (32, 3) and plans[0].values.shape == (4,)
+    with pytest.raises(CheckpointError, match="no shipped checkpoint 'nothing'"):
+        resolve_checkpoint_dir("shipped:nothing")

@@ -120,8 +120,16 @@ def save_checkpoint(
     return folder
 
 
+SHIPPED_PREFIX = "shipped:"
+
+
 def resolve_checkpoint_dir(path: str | os.PathLike[str]) -> Path:
-    """Accept a checkpoint folder or a run folder that contains ``checkpoint/``."""
+    """Accept a checkpoint folder, a run folder that contains ``checkpoint/``, or ``shipped:NAME`` (a checkpoint
+    that ships in the package, :data:`rediffuser.assets.SHIPPED`)."""
+    if str(path).startswith(SHIPPED_PREFIX):
+        from rediffuser.assets import shipped_checkpoint
+
+        return shipped_checkpoint(str(path)[len(SHIPPED_PREFIX) :])
     path = Path(path).expanduser()
     if (path / "meta.json").exists():
         return path
