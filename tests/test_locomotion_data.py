@@ -146,7 +146,7 @@ def test_cli_generate_with_a_user_actor(tmp_path, capsys, monkeypatch):
     assert (tmp_path / "w.hdf5.sha256").is_file()
     save_d4rl(tmp_path / "copy.hdf5", data)  # the written file round-trips through the D4RL loader
     with pytest.raises(SystemExit) as done:
-        main(["data", "generate", "halfcheetah-medium-replay-v2", "--no-progress"])  # no halfcheetah run shipped yet
+        main(["data", "generate", "halfcheetah-expert-v2", "--no-progress"])  # no halfcheetah expert shipped yet
     assert done.value.code == 2
 
 
