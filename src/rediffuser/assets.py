@@ -12,6 +12,7 @@ SHIPPED = {
     "maze2d-umaze-quick-confidence": "checkpoints/maze2d-umaze-quick-confidence",
     "hopper-medium-quick-diffuser": "checkpoints/hopper-medium-quick-diffuser",
     "hopper-medium-quick-value": "checkpoints/hopper-medium-quick-value",
+    "hopper-medium-quick-confidence": "checkpoints/hopper-medium-quick-confidence",
 }
 
 
