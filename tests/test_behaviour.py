@@ -144,6 +144,7 @@ def test_behaviour_run_refuses_other_settings_and_foreign_folders(tmp_path):
 
 def test_packed_run_resumes_elsewhere_on_a_rebuilt_buffer(tmp_path):
     from rediffuser.behaviour.sac import BehaviourRun, build_learner, pack_run, read_curve
+    from rediffuser.data.locomotion_generator import generate_replay_dataset
 
     BehaviourRun(tiny_config(64), tmp_path / "run").train()
     summary = pack_run(tmp_path / "run", tmp_path / "pack", every=32)
@@ -153,7 +154,7 @@ def test_packed_run_resumes_elsewhere_on_a_rebuilt_buffer(tmp_path):
     assert not (tmp_path / "pack" / "replay").exists()  # the buffer does not travel
     with pytest.raises(CheckpointError, match="--rebuild-replay"):
         BehaviourRun(tiny_config(96), tmp_path / "pack").train()
-    rows = BehaviourRun(tiny_config(96), tmp_path / "pack").train(rebuild_replay=True)
+    rows = BehaviourRun(tiny_config(96), tmp_path / "pack").train(rebuild_replay=generate_replay_dataset)
     assert [row["step"] for row in rows] == [96]
     assert [row["step"] for row in read_curve(tmp_path / "pack" / "curve.jsonl")] == [32, 64, 96]
     rebuilds = json.loads((tmp_path / "pack" / "replay_rebuilds.json").read_text())
@@ -168,4 +169,4 @@ def test_packed_run_resumes_elsewhere_on_a_rebuilt_buffer(tmp_path):
     with pytest.raises(CheckpointError, match="snapshot at step 32"):
         (tmp_path / "pack" / "snapshots" / "actor-step0000032.safetensors").unlink()
         shutil.rmtree(tmp_path / "pack" / "replay")
-        BehaviourRun(tiny_config(128), tmp_path / "pack").train(rebuild_replay=True)
+        BehaviourRun(tiny_config(128), tmp_path / "pack").train(rebuild_replay=generate_replay_dataset)

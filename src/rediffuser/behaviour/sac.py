@@ -16,8 +16,8 @@ complete snapshot and reproduces the uninterrupted run bit for bit (same machine
 
 A run that must outlive its machine is packed (:func:`pack_run`: config, curve, state and a sparse set of
 snapshots, a few MB, small enough to commit); resuming a pack rebuilds the replay buffer by rolling out those
-snapshots in order (:func:`rebuild_replay_buffer`, the medium-replay recipe), so the learner continues exactly but on an
-approximate buffer; ``replay_rebuilds.json`` records each such resume.
+snapshots in order (:func:`rebuild_replay_buffer`, the medium-replay recipe), so the learner continues exactly
+but on an approximate buffer; ``replay_rebuilds.json`` records each such resume.
 
 One gradient update per environment step, as D4RL's SAC; ``updates_every`` collects that many steps and then
 runs that many updates in one compiled call (same update-to-data ratio, less Python overhead).
@@ -288,18 +288,24 @@ def _replay_snapshots(run: BehaviourRun, stop: int) -> list[TanhGaussianActor]:
     return actors
 
 
-def rebuild_replay_buffer(learner: Any, run: BehaviourRun, stop: int, progress: bool = True) -> dict[str, Any]:
+ReplayRollout = Callable[..., tuple[Any, dict[str, Any]]]
+"""``(snapshots, env, name, random_steps, until_step, seed, progress) -> (dataset, stats)``: rolls snapshots out as
+one stream (:func:`rediffuser.data.locomotion_generator.generate_replay_dataset`; passed in, since the data layer
+builds on this one)."""
+
+
+def rebuild_replay_buffer(
+    learner: Any, run: BehaviourRun, stop: int, rollout: ReplayRollout, progress: bool = True
+) -> dict[str, Any]:
     """Refill the learner's buffer with an approximation of what it held at ``stop``.
 
     Uniform actions up to the first kept snapshot (the warm-up's end), then each kept snapshot (sampled actions)
-    until the next, episodes running across the switches (``generate_replay_dataset``, the medium-replay recipe).
+    until the next, episodes running across the switches (``rollout``: the medium-replay recipe).
     Writes the replay chunks (later resumes are exact again) and appends the record to ``replay_rebuilds.json``.
     """
-    from rediffuser.data.locomotion_generator import generate_replay_dataset
-
     config, buffer = run.config, learner.replay_buffer
     actors = _replay_snapshots(run, stop)
-    dataset, stats = generate_replay_dataset(
+    dataset, stats = rollout(
         actors, config.env, f"{config.env} replay", _first_snapshot_step(config), stop, seed=config.seed + 7919,
         progress=progress,
     )  # fmt: skip
@@ -447,12 +453,12 @@ class BehaviourRun:
             )
 
     def train(
-        self, progress: Callable[[dict[str, Any]], None] | None = None, rebuild_replay: bool = False
+        self, progress: Callable[[dict[str, Any]], None] | None = None, rebuild_replay: ReplayRollout | None = None
     ) -> list[dict[str, Any]]:
         """Train (or resume) to ``config.steps``; returns the learning-curve rows written by this call.
 
-        ``rebuild_replay``: when the replay chunks are missing (a packed run), refill the buffer from the
-        snapshots (:func:`rebuild_replay_buffer`) instead of refusing.
+        ``rebuild_replay``: when the replay chunks are missing (a packed run), refill the buffer by rolling the
+        snapshots out with this function (:func:`rebuild_replay_buffer`) instead of refusing.
         """
         self.check_config()
         config = self.config
@@ -470,9 +476,9 @@ class BehaviourRun:
             try:
                 _restore_replay(learner, self.out / "replay", start)
             except CheckpointError:
-                if not rebuild_replay:
+                if rebuild_replay is None:
                     raise
-                rebuild_replay_buffer(learner, self, start, progress=progress is not None)
+                rebuild_replay_buffer(learner, self, start, rebuild_replay, progress=progress is not None)
         versions = library_versions()
         rows = []
         spec = locomotion_spec(config.env)

@@ -71,7 +71,9 @@ def train(
             f"  falls {row['falls']}/{config.eval_episodes}  {row['steps_per_second']:.0f} steps/s  ETA {_eta(eta)}"
         )
 
-    run.train(progress=report, rebuild_replay=rebuild_replay)
+    from rediffuser.data.locomotion_generator import generate_replay_dataset
+
+    run.train(progress=report, rebuild_replay=generate_replay_dataset if rebuild_replay else None)
     typer.echo(f"done: {config.steps} steps; actors in {run.out / 'snapshots'}, curve in {run.out / 'curve.jsonl'}")
 
 

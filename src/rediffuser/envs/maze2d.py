@@ -184,6 +184,11 @@ def goal_xy(maze: str) -> np.ndarray:
     return cell_to_xy(goal_cell(maze))
 
 
+def maze_goal(task: Any) -> np.ndarray:
+    """The goal ``(x, y)`` of a Maze2D task (its ``fixed_goal`` entry point): the goal cell's centre, float64."""
+    return np.asarray(goal_xy(task.name.removeprefix("maze2d-")), dtype=np.float64)
+
+
 def wall_boxes(maze: str) -> np.ndarray:
     """Wall boxes in observation coordinates, ``(n, 4)`` rows ``(x_min, x_max, y_min, y_max)``.
 

@@ -7,8 +7,6 @@ the RND boxes and decision counts of the reference, p = 0.2 / 0.4 / 0.6 and beta
 
 from __future__ import annotations
 
-from typing import Any
-
 from rediffuser.config import DataConfig, DiffuserConfig, DiffusionConfig, ModelConfig, TrainConfig
 from rediffuser.tasks.base import ConfidenceSpec, ControlScheme, Task, register_task
 
@@ -69,15 +67,6 @@ def maze2d_preset(task: Task, preset: str) -> DiffuserConfig:
     )
 
 
-def maze_goal(task: Task) -> Any:
-    """The maze's goal ``(x, y)``: the centre of its goal cell (the environment's single-task target)."""
-    import numpy as np
-
-    from rediffuser.envs.maze2d import goal_xy
-
-    return np.asarray(goal_xy(task.name.removeprefix("maze2d-")), dtype=np.float64)
-
-
 def tiny_train() -> TrainConfig:
     """Seconds-long training for tests (shared by every task's ``tiny`` preset)."""
     return TrainConfig(
@@ -111,7 +100,7 @@ def _maze_task(maze: str) -> Task:
         episodes="rediffuser.envs.maze2d_control:Maze2DEpisodes",
         presets="rediffuser.tasks.maze2d:maze2d_preset",
         published=PUBLISHED[maze],
-        fixed_goal="rediffuser.tasks.maze2d:maze_goal",
+        fixed_goal="rediffuser.envs.maze2d:maze_goal",
     )
 
 
