@@ -278,7 +278,8 @@ def summarize(results: list[dict[str, Any]], bc_dir: Path | None = None) -> dict
             seeds = [r["variants"][label] for r in rows]
             stats = summarize_seeds([s["normalized_scores"] for s in seeds])
             stats["falls"] = int(sum(s["falls"] for s in seeds))
-            stats["ms_per_step"] = 1000 * float(np.mean([s["timing"]["seconds_per_call"] for s in seeds]))
+            stats["ms_per_decision"] = 1000 * float(np.mean([s["timing"]["seconds_per_decision"] for s in seeds]))
+            stats["ms_per_call"] = 1000 * float(np.mean([s["timing"]["seconds_per_call"] for s in seeds]))
             stats["per_seed_means"] = [float(np.mean(s["normalized_scores"])) for s in seeds]
             stats["fall_warning"] = fall_warning(
                 [c for s in seeds for c in s["executed_confidences"]],
@@ -301,7 +302,7 @@ def table_markdown(summary: dict[str, Any], preset: str, config: LocomotionExper
         + (f" ({config.sampling_steps} steps)" if config.sampling_steps else ""),
         "",
         "| dataset | BC (ours) | Diffuser (ours) | ReDiffuser (ours) | BC / Diffuser / ReDiffuser (paper) | "
-        "ms per step (Diffuser / ReDiffuser) |",
+        "ms per decision, batched (Diffuser / ReDiffuser) |",
         "|---|---|---|---|---|---|",
     ]
     for name, entry in summary.items():
@@ -314,7 +315,7 @@ def table_markdown(summary: dict[str, Any], preset: str, config: LocomotionExper
 
         lines.append(
             f"| {name} | {bc} | {cell(entry['diffuser'])} | {cell(entry['rediffuser'])} | {paper} | "
-            f"{entry['diffuser']['ms_per_step']:.0f} / {entry['rediffuser']['ms_per_step']:.0f} |"
+            f"{entry['diffuser']['ms_per_decision']:.0f} / {entry['rediffuser']['ms_per_decision']:.0f} |"
         )
     return "\n".join(lines) + "\n"
 
