@@ -221,7 +221,8 @@ def test_value_guidance_end_to_end_ranks_candidates_by_value(hopper_runs):
         assert plan.chosen == int(np.argmax(plan.values)) and before.chosen == 0
 
 
-def test_top_k_by_value_limits_the_confidence_choice(hopper_runs, tmp_path):
+def _guided_with_confidence(hopper_runs, tmp_path):
+    """The tiny hopper Diffuser guided by its value (8 candidates) and a confidence model of its own decisions."""
     from rediffuser.evaluation.loading import build_planner
 
     diffuser_dir, value_dir, data = hopper_runs
@@ -231,6 +232,11 @@ def test_top_k_by_value_limits_the_confidence_choice(hopper_runs, tmp_path):
     decisions = _own_decisions(get_task("hopper"), guided)
     config = apply_overrides(confidence_preset("tiny"), ["data.horizon_gap=8"])
     confidence, _ = train_confidence(decisions, config, tmp_path / "rnd", progress=False)
+    return guided, confidence, value_dir, data
+
+
+def test_top_k_by_value_limits_the_confidence_choice(hopper_runs, tmp_path):
+    guided, confidence, value_dir, data = _guided_with_confidence(hopper_runs, tmp_path)
     options = PlannerOptions(value=value_dir, samples_per_horizon=8, top_k=2, selection="reference-softmax", beta=1.0)
     with pytest.raises(ConfigError, match="the value model scores plans of horizon 8 only"):
         ReDiffuserPlanner(guided, confidence, options.with_(horizon_gap=4))
@@ -340,15 +346,7 @@ def test_published_planning_settings_follow_the_dataset():
 
 
 def test_value_embedded_selection_between_uniform_and_most_familiar(hopper_runs, tmp_path):
-    from rediffuser.evaluation.loading import build_planner
-
-    diffuser_dir, value_dir, data = hopper_runs
-    guided = build_planner(
-        "diffuser", diffuser_dir, "hopper", torch.device("cpu"), PlannerOptions(candidates=8, value=value_dir)
-    )
-    decisions = _own_decisions(get_task("hopper"), guided)
-    config = apply_overrides(confidence_preset("tiny"), ["data.horizon_gap=8"])
-    confidence, _ = train_confidence(decisions, config, tmp_path / "rnd", progress=False)
+    guided, confidence, value_dir, data = _guided_with_confidence(hopper_runs, tmp_path)
     options = PlannerOptions(value=value_dir, samples_per_horizon=8, top_k=3, beta=1.0)
     planner = ReDiffuserPlanner(guided, confidence, options)
     assert planner.rule.name == "guidance"  # locomotion's rule: softmax(-scaling d) over the top k
