@@ -88,9 +88,9 @@ def test_a_second_task_of_the_same_name_is_refused():
         register_task(dataclasses.replace(hopper, observation_dim=12))
 
 
-def test_kuka_says_its_environment_is_missing():
-    with pytest.raises(ConfigError, match="KUKA stacking environment is not built yet"):
-        get_task("kuka").make_episodes("kuka-stacking-v0", 2, 0)
+def test_kuka_builds_its_episode_batch_through_the_registry():
+    batch = get_task("kuka").make_episodes("kuka-stacking-v0", 2, 0)
+    assert batch.observations.shape == (2, 39) and batch.max_steps == 3 * 128
 
 
 # --------------------------------------------------------------------------------------------- harness

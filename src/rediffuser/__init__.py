@@ -8,6 +8,6 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
-from rediffuser._registration import register_maze2d as _register_maze2d  # gymnasium.make works after import
+from rediffuser._registration import register_all as _register_all  # gymnasium.make works after import
 
-_register_maze2d()
+_register_all()

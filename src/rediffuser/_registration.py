@@ -1,7 +1,8 @@
 """The Gymnasium ids this package provides, registered on ``import rediffuser`` (needs only Gymnasium).
 
 ``rediffuser/maze2d-{umaze,medium,large}-v1`` (sparse reward) and ``rediffuser/maze2d-*-dense-v1``, with D4RL's
-time limits 300 / 600 / 800 steps. The environment classes are imported only when ``gymnasium.make`` builds one.
+time limits 300 / 600 / 800 steps; ``rediffuser/kuka-stacking-v0`` (pybullet, 3 plans of 128 states). The
+environment classes are imported only when ``gymnasium.make`` builds one.
 """
 
 from __future__ import annotations
@@ -27,3 +28,14 @@ def register_maze2d() -> list[str]:
                 )
             ids.append(env_id)
     return ids
+
+
+KUKA_ID = "rediffuser/kuka-stacking-v0"
+
+
+def register_all() -> list[str]:
+    """Register every id this package provides (Maze2D and KUKA stacking; idempotent); return the ids."""
+    ids = register_maze2d()
+    if KUKA_ID not in registry:
+        register(id=KUKA_ID, entry_point="rediffuser.envs.kuka:KukaStackingEnv", max_episode_steps=3 * 128)
+    return [*ids, KUKA_ID]

@@ -41,6 +41,7 @@ class DiffusionConfig:
     clip_denoised: bool = doc(False, "clip predicted x0 to [-1, 1] (limits normalizer)")
     action_weight: float = doc(10.0, "loss weight of the first action")
     loss_discount: float = doc(1.0, "per-step discount of the loss weights")
+    loss: str = doc("l2", "training loss on the network output: l2 (Diffuser) or l1 (the reference's KUKA model)")
 
 
 @dataclass
@@ -48,7 +49,11 @@ class DataConfig:
     """How windows are cut from the dataset."""
 
     normalizer: str = doc("gaussian", "per-dimension normalizer: gaussian or limits")
-    windows: str = doc("padded", "window kind: padded (locomotion) or goal (Maze2D: first and last state)")
+    windows: str = doc(
+        "padded",
+        "window kind: padded (locomotion), goal (Maze2D: first and last state) or ends (KUKA: every window inside "
+        "a demonstration, conditioned on its first, last or both states, a third each)",
+    )
     max_path_length: int = doc(1000, "episodes longer than this are cut into pieces")
     maze2d_resegment: bool = doc(False, "Maze2D: end a path where the agent leaves the goal (ignore timeouts)")
     termination_penalty: float = doc(-100.0, "added to the last reward of terminated episodes (value targets)")

@@ -36,12 +36,16 @@ def generate(
         str,
         typer.Argument(
             help="Dataset to generate: maze2d-umaze / -medium / -large (-v1 optional), or <env>-<level>-v2 with env "
-            "hopper, walker2d, halfcheetah and level medium, expert, medium-expert, medium-replay."
+            "hopper, walker2d, halfcheetah and level medium, expert, medium-expert, medium-replay, or kuka-stacking."
         ),
     ],
     size: Annotated[
         int | None,
-        typer.Option("--size", help="Number of transitions (default D4RL's: Maze2D 1M / 2M / 4M, locomotion 1M)."),
+        typer.Option(
+            "--size",
+            help="Number of transitions (default D4RL's: Maze2D 1M / 2M / 4M, locomotion 1M); for kuka-stacking the "
+            "number of pick-and-place demonstrations (default 12,000, about the reference's 11,649).",
+        ),
     ] = None,
     seed: Annotated[
         int, typer.Option("--seed", help="Random seed for resets, targets, waypoint and action noise.")
@@ -62,16 +66,28 @@ def generate(
             "of the shipped one; the file then goes beside the cache under a tagged name.",
         ),
     ] = None,
+    workers: Annotated[
+        int | None,
+        typer.Option("--workers", help="kuka-stacking: worker processes building towers (default: one per core)."),
+    ] = None,
     progress: ProgressOption = True,
 ) -> None:
     """Generate a dataset offline: Maze2D with D4RL's waypoint-expert recipe, locomotion by rolling out a
-    behaviour actor with sampled actions (D4RL's layout and flags)."""
+    behaviour actor with sampled actions (D4RL's layout and flags), KUKA stacking with the inverse-kinematics
+    expert (in parallel; a validation JSON beside the file)."""
     from rediffuser.data.maze2d_generator import check_size, write_maze2d
     from rediffuser.data.registry import recipe, record_checksum
 
     known = recipe(name)
+    if workers is not None and known.family != "kuka":
+        raise ConfigError("--workers applies to kuka-stacking only; the other generators run in one process")
     if known.family == "locomotion":
         _generate_locomotion(known, size, seed, out, actor, progress)
+        return
+    if known.family == "kuka":
+        if actor is not None:
+            raise ConfigError("--actor applies to the locomotion datasets only; KUKA uses the IK expert")
+        _generate_kuka(known, size, seed, out, workers, progress)
         return
     if actor is not None:
         raise ConfigError("--actor applies to the locomotion datasets only; Maze2D uses the waypoint expert")
@@ -102,6 +118,25 @@ def _generate_locomotion(known, size: int | None, seed: int, out: Path | None, a
     record_checksum(target)
     summary = ", ".join(f"{k} {v:.1f}" if isinstance(v, float) else f"{k} {v}" for k, v in stats.items())
     typer.echo(f"wrote {target} ({target.stat().st_size / 2**20:.1f} MB): {summary}")
+
+
+def _generate_kuka(known, size: int | None, seed: int, out: Path | None, workers: int | None, progress: bool):
+    import json
+
+    from rediffuser._io import write_json_atomic
+    from rediffuser.data.kuka_generator import write_kuka
+    from rediffuser.data.registry import record_checksum
+
+    size = known.size if size is None else size
+    if size < 1:
+        raise ConfigError(f"--size must be at least 1 demonstration, got {size}")
+    target = claim_output(out if out is not None else _default_out(known.name, size, seed), DATASET)
+    path, stats = write_kuka(target, size, seed, workers, progress)
+    record_checksum(path)
+    validation = path.with_name(path.name.removesuffix(".hdf5") + ".validation.json")
+    write_json_atomic(validation, {"dataset": str(path), "seed": seed, **stats})
+    typer.echo(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in stats.items()}))
+    typer.echo(f"wrote {path} ({path.stat().st_size / 2**20:.1f} MB) and {validation}")
 
 
 @data_app.command("export")

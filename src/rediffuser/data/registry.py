@@ -25,6 +25,9 @@ import h5py
 import numpy as np
 
 from rediffuser.data.hdf5 import REQUIRED_KEYS, load_d4rl
+from rediffuser.data.kuka_generator import DATASET_NAME as KUKA_DATASET
+from rediffuser.data.kuka_generator import DEFAULT_OPERATIONS as KUKA_OPERATIONS
+from rediffuser.data.kuka_generator import GENERATOR_VERSION as KUKA_GENERATOR_VERSION
 from rediffuser.data.locomotion_generator import GENERATOR_VERSION as LOCOMOTION_GENERATOR_VERSION
 from rediffuser.data.maze2d_generator import (
     COMPLETE_ATTR,
@@ -45,8 +48,9 @@ MAZE2D_INFO_KEYS: tuple[str, ...] = ("infos/goal", "infos/qpos", "infos/qvel")
 class DatasetRecipe:
     """How a named dataset is made: its family's generator, size (a cap for medium-expert) and seed.
 
-    ``family`` is ``maze2d`` (waypoint expert) or ``locomotion`` (a shipped behaviour actor rolled out; ``env``
-    and ``level`` name it: medium, expert, or medium-expert, D4RL's concatenation of the two).
+    ``family`` is ``maze2d`` (waypoint expert), ``locomotion`` (a shipped behaviour actor rolled out; ``env``
+    and ``level`` name it: medium, expert, or medium-expert, D4RL's concatenation of the two) or ``kuka`` (the
+    inverse-kinematics expert; ``size`` counts demonstrations, not rows).
     """
 
     name: str
@@ -62,14 +66,22 @@ class DatasetRecipe:
 
     @property
     def info_keys(self) -> tuple[str, ...]:
-        return MAZE2D_INFO_KEYS if self.family == "maze2d" else LOCOMOTION_INFO_KEYS
+        return {"maze2d": MAZE2D_INFO_KEYS, "kuka": KUKA_INFO_KEYS}.get(self.family, LOCOMOTION_INFO_KEYS)
 
     @property
     def exact_size(self) -> bool:
-        """Whether every file of this recipe has exactly ``size`` rows (medium-expert is capped at it)."""
-        return self.level not in ("medium-expert", "medium-replay")
+        """Whether every file of this recipe has exactly ``size`` rows (medium-expert is capped at it; KUKA's
+        ``size`` counts demonstrations)."""
+        return self.level not in ("medium-expert", "medium-replay") and self.family != "kuka"
+
+    @property
+    def generator_version(self) -> str:
+        return {"maze2d": GENERATOR_VERSION, "kuka": KUKA_GENERATOR_VERSION}.get(
+            self.family, LOCOMOTION_GENERATOR_VERSION
+        )
 
 
+KUKA_INFO_KEYS: tuple[str, ...] = ("infos/block", "infos/target", "infos/tower")
 LOCOMOTION_INFO_KEYS: tuple[str, ...] = ("next_observations", "infos/qpos", "infos/qvel", "infos/action_log_probs")
 # Sizes; medium-expert is capped at its size, medium-replay is as long as the behaviour run up to medium.
 LOCOMOTION_LEVELS = {"medium": 1_000_000, "expert": 1_000_000, "medium-expert": 2_000_000, "medium-replay": 4_000_000}
@@ -129,6 +141,8 @@ KNOWN_DATASETS.update(
     }
 )
 
+KNOWN_DATASETS[KUKA_DATASET] = DatasetRecipe(KUKA_DATASET, KUKA_OPERATIONS, 0, "kuka")
+
 
 def data_dir() -> Path:
     """The dataset cache folder: ``$REDIFFUSER_DATA``, default ``~/.cache/rediffuser/datasets``."""
@@ -143,7 +157,7 @@ def known_datasets() -> tuple[str, ...]:
 def canonical_dataset_name(name: str) -> str | None:
     """The known dataset a name refers to (``maze2d-umaze`` -> ``maze2d-umaze-v1``), or None."""
     name = name.strip().lower().replace("_", "-").removesuffix(".hdf5")
-    for candidate in (name, f"{name}-v1", f"{name}-v2"):
+    for candidate in (name, f"{name}-v1", f"{name}-v2", name.removesuffix("-v0")):
         if candidate in KNOWN_DATASETS:
             return candidate
     return None
@@ -187,16 +201,18 @@ def cache_problem(path: Path, expected: DatasetRecipe) -> str | None:
             rows = {key: handle[key].shape[0] if handle[key].shape else 0 for key in keys}
             attrs = dict(handle.attrs)
             size = expected.size if expected.exact_size else int(attrs.get("size", -1))
-            if set(rows.values()) != {size} or size > expected.size:
+            if set(rows.values()) != {size} or (expected.exact_size and size > expected.size):
                 return f"wrong size (rows {sorted(set(rows.values()))}, expected {size})"
+            if expected.family == "kuka" and int(attrs.get("operations", -1)) != expected.size:
+                return f"holds {attrs.get('operations')} demonstrations, expected {expected.size}"
     except (OSError, KeyError, ValueError) as error:
         return f"unreadable ({error})"
     if not attrs.get(COMPLETE_ATTR, False):
         return f"no '{COMPLETE_ATTR}' attribute (half-written)"
     if _text(attrs.get("env_name")) != expected.name:
         return f"made for {_text(attrs.get('env_name'))!r}"
-    version = GENERATOR_VERSION if expected.family == "maze2d" else LOCOMOTION_GENERATOR_VERSION
-    if _text(attrs.get("generator_version")) != version or int(attrs.get("seed", -1)) != expected.seed:
+    version, seed = _text(attrs.get("generator_version")), int(attrs.get("seed", -1))
+    if version != expected.generator_version or seed != expected.seed:
         return "made by another generator version or seed"
     recorded = checksum_path(path)
     if not recorded.is_file():
@@ -279,7 +295,8 @@ def resolve_dataset(name_or_path: str | os.PathLike[str], progress: bool = True)
         require_sources(expected)
         if problem != "missing":
             print(f"cached {expected.name} at {target} is unusable ({problem}); regenerating it", file=sys.stderr)
-        print(f"generating {expected.name} ({expected.size:,} transitions) once, cached at {target}", file=sys.stderr)
+        what = "demonstrations" if expected.family == "kuka" else "transitions"
+        print(f"generating {expected.name} ({expected.size:,} {what}) once, cached at {target}", file=sys.stderr)
         write_cached(target, expected, progress)
         problem = cache_problem(target, expected)
     if problem is not None:  # pragma: no cover - a freshly written file is always complete
@@ -292,6 +309,10 @@ def write_cached(target: Path, expected: DatasetRecipe, progress: bool = True) -
     checksum_path(target).unlink(missing_ok=True)
     if expected.family == "maze2d":
         write_maze2d(target, expected.name, size=expected.size, seed=expected.seed, progress=progress)
+    elif expected.family == "kuka":
+        from rediffuser.data.kuka_generator import write_kuka
+
+        write_kuka(target, expected.size, expected.seed, progress=progress)
     else:
         write_locomotion(target, expected, progress=progress)
     record_checksum(target)

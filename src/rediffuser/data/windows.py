@@ -7,6 +7,9 @@ Three kinds, as the reference Diffuser uses them:
   raw zeros (the reference's padding) normalized like real rows. Conditioned on the first state.
 * ``goal`` (Maze2D): windows lie fully inside a path (no padding) and are conditioned on their first and last
   state, which is how the planner is later asked to go from the current state to the target.
+* ``ends`` (KUKA): every window inside a demonstration (no padding), conditioned on its first state, its last
+  state or both, a third each, drawn per window when a batch is sampled (the reference's training; at test time
+  plans are conditioned on the first state only). An unconditioned end is a row of NaN in the conditions.
 * value targets (for either kind, ``with_values=True``): the discounted return from the window's first step to
   the end of its episode, ``V_t = sum_k gamma^k r_{t+k}``, with ``termination_penalty`` added to the last reward of
   episodes that end by termination (not by time-out).
@@ -25,7 +28,8 @@ from rediffuser.data.hdf5 import OfflineDataset
 from rediffuser.data.normalizers import Normalizer, fit_normalizer
 from rediffuser.errors import ConfigError, DatasetError
 
-WindowKind = Literal["padded", "goal"]
+WindowKind = Literal["padded", "goal", "ends"]
+WINDOW_KINDS: tuple[str, ...] = ("padded", "goal", "ends")
 Conditions = dict[int, torch.Tensor]
 
 
@@ -65,7 +69,7 @@ class WindowDataset:
     Args:
         data: the transitions.
         horizon: window length H.
-        kind: ``"padded"`` or ``"goal"`` (see the module docstring).
+        kind: ``"padded"``, ``"goal"`` or ``"ends"`` (see the module docstring).
         normalizer: ``"gaussian"`` or ``"limits"``, fitted on the real steps of complete episodes only.
         max_path_length: episodes longer than this are cut into consecutive pieces.
         timeouts: optional replacement for the stored timeouts (e.g. Maze2D's leave-goal re-segmentation).
@@ -86,8 +90,8 @@ class WindowDataset:
     ) -> None:
         if horizon < 1:
             raise ConfigError(f"horizon must be at least 1, got {horizon}")
-        if kind not in ("padded", "goal"):
-            raise ConfigError(f"unknown window kind '{kind}'; choose 'padded' or 'goal'")
+        if kind not in WINDOW_KINDS:
+            raise ConfigError(f"unknown window kind '{kind}'; choose one of {', '.join(WINDOW_KINDS)}")
         self.horizon = horizon
         self.kind = kind
         self.max_path_length = max_path_length
@@ -138,8 +142,9 @@ class WindowDataset:
     def transition_dim(self) -> int:
         return self.action_dim + self.observation_dim
 
-    def windows(self, indices: np.ndarray) -> Batch:
-        """The windows with the given indices (in ``[0, len(self))``) as a batch."""
+    def windows(self, indices: np.ndarray, rng: np.random.Generator | None = None) -> Batch:
+        """The windows with the given indices (in ``[0, len(self))``) as a batch (``ends`` windows draw which
+        ends condition them from ``rng``; without one, both ends do)."""
         offsets = np.arange(self.horizon)
         rows_index = self.starts[indices, None] + offsets[None, :]
         valid = rows_index < self.ends[indices, None]
@@ -147,8 +152,12 @@ class WindowDataset:
         trajectories[~valid] = self.pad_row
         observations = trajectories[:, :, self.action_dim :]
         conditions = {0: torch.from_numpy(observations[:, 0].copy())}
-        if self.kind == "goal":
+        if self.kind in ("goal", "ends"):
             conditions[self.horizon - 1] = torch.from_numpy(observations[:, -1].copy())
+        if self.kind == "ends" and rng is not None:  # 0: first only, 1: last only, 2: both
+            which = rng.integers(0, 3, size=len(indices))
+            conditions[0][torch.from_numpy(which == 1)] = float("nan")
+            conditions[self.horizon - 1][torch.from_numpy(which == 0)] = float("nan")
         values = None
         if self.values is not None:
             values = torch.from_numpy(self.values[indices, None].copy())
@@ -156,4 +165,4 @@ class WindowDataset:
 
     def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
         """A batch of windows drawn uniformly (with replacement) using ``rng``."""
-        return self.windows(rng.integers(0, len(self), size=batch_size))
+        return self.windows(rng.integers(0, len(self), size=batch_size), rng)

@@ -23,6 +23,7 @@ def build_diffusion(config: DiffuserConfig, observation_dim: int, action_dim: in
         clip_denoised=config.diffusion.clip_denoised,
         action_weight=config.diffusion.action_weight,
         loss_discount=config.diffusion.loss_discount,
+        loss=config.diffusion.loss,
     )
 
 

@@ -100,9 +100,15 @@ def noisy_training_input(
 
 
 def apply_conditions(x: torch.Tensor, conditions: Conditions, action_dim: int) -> torch.Tensor:
-    """Inpaint: overwrite the observation columns at each conditioned time index (in place; returns ``x``)."""
+    """Inpaint: overwrite the observation columns at each conditioned time index (in place; returns ``x``).
+
+    A row of NaN in a condition leaves that trajectory free at that index (training batches that condition each
+    window on its first, last or both states)."""
     for index, state in conditions.items():
-        x[:, index, action_dim:] = state
+        if state.dtype.is_floating_point and bool(state.isnan().any()):
+            x[:, index, action_dim:] = torch.where(state.isnan(), x[:, index, action_dim:], state)
+        else:
+            x[:, index, action_dim:] = state
     return x
 
 
@@ -185,6 +191,7 @@ class GaussianDiffusion(nn.Module):
         clip_denoised: bool = False,
         action_weight: float = 1.0,
         loss_discount: float = 1.0,
+        loss: str = "l2",
     ) -> None:
         super().__init__()
         if n_diffusion_steps < 1:
@@ -199,6 +206,9 @@ class GaussianDiffusion(nn.Module):
         self.clip_denoised = clip_denoised
         self.action_weight = action_weight
         self.loss_discount = loss_discount
+        if loss not in ("l1", "l2"):
+            raise ConfigError(f"unknown loss '{loss}'; choose l1 or l2")
+        self.loss_type = loss
 
         for name, value in schedule_buffers(n_diffusion_steps).items():
             self.register_buffer(name, value, persistent=False)
@@ -226,8 +236,8 @@ class GaussianDiffusion(nn.Module):
     def loss(
         self, x0: torch.Tensor, conditions: Conditions, generator: torch.Generator, shard: tuple[int, int] = (0, 1)
     ) -> torch.Tensor:
-        """Weighted L2 between the network output and ``x_0`` (or ``eps``) at a uniformly drawn step (DDPM Eq. 14);
-        ``shard`` as in :func:`noisy_training_input`."""
+        """Weighted L2 (or L1) between the network output and ``x_0`` (or ``eps``) at a uniformly drawn step (DDPM
+        Eq. 14); ``shard`` as in :func:`noisy_training_input`."""
         x_t, t, noise = noisy_training_input(self, x0, conditions, generator, shard)
         output = self.model(x_t, t)
         if self.predict_epsilon:
@@ -242,7 +252,8 @@ class GaussianDiffusion(nn.Module):
                 x0.shape[1], self.transition_dim, self.action_dim, self.action_weight, self.loss_discount
             ).to(x0.device)
         )
-        return ((output - target) ** 2 * weights).mean()
+        error = (output - target).abs() if self.loss_type == "l1" else (output - target) ** 2
+        return (error * weights).mean()
 
     # ---------------------------------------------------------------------------------------------- sampling
     def timesteps(self, sampler: Sampler, steps: int | None) -> list[int]:

@@ -2,47 +2,43 @@
 
 A 39-number state (7 joint angles; per block position, quaternion and attached flag), plans of 128 states
 conditioned only on the current state, three plan-and-execute stages per episode; the confidence reads plans in
-plan order padded with their last state, over horizons 96, 104, ..., 128 (Sec. 4.4). The environment (the
-pybullet scene) and the dataset generator are not part of this version: :meth:`Task.make_episodes` says so.
+plan order padded with their last state, over horizons 96, 104, ..., 128 (Sec. 4.4). The scene is
+:mod:`rediffuser.envs.kuka` (pybullet), the demonstrations :mod:`rediffuser.data.kuka_generator`.
 """
 
 from __future__ import annotations
 
 from rediffuser.config import DataConfig, DiffuserConfig, DiffusionConfig, ModelConfig, TrainConfig
-from rediffuser.errors import ConfigError
 from rediffuser.tasks.base import ConfidenceSpec, ControlScheme, Task, register_task
 from rediffuser.tasks.maze2d import tiny_train
 
 
 def kuka_preset(task: Task, preset: str) -> DiffuserConfig:
-    """``paper``: width 128 (1, 2, 4, 8), horizon 128, 1000 diffusion steps, batch 32, lr 2e-5, 700k steps;
-    ``quick``: width 32 (about 1/16 of the compute), 100 steps; ``tiny``: tests. States only (no actions)."""
-    data = DataConfig(normalizer="limits", windows="padded", max_path_length=300)
+    """``paper``: width 128 (1, 2, 4, 8), horizon 128, 1000 diffusion steps, L1 loss on the noise, batch 32, lr
+    2e-5, 700k steps; ``quick``: width 32 (about 1/16 of the compute), 100 diffusion steps; ``tiny``: tests. States
+    only (no actions), per-dimension min-max normalisation, every window inside a demonstration (of at most 300
+    steps), conditioned on its first, last or both states in training."""
+    data = DataConfig(normalizer="limits", windows="ends", max_path_length=300)
     if preset == "paper":
         return DiffuserConfig(
             ModelConfig(dim=128, dim_mults=(1, 2, 4, 8)),
-            DiffusionConfig(128, 1000, predict_epsilon=True, clip_denoised=True, action_weight=1.0),
+            DiffusionConfig(128, 1000, predict_epsilon=True, clip_denoised=True, action_weight=1.0, loss="l1"),
             data,
             TrainConfig(steps=700_000, learning_rate=2e-5, gradient_accumulation=1),
         )
     if preset == "quick":
         return DiffuserConfig(
             ModelConfig(dim=32, dim_mults=(1, 2, 4, 8)),
-            DiffusionConfig(128, 100, predict_epsilon=True, clip_denoised=True, action_weight=1.0),
+            DiffusionConfig(128, 100, predict_epsilon=True, clip_denoised=True, action_weight=1.0, loss="l1"),
             data,
             TrainConfig(steps=20_000, gradient_accumulation=1, save_every=2_000),
         )
     return DiffuserConfig(
         ModelConfig(dim=16, dim_mults=(1, 2)),
-        DiffusionConfig(16, 8, predict_epsilon=True, clip_denoised=True, action_weight=1.0),
+        DiffusionConfig(16, 8, predict_epsilon=True, clip_denoised=True, action_weight=1.0, loss="l1"),
         data,
         tiny_train(),
     )
-
-
-def kuka_episodes(env_name: str, episodes: int, seed: int, multi_task: bool = False):
-    """The pybullet stacking scene is not in this version of rediffuser."""
-    raise ConfigError(f"{env_name}: the KUKA stacking environment is not built yet; evaluate Maze2D or locomotion")
 
 
 KUKA = register_task(
@@ -53,7 +49,7 @@ KUKA = register_task(
         action_dim=0,
         env_ids=("kuka-stacking-v0",),
         env_pattern=r"(rediffuser/)?kuka(-stacking)?(-v0)?",
-        datasets=(),
+        datasets=("kuka-stacking",),
         dataset_pattern=r"kuka",
         conditioning="first_state",
         control=ControlScheme("stages", stages=3),
@@ -70,7 +66,7 @@ KUKA = register_task(
             selection="reference-softmax",
             samples_per_horizon=8,
         ),
-        episodes="rediffuser.tasks.kuka:kuka_episodes",
+        episodes="rediffuser.envs.kuka:kuka_episodes",
         presets="rediffuser.tasks.kuka:kuka_preset",
         published={"stacking": {"diffuser": 60.5, "rediffuser": 67.0}},
     )
