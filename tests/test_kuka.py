@@ -234,3 +234,38 @@ def test_episode_batch_executes_plans_with_the_evaluation_controller():
     assert results["reference_rule_scores"] == pytest.approx([100 / 3] * 2)
     with pytest.raises(Exception, match="no multi-task"):
         KukaEpisodes("kuka-stacking-v0", 1, seed=0, multi_task=True)
+
+
+@pytest.fixture(scope="module")
+def tiny_kuka_run(tmp_path_factory):
+    """A tiny KUKA Diffuser (horizon 16) trained for a few steps on 3 generated demonstrations."""
+    from rediffuser.config import apply_overrides
+    from rediffuser.training.runs import prepare_diffuser_run
+
+    folder = tmp_path_factory.mktemp("kuka-run")
+    data, _ = generate_kuka(3, seed=0, workers=1, progress=False)
+    config = apply_overrides(get_task("kuka").diffuser_preset("tiny"), ["train.steps=30", "train.save_every=30"])
+    run = prepare_diffuser_run(data, "kuka-stacking", "kuka", config, folder, torch.device("cpu"), progress=False)
+    run.trainer.fit()
+    return folder
+
+
+def test_chained_decisions_start_where_the_previous_plan_ended(tiny_kuka_run):
+    from rediffuser.confidence import collect_decisions
+    from rediffuser.data.normalizers import normalizer_from_dict
+    from rediffuser.planning.diffuser import DiffuserPlanner
+    from rediffuser.training.runs import load_diffusion_model
+
+    diffusion, meta = load_diffusion_model(tiny_kuka_run)
+    planner = DiffuserPlanner(diffusion, normalizer_from_dict(meta["normalizer"]), sampler="ddim", steps=2)
+    decisions = collect_decisions(planner, "kuka", 6, samples_per_condition=1, batch_conditions=2,
+                                  generator=torch.Generator().manual_seed(0), progress=False)  # fmt: skip
+    assert decisions.states.shape == (6, 16, 39) and decisions.info["chain_rounds"] == 3
+    starts, states = decisions.starts, decisions.states
+    handed_over = states[:4, -1].copy()
+    handed_over[:, list(FLAG_INDICES)] = 0.0
+    assert np.allclose(starts[2:], handed_over, atol=1e-5)  # rounds 2 and 3 start where 1 and 2 ended
+    assert np.allclose(states[:, 0], starts, atol=1e-4)  # every plan is conditioned on its start
+    assert (starts[:, list(FLAG_INDICES)] == 0).all()
+    with pytest.raises(Exception, match="multiple of 3"):
+        collect_decisions(planner, "kuka", 4, samples_per_condition=1, progress=False)

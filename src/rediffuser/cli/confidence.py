@@ -69,8 +69,13 @@ def collect(
         int, typer.Option("--n", help="Number of decisions (the paper: 262,144 / 524,288 / 1,048,576).")
     ] = 4096,
     samples_per_condition: Annotated[
-        int, typer.Option("--samples-per-condition", help="Plans per random (start, target) pair.")
-    ] = 16,
+        int | None,
+        typer.Option(
+            "--samples-per-condition",
+            help="Plans sampled per condition. Default: the task's (Maze2D 16 per random start and target, "
+            "locomotion 64 per reset state, KUKA 1 per plan of a pseudo-episode).",
+        ),
+    ] = None,
     batch_conditions: Annotated[int, typer.Option("--batch-conditions", help="Conditions per model call.")] = 64,
     keep: Annotated[
         int | None,
@@ -84,9 +89,14 @@ def collect(
     progress: ProgressOption = True,
 ) -> None:
     """Sample historical decisions of a Diffuser with its task's collector (Sec. 3.3): Maze2D between random
-    starts and targets; locomotion value-guided at environment reset states, the top --keep by value."""
+    starts and targets; locomotion value-guided at environment reset states, the top --keep by value; KUKA
+    pseudo-episodes of 3 plans chained from reset states."""
+    from rediffuser.tasks import get_task
+
     out = claim_output(out, DECISIONS)
     planner, meta = _diffuser(checkpoint, device, sampler, sampling_steps, value)
+    if samples_per_condition is None:
+        samples_per_condition = get_task(meta["task"]).confidence.collect_samples
     generator = torch.Generator().manual_seed(seed)
     decisions = collect_decisions(
         planner,

@@ -1,4 +1,4 @@
-"""``rediffuser experiment maze2d|locomotion``: the paper's experiment sets, resumable."""
+"""``rediffuser experiment maze2d|locomotion|kuka``: the paper's experiment sets, resumable."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import typer
 
 from rediffuser.cli._app import experiment_app
 from rediffuser.cli._common import DeviceOption, ProgressOption, unique_seeds
+from rediffuser.experiments import kuka as kuka_experiment
 from rediffuser.experiments import locomotion as locomotion_experiment
 from rediffuser.experiments.maze2d import experiment_preset, run_experiment
 from rediffuser.outputs import EXPERIMENT, claim_output
@@ -100,5 +101,45 @@ def locomotion(
     }
     config = with_changes(config, changes)
     locomotion_experiment.run_experiment(preset, out, runs, pick_device(device), config, progress)
+    typer.echo((out / "tables.md").read_text())
+    typer.echo(f"wrote {out / 'summary.json'} and {out / 'tables.md'}")
+
+
+@experiment_app.command("kuka")
+def kuka(
+    preset: Annotated[str, typer.Option("--preset", help="quick (this machine), paper, or tiny (tests).")] = "quick",
+    seeds: Annotated[list[int] | None, typer.Option("--seeds", help="Evaluation seeds (default the preset's).")] = None,
+    episodes: Annotated[int | None, typer.Option("--episodes", help="Paired episodes per seed and beta.")] = None,
+    betas: Annotated[
+        list[float] | None, typer.Option("--betas", help="The ablation's betas; must include 0 (Diffuser).")
+    ] = None,
+    sampler: Annotated[str | None, typer.Option("--sampler", help="ddpm, ddim or dpm++2m.")] = None,
+    sampling_steps: Annotated[int | None, typer.Option("--sampling-steps", help="Model calls of ddim / dpm.")] = None,
+    decisions: Annotated[int | None, typer.Option("--decisions", help="Historical decisions (multiple of 3).")] = None,
+    out: Annotated[
+        Path | None, typer.Option("--out", help="Results folder. Default: results/kuka/experiment-<preset>.")
+    ] = None,
+    runs: Annotated[Path, typer.Option("--runs", help="Folder of the model runs (reused when present).")] = Path(
+        "runs"
+    ),
+    device: DeviceOption = "auto",
+    progress: ProgressOption = True,
+) -> None:
+    """Diffuser vs ReDiffuser with naive confidence on paired stacking episodes: Table 1's KUKA row and Table 4's
+    beta ablation beside the published numbers."""
+    config = kuka_experiment.experiment_preset(preset)
+    out = claim_output(out or Path("results/kuka") / f"experiment-{preset}", EXPERIMENT)
+    if seeds:
+        unique_seeds(seeds)
+    changes = {
+        "seeds": seeds,
+        "episodes": episodes,
+        "betas": betas,
+        "sampler": sampler,
+        "sampling_steps": sampling_steps,
+        "decisions": decisions,
+    }
+    config = with_changes(config, changes)
+    kuka_experiment.run_experiment(preset, out, runs, pick_device(device), config, progress)
     typer.echo((out / "tables.md").read_text())
     typer.echo(f"wrote {out / 'summary.json'} and {out / 'tables.md'}")

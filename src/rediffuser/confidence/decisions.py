@@ -7,8 +7,9 @@ Collectors (:data:`COLLECTORS`, chosen by the task's :class:`~rediffuser.tasks.C
   velocity, condition ``{0: start, H - 1: target}``, 16 samples per condition);
 * ``value_top_k`` (locomotion, Sec. 3.3.2): value-guided samples at environment reset states (64 per state),
   keeping the top ``k`` by value (the paper keeps 1, the reference code 4);
-* ``chained`` (KUKA, Sec. 3.3.3): plans chained from the model's own samples; needs the KUKA scene, which this
-  version does not have.
+* ``chained`` (KUKA, Sec. 3.3.3): pseudo-episodes of the model's own plans: a plan from an environment reset
+  state, then ``chain_rounds - 1`` more, each conditioned on the previous plan's last state (with the task's
+  ``chain_zero`` columns, KUKA's attached flags, set to 0 as the environment hands it over); no physics runs.
 
 Decisions of shorter horizons are cut from full ones (:func:`truncate`) instead of being sampled again.
 
@@ -382,10 +383,14 @@ def _reset_conditions(
 def _chained_conditions(
     task: Task, planner: DecisionSampler, n_conditions: int, generator: torch.Generator, env: str | None
 ) -> tuple[np.ndarray, np.ndarray | None]:
-    raise ConfigError(
-        f"{task.name} collects decisions chained from the model's own samples in its environment, which this "
-        "version does not have"
-    )
+    """Environment reset states that start the pseudo-episodes (64 per batch, seeded from ``generator``)."""
+    seed = int(torch.randint(0, 2**31 - 1, (1,), generator=generator, device=generator.device))
+    starts = []
+    for begin in range(0, n_conditions, 64):
+        batch = task.make_episodes(env or task.env_ids[0], min(64, n_conditions - begin), seed + begin)
+        starts.append(np.asarray(batch.observations, np.float32))
+        getattr(batch, "close", lambda: None)()
+    return np.concatenate(starts), None
 
 
 # How each collector draws the conditions its decisions answer.
@@ -432,6 +437,9 @@ def collect_decisions(
     found = get_task(task)
     keep = samples_per_condition if keep is None else keep
     _check_counts(n, samples_per_condition, batch_conditions, keep)
+    rounds = found.confidence.chain_rounds if found.confidence.collector == "chained" else 1
+    if n % (keep * rounds):
+        raise ConfigError(f"n ({n}) must be a multiple of {keep * rounds} (decisions kept x plans per pseudo-episode)")
     if keep < samples_per_condition and planner.guide is None:
         raise ConfigError(
             f"keeping the top {keep} of {samples_per_condition} decisions by value needs a value-guided planner "
@@ -453,12 +461,20 @@ def collect_decisions(
     action_dim = int(getattr(planner.diffusion, "action_dim", 0))
     horizon = planner.horizon
     n_conditions = n // keep
-    starts, targets = COLLECTORS[found.confidence.collector](found, planner, n_conditions, generator, env)
+    per_round = n_conditions // rounds
+    starts, targets = COLLECTORS[found.confidence.collector](found, planner, per_round, generator, env)
+    if rounds > 1:  # later rounds start where the previous plans ended (filled in below)
+        starts = np.concatenate([starts, np.empty((n_conditions - per_round, observation_dim), np.float32)])
     repeats = samples_per_condition // planner.n_candidates
     states = np.empty((n, horizon, observation_dim), dtype=np.float32)
-    batches = range(0, n_conditions, batch_conditions)
-    for begin in tqdm(batches, desc=f"decisions {found.name}", disable=not progress):
-        stop = min(begin + batch_conditions, n_conditions)
+    batches = [(r * per_round + b, r * per_round + min(b + batch_conditions, per_round))
+               for r in range(rounds) for b in range(0, per_round, batch_conditions)]  # fmt: skip
+    for begin, stop in tqdm(batches, desc=f"decisions {found.name}", disable=not progress):
+        if begin >= per_round and begin % per_round == 0:  # a new round of the pseudo-episodes
+            previous = slice((begin - per_round) * keep, begin * keep, keep)
+            handed_over = states[previous, -1].copy()
+            handed_over[:, list(found.confidence.chain_zero)] = 0.0
+            starts[begin : begin + per_round] = handed_over
         result = planner.sample(
             np.repeat(starts[begin:stop], repeats, axis=0),
             None if targets is None else np.repeat(targets[begin:stop], repeats, axis=0),
@@ -478,6 +494,7 @@ def collect_decisions(
         "collector": found.confidence.collector,
         "samples_per_condition": samples_per_condition,
         "keep": keep,
+        "chain_rounds": rounds,
     }
     if found.confidence.box is not None:
         info["box"] = [list(side) for side in found.confidence.box]

@@ -1,14 +1,23 @@
-"""What every experiment pipeline shares: its folder is marked as its own, and a seed's stored result is reused
-only when it was computed with the same settings (so an interrupted experiment resumes where it stopped)."""
+"""What every experiment pipeline shares: its folder is marked as its own, a seed's stored result is reused only
+when it was computed with the same settings, and model runs are reused or finished when their settings match (so
+an interrupted experiment resumes where it stopped)."""
 
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 from typing import Any
 
+import torch
+
 from rediffuser._io import write_json_atomic
+from rediffuser.confidence import DecisionSet, confidence_preset, train_confidence
+from rediffuser.config import to_dict
+from rediffuser.errors import ConfigError
 from rediffuser.outputs import EXPERIMENT, claim_output
+from rediffuser.training.checkpoint import CHECKPOINT_DIR, load_checkpoint
+from rediffuser.training.trainer import same_run_setting
 
 
 def open_experiment(out: Path, preset: str, config: Any) -> None:
@@ -31,3 +40,37 @@ def store_result(path: Path, result: dict[str, Any], settings: dict[str, Any]) -
     result["settings"] = settings
     write_json_atomic(path, result)
     return result
+
+
+def finished_run(folder: Path, wanted: dict[str, Any]) -> bool:
+    """Whether ``folder`` holds a run of exactly these settings that reached its last step (else: train it)."""
+    meta_path = folder / CHECKPOINT_DIR / "meta.json"
+    if not meta_path.exists():
+        return False
+    stored = load_checkpoint(folder).meta
+    if not same_run_setting(stored.get("config"), json.loads(json.dumps(wanted))):
+        raise ConfigError(
+            f"{folder} holds a run trained with other settings than this experiment asks for; pass another "
+            "--runs folder or move that run away"
+        )
+    return stored.get("step", 0) >= wanted["train"]["steps"]
+
+
+def ensure_confidence(
+    name: str, decisions: DecisionSet, preset: str, folder: Path, device: torch.device, progress: bool
+) -> None:
+    """Train the confidence model on ``decisions`` in ``folder`` unless a finished run of the same decisions and
+    preset is there (a run of other settings there is the experiment's own: it is replaced)."""
+    meta_path = folder / CHECKPOINT_DIR / "meta.json"
+    stored = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    trained_on = stored.get("info", {}).get("decisions", {})
+    wanted = confidence_preset(preset)
+    same = trained_on.get("fingerprint") == decisions.fingerprint() and stored.get("config") == json.loads(
+        json.dumps(to_dict(wanted))
+    )
+    if same and stored.get("step") in (None, stored.get("train_steps")):
+        return
+    if not same and folder.exists():  # the experiment's own run of other settings: start it afresh
+        shutil.rmtree(folder)
+    print(f"[{name}] training the confidence model in {folder}", flush=True)
+    train_confidence(decisions, wanted, folder, device, progress)

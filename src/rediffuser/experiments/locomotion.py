@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import shutil
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,7 +28,7 @@ import numpy as np
 import torch
 
 from rediffuser._io import atomic_path, write_json_atomic
-from rediffuser.confidence import DecisionSet, collect_decisions, confidence_preset, train_confidence
+from rediffuser.confidence import DecisionSet, collect_decisions
 from rediffuser.confidence.identity import diffuser_identity
 from rediffuser.config import apply_overrides, doc, to_dict
 from rediffuser.data.hdf5 import load_d4rl
@@ -40,7 +39,7 @@ from rediffuser.evaluation.calibration import fall_warning
 from rediffuser.evaluation.harness import rollout_seed
 from rediffuser.evaluation.loading import build_planner
 from rediffuser.evaluation.results import summarize_seeds
-from rediffuser.experiments._resume import open_experiment, store_result, stored_result
+from rediffuser.experiments._resume import ensure_confidence, finished_run, open_experiment, store_result, stored_result
 from rediffuser.planning.diffuser import DiffuserPlanner
 from rediffuser.planning.options import PlannerOptions
 from rediffuser.planning.rediffuser import ReDiffuserPlanner, load_rediffuser_planner
@@ -48,7 +47,6 @@ from rediffuser.tasks import Task, dataset_level, task_of_dataset
 from rediffuser.tasks.locomotion import ENVIRONMENTS, LEVELS
 from rediffuser.training.checkpoint import CHECKPOINT_DIR, load_checkpoint
 from rediffuser.training.runs import prepare_diffuser_run, prepare_value_run
-from rediffuser.training.trainer import same_run_setting
 
 DATASETS = tuple(f"{env}-{level}-v2" for level in LEVELS for env in ENVIRONMENTS)
 
@@ -127,20 +125,6 @@ def training_data(name: str, config: LocomotionExperimentConfig, runs: Path, pro
     return path
 
 
-def _finished(folder: Path, wanted: dict[str, Any]) -> bool:
-    """Whether ``folder`` holds a run of exactly these settings that reached its last step (else: train it)."""
-    meta_path = folder / CHECKPOINT_DIR / "meta.json"
-    if not meta_path.exists():
-        return False
-    stored = load_checkpoint(folder).meta
-    if not same_run_setting(stored.get("config"), json.loads(json.dumps(wanted))):
-        raise ConfigError(
-            f"{folder} holds a run trained with other settings than this experiment asks for; pass another "
-            "--runs folder or move that run away"
-        )
-    return stored.get("step", 0) >= wanted["train"]["steps"]
-
-
 def ensure_models(
     name: str, preset: str, config: LocomotionExperimentConfig, out: Path, runs: Path, device: torch.device,
     progress: bool,
@@ -152,13 +136,13 @@ def ensure_models(
     stem = name if config.dataset_size is None else f"{name}-{config.dataset_size}"
     diffuser_dir, value_dir = runs / f"{stem}-{preset}-diffuser", runs / f"{stem}-{preset}-value"
     data = None
-    if not _finished(diffuser_dir, to_dict(diffuser_config)):
+    if not finished_run(diffuser_dir, to_dict(diffuser_config)):
         _log(f"[{name}] training the {preset} Diffuser in {diffuser_dir}")
         data = load_d4rl(training_data(name, config, runs, progress))
         prepare_diffuser_run(
             data, name, task.name, diffuser_config, diffuser_dir, device, progress=progress
         ).trainer.fit()
-    if not _finished(value_dir, to_dict(value_config)):
+    if not finished_run(value_dir, to_dict(value_config)):
         _log(f"[{name}] training the {preset} value function in {value_dir}")
         data = data or load_d4rl(training_data(name, config, runs, progress))
         run = prepare_value_run(
@@ -169,7 +153,7 @@ def ensure_models(
     decisions_path = out / name / "decisions.safetensors"
     decisions = _ensure_decisions(name, task, config, diffuser, diffuser_dir, decisions_path, progress)
     confidence_dir = runs / f"{stem}-{preset}-confidence"
-    _ensure_confidence(name, decisions, config, confidence_dir, device, progress)
+    ensure_confidence(name, decisions, config.confidence_preset, confidence_dir, device, progress)
     options = PlannerOptions(
         value=value_dir,
         samples_per_horizon=config.candidates,
@@ -214,25 +198,6 @@ def _ensure_decisions(
     )  # fmt: skip
     decisions.save(path)
     return decisions
-
-
-def _ensure_confidence(
-    name: str, decisions: DecisionSet, config: LocomotionExperimentConfig, folder: Path, device: torch.device,
-    progress: bool,
-) -> None:  # fmt: skip
-    meta_path = folder / CHECKPOINT_DIR / "meta.json"
-    stored = json.loads(meta_path.read_text()) if meta_path.exists() else {}
-    trained_on = stored.get("info", {}).get("decisions", {})
-    wanted = confidence_preset(config.confidence_preset)
-    same = trained_on.get("fingerprint") == decisions.fingerprint() and stored.get("config") == json.loads(
-        json.dumps(to_dict(wanted))
-    )
-    if same and stored.get("step") in (None, stored.get("train_steps")):
-        return
-    if not same and folder.exists():  # the experiment's own run of other settings: start it afresh
-        shutil.rmtree(folder)
-    _log(f"[{name}] training the confidence model in {folder}")
-    train_confidence(decisions, wanted, folder, device, progress)
 
 
 def seed_settings(config: LocomotionExperimentConfig, models: DatasetModels) -> dict[str, Any]:

@@ -83,6 +83,9 @@ class ConfidenceSpec:
             :class:`PlanningDefaults` may set its own ``scaling``).
         selection: the selection rule the paper's planner uses (:mod:`rediffuser.planning.selection`).
         samples_per_horizon: K, candidates sampled per horizon and decision.
+        chain_rounds: plans per pseudo-episode of the ``chained`` collector.
+        samples_per_condition: plans sampled per condition when collecting decisions (``None``: K).
+        chain_zero: state columns set to 0 when a plan's last state starts the next plan (``chained``).
     """
 
     architecture: str
@@ -97,6 +100,14 @@ class ConfidenceSpec:
     beta: float = 20.0
     selection: str = "reference"
     samples_per_horizon: int = 16
+    chain_rounds: int = 3
+    chain_zero: tuple[int, ...] = ()
+    samples_per_condition: int | None = None
+
+    @property
+    def collect_samples(self) -> int:
+        """Plans sampled per condition when collecting historical decisions."""
+        return self.samples_per_condition or self.samples_per_horizon
 
     def horizons(self, horizon: int, gap: int | None = None, min_horizon: int | None = None) -> list[int]:
         """The horizon set for a Diffuser of horizon ``horizon`` (defaults: this task's gap and minimum)."""

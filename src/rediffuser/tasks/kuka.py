@@ -65,6 +65,8 @@ KUKA = register_task(
             beta=20.0,
             selection="reference-softmax",
             samples_per_horizon=8,
+            samples_per_condition=1,
+            chain_zero=(14, 22, 30, 38),  # the attached flags read 0 in the state handed to the next plan
         ),
         episodes="rediffuser.envs.kuka:kuka_episodes",
         presets="rediffuser.tasks.kuka:kuka_preset",

@@ -1,0 +1,256 @@
+"""KUKA block stacking: Table 1's KUKA row (Diffuser vs ReDiffuser with naive confidence) and Table 4's beta
+ablation, on paired episodes, resumable.
+
+Pipeline: the demonstrations (the named ``kuka-stacking`` set, or ``dataset_size`` of them generated into the
+dataset cache) -> the preset's Diffuser -> historical decisions from the model itself (pseudo-episodes of 3 plans
+chained from reset states, Sec. 3.3.3) -> the confidence model -> for every seed, episodes with the same block
+angles (episode ``k`` of seed ``s`` from ``(s, k)``) under every beta of the ablation:
+
+* ``beta = 0`` is Diffuser: one sample per plan at the full horizon (every executed plan is scored by the
+  confidence model, for the calibration);
+* ``beta > 0`` is ReDiffuser with naive confidence: horizons 96..128 in steps of 8, ``samples_per_horizon`` plans
+  each padded to 128 with the last state, ``u = d / (h / 128)^0.8``, a candidate drawn with ``softmax(-beta u)``
+  within a horizon, the horizon with the lowest mean ``u`` (``beta = 20``: the paper's ReDiffuser).
+
+Each seed's result is written as soon as it exists and reused when the experiment runs again with the same settings.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from rediffuser._io import atomic_path, write_json_atomic
+from rediffuser.confidence import DecisionSet, collect_decisions
+from rediffuser.confidence.identity import diffuser_identity
+from rediffuser.config import apply_overrides, doc, to_dict
+from rediffuser.data.hdf5 import load_d4rl
+from rediffuser.data.kuka_generator import write_kuka
+from rediffuser.data.registry import data_dir, record_checksum, resolve_dataset
+from rediffuser.errors import ConfigError
+from rediffuser.evaluation.calibration import auroc
+from rediffuser.evaluation.harness import rollout_seed
+from rediffuser.evaluation.loading import build_planner
+from rediffuser.evaluation.results import summarize_seeds
+from rediffuser.experiments._resume import ensure_confidence, finished_run, open_experiment, store_result, stored_result
+from rediffuser.planning.diffuser import DiffuserPlanner
+from rediffuser.planning.options import PlannerOptions
+from rediffuser.planning.rediffuser import ReDiffuserPlanner, load_rediffuser_planner
+from rediffuser.tasks import get_task
+from rediffuser.training.checkpoint import CHECKPOINT_DIR, load_checkpoint
+from rediffuser.training.runs import prepare_diffuser_run
+
+ENV = "kuka-stacking-v0"
+DATASET = "kuka-stacking"
+
+
+@dataclass
+class KukaExperimentConfig:
+    """Settings of the KUKA experiment (Table 1's KUKA row, Table 4's beta ablation)."""
+
+    seeds: tuple[int, ...] = doc((0, 1, 2), "evaluation seeds")
+    episodes: int = doc(20, "paired episodes per seed and beta (the paper: 100 for Diffuser, 500 for ReDiffuser)")
+    sampler: str = doc("ddim", "sampler of every plan: ddpm (the reference), ddim or dpm++2m")
+    sampling_steps: int | None = doc(10, "model calls of ddim / dpm++2m")
+    decisions: int = doc(3072, "historical decisions, a multiple of 3 (the paper's 49,152)")
+    samples_per_horizon: int = doc(8, "ReDiffuser's plans per horizon (the paper's 8)")
+    betas: tuple[float, ...] = doc((0.0, 4.0, 20.0), "the ablation's betas; 0 = Diffuser, 20 = the paper's ReDiffuser")
+    confidence_preset: str = doc("quick", "preset of the confidence model")
+    diffuser_overrides: tuple[str, ...] = field(default=(), metadata={"help": "overrides of the Diffuser preset"})
+    dataset_size: int | None = doc(4000, "demonstrations to train on (None: the named set of 12,000)")
+
+
+def experiment_preset(preset: str) -> KukaExperimentConfig:
+    """``quick`` (this machine), ``paper`` (the published protocol) or ``tiny`` (tests)."""
+    if preset == "quick":
+        return KukaExperimentConfig()
+    if preset == "paper":
+        return KukaExperimentConfig(
+            seeds=(0, 1, 2, 3, 4), episodes=100, sampler="ddpm", sampling_steps=None, decisions=49_152,
+            betas=(0.0, 1.0, 2.0, 4.0, 10.0, 20.0), confidence_preset="paper", dataset_size=None,
+        )  # fmt: skip
+    if preset == "tiny":
+        return KukaExperimentConfig(
+            seeds=(0, 1), episodes=2, sampling_steps=2, decisions=6, samples_per_horizon=2, betas=(0.0, 20.0),
+            confidence_preset="tiny", diffuser_overrides=("train.steps=20", "train.save_every=20"), dataset_size=3,
+        )  # fmt: skip
+    raise ConfigError(f"unknown experiment preset '{preset}'; choose quick, paper or tiny")
+
+
+@dataclass
+class KukaModels:
+    """What the planners are built from."""
+
+    diffuser_dir: Path
+    confidence_dir: Path
+    decisions: DecisionSet
+    diffuser: DiffuserPlanner
+    rediffuser: ReDiffuserPlanner
+
+
+def _log(message: str) -> None:
+    print(message, flush=True)
+
+
+def training_data(config: KukaExperimentConfig, progress: bool) -> Path:
+    """The demonstrations: the named set, or ``dataset_size`` of them in the dataset cache (generated once)."""
+    if config.dataset_size is None:
+        return resolve_dataset(DATASET, progress=progress)
+    path = data_dir() / f"{DATASET}-n{config.dataset_size}-s0.hdf5"
+    if not path.exists():
+        _log(f"[kuka] generating {config.dataset_size} demonstrations into {path}")
+        with atomic_path(path, suffix=".hdf5") as tmp:
+            write_kuka(tmp, config.dataset_size, 0, progress=progress)
+        record_checksum(path)
+    return path
+
+
+def ensure_models(
+    preset: str, config: KukaExperimentConfig, out: Path, runs: Path, device: torch.device, progress: bool
+) -> KukaModels:
+    """Train (or reuse, or finish) the Diffuser; collect the decisions; train the confidence model."""
+    task = get_task("kuka")
+    diffuser_config = apply_overrides(task.diffuser_preset(preset), list(config.diffuser_overrides))
+    stem = DATASET if config.dataset_size is None else f"{DATASET}-{config.dataset_size}"
+    diffuser_dir = runs / f"{stem}-{preset}-diffuser"
+    if not finished_run(diffuser_dir, to_dict(diffuser_config)):
+        _log(f"[kuka] training the {preset} Diffuser in {diffuser_dir}")
+        data = load_d4rl(training_data(config, progress))
+        run = prepare_diffuser_run(data, DATASET, task.name, diffuser_config, diffuser_dir, device, progress=progress)
+        run.trainer.fit()
+    options = PlannerOptions(sampler=config.sampler, steps=config.sampling_steps, candidates=1)
+    diffuser = build_planner("diffuser", diffuser_dir, ENV, device, options)
+    assert isinstance(diffuser, DiffuserPlanner)
+    decisions = _ensure_decisions(config, diffuser, diffuser_dir, out / "decisions.safetensors", progress)
+    confidence_dir = runs / f"{stem}-{preset}-confidence"
+    ensure_confidence("kuka", decisions, config.confidence_preset, confidence_dir, device, progress)
+    rediffuser = load_rediffuser_planner(
+        diffuser, confidence_dir / CHECKPOINT_DIR, task.name,
+        PlannerOptions(samples_per_horizon=config.samples_per_horizon).resolved(task, DATASET, confidence_planner=True),
+    )  # fmt: skip
+    return KukaModels(diffuser_dir, confidence_dir / CHECKPOINT_DIR, decisions, diffuser, rediffuser)
+
+
+def _ensure_decisions(
+    config: KukaExperimentConfig, planner: DiffuserPlanner, diffuser_dir: Path, path: Path, progress: bool
+) -> DecisionSet:
+    """The chained historical decisions (collected unless a file of the same Diffuser and count exists)."""
+    meta = load_checkpoint(diffuser_dir).meta
+    identity = diffuser_identity(planner.diffusion, meta)
+    if path.exists():
+        decisions = DecisionSet.load(path, task="kuka")
+        if len(decisions) == config.decisions and decisions.source.get("weights_sha256") == identity["weights_sha256"]:
+            return decisions
+        _log(f"[kuka] {path} was collected with other settings or another Diffuser; collecting anew")
+    _log(f"[kuka] collecting {config.decisions} decisions chained from the model's own plans")
+    decisions = collect_decisions(
+        planner, "kuka", config.decisions, 1, 64, torch.Generator().manual_seed(12345), progress=progress,
+        source_meta=meta,
+    )  # fmt: skip
+    decisions.save(path)
+    return decisions
+
+
+def seed_settings(config: KukaExperimentConfig, models: KukaModels) -> dict[str, Any]:
+    """Everything a seed's results depend on besides the seed; stored results are reused only when it matches."""
+    keys = ("episodes", "sampler", "sampling_steps", "samples_per_horizon", "betas")
+    settings: dict[str, Any] = {key: getattr(config, key) for key in keys}
+    settings["decisions"] = models.decisions.fingerprint()
+    for role, folder in (("diffuser", models.diffuser_dir / CHECKPOINT_DIR), ("confidence", models.confidence_dir)):
+        settings[role] = hashlib.sha256((folder / "weights.safetensors").read_bytes()).hexdigest()[:16]
+    return json.loads(json.dumps(settings))
+
+
+def beta_label(beta: float) -> str:
+    return f"beta={beta:g}"
+
+
+def run_seed(seed: int, config: KukaExperimentConfig, models: KukaModels) -> dict[str, Any]:
+    """Every beta of the ablation on the paired episodes of one seed (same block angles, same generator seed)."""
+    task = get_task("kuka")
+    variants = {}
+    for beta in config.betas:
+        planner = ReDiffuserPlanner(models.diffuser, models.rediffuser.confidence, models.rediffuser.options, beta=beta)
+        batch = task.make_episodes(ENV, config.episodes, seed)
+        result, _, _ = rollout_seed(planner, task, ENV, config.episodes, seed, batch=batch)
+        batch.close()
+        variants[beta_label(beta)] = result
+    return {"env": ENV, "seed": seed, "episodes": config.episodes, "variants": variants}
+
+
+def summarize(results: list[dict[str, Any]], config: KukaExperimentConfig) -> dict[str, Any]:
+    """Per beta: the score over seeds (partial credit), full towers, ms per decision, and whether a low confidence
+    of the first plan flags an episode that ends below a full tower."""
+    summary: dict[str, Any] = {"published": dict(get_task("kuka").published["stacking"])}
+    for beta in config.betas:
+        seeds = [r["variants"][beta_label(beta)] for r in results]
+        stats = summarize_seeds([s["normalized_scores"] for s in seeds])
+        stats["full_towers"] = float(np.mean([s["success_rate"] for s in seeds]))
+        stats["reference_rule"] = summarize_seeds([s["reference_rule_scores"] for s in seeds])["mean"]
+        stats["ms_per_decision"] = 1000 * float(np.mean([s["timing"]["seconds_per_decision"] for s in seeds]))
+        stats["per_seed_means"] = [float(np.mean(s["normalized_scores"])) for s in seeds]
+        confidences = [c for s in seeds for c in s["confidences"]]
+        failed = [score < 100.0 for s in seeds for score in s["normalized_scores"]]
+        if confidences and all(c is not None for c in confidences):  # low confidence should flag a failure
+            stats["first_plan_confidence_auroc"] = auroc(-np.asarray(confidences), np.asarray(failed))
+        summary[beta_label(beta)] = stats
+    return summary
+
+
+def table_markdown(summary: dict[str, Any], preset: str, config: KukaExperimentConfig) -> str:
+    """Table 1's KUKA row and Table 4's beta ablation beside the published numbers."""
+    published = summary["published"]
+    lines = [
+        f"KUKA stacking, preset {preset}: {len(config.seeds)} seeds x {config.episodes} paired episodes, sampler "
+        f"{config.sampler}" + (f" ({config.sampling_steps} steps)" if config.sampling_steps else "")
+        + f"; paper: Diffuser {published['diffuser']:.1f}, ReDiffuser {published['rediffuser']:.1f}",
+        "",
+        "| beta | planner | score (mean ± spread across seeds) | full towers | reference reward rule | ms / decision |",
+        "|---|---|---|---|---|---|",
+    ]
+    for beta in config.betas:
+        stats = summary[beta_label(beta)]
+        planner = "Diffuser" if beta == 0 else ("ReDiffuser (paper's beta)" if beta == 20 else "ReDiffuser")
+        lines.append(
+            f"| {beta:g} | {planner} | {stats['mean']:.1f} ± {stats['std_across_seeds']:.1f} | "
+            f"{100 * stats['full_towers']:.0f}% | {stats['reference_rule']:.1f} | {stats['ms_per_decision']:.0f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def run_experiment(
+    preset: str,
+    out: Path,
+    runs: Path,
+    device: torch.device,
+    config: KukaExperimentConfig | None = None,
+    progress: bool = True,
+    report: Callable[[str], None] = _log,
+) -> dict[str, Any]:
+    """Run (or resume) the experiment and write per-seed JSON, ``summary.json`` and ``tables.md``."""
+    config = config or experiment_preset(preset)
+    if 0.0 not in config.betas:
+        raise ConfigError("the beta ablation needs beta 0 (Diffuser) as its baseline; add 0 to --betas")
+    open_experiment(out, preset, config)
+    models = ensure_models(preset, config, out, runs, device, progress)
+    settings = seed_settings(config, models)
+    results = []
+    for seed in config.seeds:
+        path = out / f"seed{seed}.json"
+        result = stored_result(path, settings)
+        if result is None:
+            report(f"[kuka] seed {seed}: {config.episodes} paired episodes x {len(config.betas)} betas")
+            result = store_result(path, run_seed(seed, config, models), settings)
+        results.append(result)
+    summary = summarize(results, config)
+    write_json_atomic(out / "summary.json", {"preset": preset, "config": config.__dict__, "summary": summary})
+    with atomic_path(out / "tables.md") as tmp:
+        tmp.write_text(table_markdown(summary, preset, config))
+    return summary

@@ -1,0 +1,41 @@
+"""The KUKA experiment (Table 1's KUKA row, Table 4's beta ablation) on the tiny preset: paired episodes, resume."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from rediffuser.errors import ConfigError
+from rediffuser.experiments.kuka import experiment_preset, run_experiment
+
+
+def test_tiny_kuka_experiment_pairs_betas_and_resumes(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("REDIFFUSER_DATA", str(tmp_path / "data"))
+    out, runs = tmp_path / "out", tmp_path / "runs"
+    summary = run_experiment("tiny", out, runs, "cpu", progress=False)
+    assert summary["published"] == {"diffuser": 60.5, "rediffuser": 67.0}
+    assert summary["beta=0"]["seeds"] == 2 and summary["beta=20"]["episodes"] == 4
+    seed = json.loads((out / "seed0.json").read_text())
+    diffuser, rediffuser = seed["variants"]["beta=0"], seed["variants"]["beta=20"]
+    for variant in (diffuser, rediffuser):
+        assert len(variant["normalized_scores"]) == 2 and len(variant["reference_rule_scores"]) == 2
+        assert all(score in (0.0, 100 / 3, 200 / 3, 100.0) for score in variant["normalized_scores"])
+        assert variant["timing"]["planner_calls"] == 3  # three plan-and-execute stages
+        assert all(c is not None and c <= 0 for c in variant["confidences"])  # every first plan is scored
+    decisions = (out / "decisions.safetensors").stat().st_size
+    assert decisions > 0 and "| 20 | ReDiffuser (paper's beta) |" in (out / "tables.md").read_text()
+    capsys.readouterr()
+    again = run_experiment("tiny", out, runs, "cpu", progress=False)
+    printed = capsys.readouterr().out
+    assert "training" not in printed and "collecting" not in printed  # every model, decision and seed reused
+    assert again == summary
+
+
+def test_kuka_experiment_needs_the_diffuser_baseline_and_a_known_preset(tmp_path):
+    config = experiment_preset("tiny")
+    config.betas = (4.0, 20.0)
+    with pytest.raises(ConfigError, match="needs beta 0"):
+        run_experiment("tiny", tmp_path / "out", tmp_path / "runs", "cpu", config, progress=False)
+    with pytest.raises(ConfigError, match="unknown experiment preset 'fast'"):
+        experiment_preset("fast")
