@@ -411,6 +411,19 @@ def _locomotion_experiment_on_a_maze(ws, fx):
     return ["experiment", "locomotion", "--preset", "tiny", "--datasets", "maze2d-umaze-v1", "--out", str(ws / "x")]
 
 
+def _kuka_demonstrations_zero(ws, fx):
+    return ["data", "generate", "kuka-stacking", "--size", "0", "--out", str(ws / "k.hdf5"), "--no-progress"]
+
+
+def _kuka_generation_without_workers(ws, fx):
+    args = ["data", "generate", "kuka-stacking", "--size", "1", "--workers", "0", "--out", str(ws / "k.hdf5")]
+    return [*args, "--no-progress"]
+
+
+def _kuka_experiment_without_the_diffuser_baseline(ws, fx):
+    return ["experiment", "kuka", "--preset", "tiny", "--betas", "4", "20", "--out", str(ws / "x")]
+
+
 def _behaviour_into_a_user_folder(ws, fx):
     return ["behaviour", "train", "--env", "hopper", "--out", str(victim(ws)), "--steps", "64"]
 
@@ -543,6 +556,9 @@ CASES: dict[str, Builder] = {
         _quickstart_ddpm_with_steps,
         _experiment_into_a_user_folder,
         _locomotion_experiment_on_a_maze,
+        _kuka_demonstrations_zero,
+        _kuka_generation_without_workers,
+        _kuka_experiment_without_the_diffuser_baseline,
         _behaviour_into_a_user_folder,
         _behaviour_below_a_file,
         _behaviour_unknown_env,
