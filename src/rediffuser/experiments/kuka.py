@@ -172,17 +172,42 @@ def beta_label(beta: float) -> str:
     return f"beta={beta:g}"
 
 
-def run_seed(seed: int, config: KukaExperimentConfig, models: KukaModels) -> dict[str, Any]:
-    """Every beta of the ablation on the paired episodes of one seed (same block angles, same generator seed)."""
+def run_seed(
+    seed: int, config: KukaExperimentConfig, models: KukaModels, figure: Path | None = None
+) -> dict[str, Any]:
+    """Every beta of the ablation on the paired episodes of one seed (same block angles, same generator seed);
+    with ``figure``, renders of the first episodes' final scenes under each beta."""
     task = get_task("kuka")
-    variants = {}
+    variants, renders = {}, {}
     for beta in config.betas:
         planner = ReDiffuserPlanner(models.diffuser, models.rediffuser.confidence, models.rediffuser.options, beta=beta)
         batch = task.make_episodes(ENV, config.episodes, seed)
         result, _, _ = rollout_seed(planner, task, ENV, config.episodes, seed, batch=batch)
+        if figure is not None:
+            renders[beta_label(beta)] = [(scene.render(), score) for scene, score in
+                                         zip(batch.scenes[:4], result["normalized_scores"], strict=False)]  # fmt: skip
         batch.close()
         variants[beta_label(beta)] = result
+    if figure is not None:
+        plot_final_scenes(renders, figure)
     return {"env": ENV, "seed": seed, "episodes": config.episodes, "variants": variants}
+
+
+def plot_final_scenes(renders: dict[str, list[tuple[np.ndarray, float]]], out: Path) -> Path:
+    """A grid of final scenes: one row per beta, one column per episode, each titled with its score."""
+    from rediffuser.evaluation.plots import pyplot, save_figure
+
+    plt = pyplot()
+    rows, columns = len(renders), max(len(images) for images in renders.values())
+    fig, axes = plt.subplots(rows, columns, figsize=(2.6 * columns, 2.2 * rows), squeeze=False)
+    for axis in axes.flat:
+        axis.axis("off")
+    for r, (label, images) in enumerate(renders.items()):
+        for c, (image, score) in enumerate(images):
+            axes[r, c].imshow(image)
+            axes[r, c].set_title(f"{label}, episode {c}: {score:.0f}", fontsize=8)
+    fig.tight_layout()
+    return save_figure(fig, out)
 
 
 def summarize(results: list[dict[str, Any]], config: KukaExperimentConfig) -> dict[str, Any]:
@@ -247,7 +272,8 @@ def run_experiment(
         result = stored_result(path, settings)
         if result is None:
             report(f"[kuka] seed {seed}: {config.episodes} paired episodes x {len(config.betas)} betas")
-            result = store_result(path, run_seed(seed, config, models), settings)
+            figure = out / "final-scenes.png" if seed == config.seeds[0] else None
+            result = store_result(path, run_seed(seed, config, models, figure), settings)
         results.append(result)
     summary = summarize(results, config)
     write_json_atomic(out / "summary.json", {"preset": preset, "config": config.__dict__, "summary": summary})
