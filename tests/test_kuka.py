@@ -25,9 +25,8 @@ from rediffuser.envs.kuka import (
     canonical_quaternion,
     score,
 )
-from rediffuser.envs.kuka_expert import IKExpert
 from rediffuser.evaluation.harness import run_episodes
-from rediffuser.planning.base import Plan
+from rediffuser.planning.expert import ExpertPlanner
 from rediffuser.tasks import get_task, task_of_dataset, task_of_env
 
 
@@ -195,43 +194,15 @@ def test_gymnasium_id_steps_and_renders():
     assert task_of_env("kuka-stacking-v0").name == "kuka"
 
 
-class ReplayExpert:
-    """A stand-in planner: the expert's own recorded operation from the observed scene, as the plan."""
-
-    name = "replay"
-
-    def __init__(self) -> None:
-        self.stage = 0
-
-    def plan(self, observations, goals, generator):
-        plans = []
-        for observation in observations:
-            scene = KukaScene()
-            scene.reset(np.random.default_rng(0))
-            for i, block in enumerate(scene.blocks):
-                pos, quat, _ = block_columns(i)
-                scene.p.resetBasePositionAndOrientation(block, observation[pos].tolist(), observation[quat].tolist(),
-                                                        physicsClientId=scene.client)  # fmt: skip
-            states = IKExpert(scene, np.random.default_rng(0)).operation(block=1, target=0).states
-            scene.close()
-            plans.append(Plan(states, np.zeros((len(states), 0)), len(states), states[None]))
-        self.stage += 1
-        return plans
-
-    def describe(self):
-        return {"planner": self.name}
-
-
-def test_episode_batch_executes_plans_with_the_evaluation_controller():
-    batch = KukaEpisodes("kuka-stacking-v0", 2, seed=0)
+def test_expert_plans_executed_by_the_evaluation_controller_build_full_towers():
+    batch = KukaEpisodes("kuka-stacking-v0", 1, seed=0)
     assert (batch.observations[:, list(FLAG_INDICES)] == 0).all()
-    planner = ReplayExpert()
     task = get_task("kuka")
-    run_episodes(planner, batch, type(task.control)("stages", stages=1), torch.Generator())
+    run_episodes(ExpertPlanner(), batch, task.control, torch.Generator())
     results = batch.results()
-    assert results["raw_returns"] == [1.0, 1.0]  # the replayed operation stacks block 1 on block 0
-    assert results["normalized_scores"] == pytest.approx([100 / 3] * 2)
-    assert results["reference_rule_scores"] == pytest.approx([100 / 3] * 2)
+    assert results["raw_returns"] == [3.0]  # three stages, three operations, one tower of four
+    assert results["normalized_scores"] == [100.0] and results["success_rate"] == 1.0
+    assert results["reference_rule_scores"] == [100.0]
     with pytest.raises(Exception, match="no multi-task"):
         KukaEpisodes("kuka-stacking-v0", 1, seed=0, multi_task=True)
 
