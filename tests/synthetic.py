@@ -67,16 +67,17 @@ class SyntheticEpisodes:
     reward is ``-|state[:2]|``; episodes last ``max_steps`` steps; goal-conditioned tasks get random goals.
     """
 
-    def __init__(self, env_name: str, episodes: int, seed: int, multi_task: bool = False) -> None:
+    def __init__(self, env_name: str, episodes: int, seed: int, multi_task: bool = False, first: int = 0) -> None:
         from rediffuser.tasks import get_task
 
         self.task = get_task(env_name)
         self.max_steps = 45 if self.task.control.kind == "stages" else 5  # stages: 3 plans of 16 states
         self.env_name = f"synthetic-{env_name}"
-        rng = np.random.default_rng(seed)
         dim = self.task.observation_dim
-        self.observations = rng.uniform(0.0, 1.0, (episodes, dim))
-        self.goals = rng.uniform(0.0, 1.0, (episodes, dim)) if self.task.goal_conditioned else None
+        rngs = [np.random.default_rng([seed, k]) for k in range(first, first + episodes)]  # episode k's own draws
+        self.observations = np.stack([rng.uniform(0.0, 1.0, dim) for rng in rngs])
+        goals = np.stack([rng.uniform(0.0, 1.0, dim) for rng in rngs])
+        self.goals = goals if self.task.goal_conditioned else None
         self.running = np.ones(episodes, dtype=bool)
         self.returns = np.zeros(episodes)
         self.steps = np.zeros(episodes, dtype=int)

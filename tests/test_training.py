@@ -330,12 +330,12 @@ def test_torchrun_two_processes_follow_one_process_and_resume_under_another_worl
     assert odd.returncode != 0 and "must be divisible by the 2 processes" in odd.stderr
 
 
-def test_commands_other_than_train_refuse_torchrun(monkeypatch, capsys):
+def test_commands_other_than_train_and_eval_refuse_torchrun(monkeypatch, capsys):
     from rediffuser.cli import main
 
     monkeypatch.setenv("WORLD_SIZE", "2")
     with pytest.raises(SystemExit) as info:
-        main(["eval", "--checkpoint", "x", "--env", "hopper"])
+        main(["decisions", "collect", "--checkpoint", "x", "--out", "d.safetensors"])
     assert info.value.code == 2 and "launch it without torchrun" in capsys.readouterr().err
 
 

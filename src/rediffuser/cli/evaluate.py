@@ -38,7 +38,7 @@ from rediffuser.outputs import PLOT, RESULT_JSON, claim_output
 from rediffuser.planning.options import GuideOptions, PlannerOptions
 from rediffuser.tasks import task_of_env
 from rediffuser.training.checkpoint import resolve_checkpoint_dir
-from rediffuser.training.trainer import pick_device
+from rediffuser.training.trainer import distributed_rank, setup_device
 
 
 def machine() -> dict[str, object]:
@@ -141,9 +141,15 @@ def evaluate(
     task = task_of_env(env)
     if multi_task and not task.goal_conditioned:
         raise ConfigError(f"--multi-task draws random goals; {task.name} has none, drop it")
+    torch_device = setup_device(device)  # under torchrun: the process group; every rank runs its share of episodes
+    rank, _ = distributed_rank()
+    if rank > 0:  # rank 0 alone writes; the others plan their episodes and hand the results over
+        built = build_planner(planner, checkpoint, env, torch_device, options)
+        evaluate_planner(built, env, episodes, seeds, multi_task, False, None, task=task)
+        return
     out = claim_output(out, RESULT_JSON)
     plot_path = claim_output(out.with_suffix(".png"), PLOT, option="the plot beside --out") if plot else None
-    built = build_planner(planner, checkpoint, env, pick_device(device), options)
+    built = build_planner(planner, checkpoint, env, torch_device, options)
     result = evaluate_planner(built, env, episodes, seeds, multi_task, progress, plot_path, task=task)
     result["checkpoint"] = str(resolve_checkpoint_dir(checkpoint))
     result["machine"] = machine()

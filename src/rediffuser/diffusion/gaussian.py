@@ -25,6 +25,7 @@ from typing import Literal
 import torch
 from torch import nn
 
+from rediffuser import randomness
 from rediffuser.data.windows import Conditions
 from rediffuser.errors import ConfigError
 
@@ -70,9 +71,10 @@ def _at(buffer: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     return buffer[t][:, None, None]
 
 
-def noise_like(shape: tuple[int, ...], generator: torch.Generator, device: torch.device) -> torch.Tensor:
-    """Standard normal noise drawn from ``generator`` (on its own device, so CPU and GPU runs share noise)."""
-    return torch.randn(shape, generator=generator, device=generator.device).to(device)
+def noise_like(shape: tuple[int, ...], generator: randomness.Randomness, device: torch.device) -> torch.Tensor:
+    """Standard normal noise drawn from ``generator`` (on its own device, so CPU and GPU runs share noise), or
+    per episode from a :class:`~rediffuser.randomness.StreamView`."""
+    return randomness.normal(shape, generator, device)
 
 
 def noisy_training_input(

@@ -297,13 +297,14 @@ class KukaEpisodes:
     """
 
     def __init__(
-        self, env_name: str, episodes: int, seed: int, multi_task: bool = False, reference_flag_bug: bool = False
-    ) -> None:
+        self, env_name: str, episodes: int, seed: int, multi_task: bool = False, reference_flag_bug: bool = False,
+        first: int = 0,
+    ) -> None:  # fmt: skip
         if multi_task:
             raise ConfigError("KUKA stacking has no multi-task mode; drop --multi-task")
         self.env_name = "kuka-stacking-v0"
         self.scenes = [KukaScene(reference_flag_bug) for _ in range(episodes)]
-        for k, scene in enumerate(self.scenes):
+        for k, scene in enumerate(self.scenes, first):
             scene.reset(np.random.default_rng([seed, k]))
         self.goals = None
         self.running = np.ones(episodes, dtype=bool)
@@ -345,6 +346,6 @@ class KukaEpisodes:
             scene.close()
 
 
-def kuka_episodes(env_name: str, episodes: int, seed: int, multi_task: bool = False) -> KukaEpisodes:
-    """The task registry's entry point for evaluation episodes."""
-    return KukaEpisodes(env_name, episodes, seed, multi_task)
+def kuka_episodes(env_name: str, episodes: int, seed: int, multi_task: bool = False, first: int = 0) -> KukaEpisodes:
+    """The task registry's entry point for evaluation episodes (``first``: the index of the batch's first episode)."""
+    return KukaEpisodes(env_name, episodes, seed, multi_task, first=first)

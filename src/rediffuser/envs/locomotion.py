@@ -82,6 +82,7 @@ class LocomotionEpisodes:
         multi_task: bool = False,
         reset_seed: int | None = None,
         max_steps: int = MAX_EPISODE_STEPS,
+        first: int = 0,
     ) -> None:
         if episodes < 1:
             raise ConfigError(f"episodes must be at least 1, got {episodes}")
@@ -89,9 +90,9 @@ class LocomotionEpisodes:
             raise ConfigError("--multi-task is a Maze2D setting; locomotion has no goals")
         self.spec = locomotion_spec(env_name)
         self.env_name = self.spec.env_id
-        first = 1000 * seed if reset_seed is None else reset_seed
+        base = 1000 * seed if reset_seed is None else reset_seed
         self.envs = [make_locomotion_env(self.spec.name, disable_env_checker=True) for _ in range(episodes)]
-        self.observations = np.stack([env.reset(seed=first + k)[0] for k, env in enumerate(self.envs)])
+        self.observations = np.stack([env.reset(seed=base + k)[0] for k, env in enumerate(self.envs, first)])
         self.goals = None
         self.max_steps = max_steps
         self.start_x = np.array([forward_position(env) for env in self.envs])

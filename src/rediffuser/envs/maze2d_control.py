@@ -42,15 +42,17 @@ def goal_states(targets: np.ndarray) -> np.ndarray:
 class Maze2DEpisodes:
     """``episodes`` Maze2D episodes of evaluation seed ``seed``, stepped in lockstep (an episode batch).
 
-    The same arguments always give the same starts and targets, so planners compare on paired episodes. Episodes
+    The same arguments always give the same starts and targets, so planners compare on paired episodes; ``first``
+    numbers the batch's episodes from there (a shard of a seed's episodes has the same ones as the whole). Episodes
     run the full 300 / 600 / 800 steps (Maze2D never terminates); the score is D4RL's normalized return.
     """
 
-    def __init__(self, env_name: str, episodes: int, seed: int, multi_task: bool = False) -> None:
+    def __init__(self, env_name: str, episodes: int, seed: int, multi_task: bool = False, first: int = 0) -> None:
         maze, reward_type = parse_env_name(env_name)
         self.env_name = canonical_env_name(env_name)
         self.envs = [Maze2DEnv(maze, reward_type=reward_type, multi_task=multi_task) for _ in range(episodes)]
-        self.observations = np.stack([env.reset(seed=episode_seed(seed, i))[0] for i, env in enumerate(self.envs)])
+        resets = [env.reset(seed=episode_seed(seed, i))[0] for i, env in enumerate(self.envs, first)]
+        self.observations = np.stack(resets)
         self.starts = self.observations.copy()
         self.targets = np.stack([env.target for env in self.envs])
         self.goals = goal_states(self.targets)

@@ -7,8 +7,10 @@ Control schemes (:class:`~rediffuser.tasks.ControlScheme`):
 * ``replan`` (locomotion): plan at every step for the episodes still running and execute each plan's first action;
 * ``stages`` (KUKA): ``stages`` rounds of plan-and-execute, each executing the whole plan.
 
-Each seed's episodes share one planner call per decision; the planner's random generator is seeded with the
-evaluation seed, so a result is reproducible from (planner, environment, episodes, seed).
+Each seed's episodes share one planner call per decision, and every episode draws its noise from its own random
+stream (:class:`~rediffuser.randomness.EpisodeStreams`, seeded from the evaluation seed and the episode's index),
+so an episode's result is reproducible from (planner, environment, seed, episode) and does not depend on which
+other episodes share its calls.
 """
 
 from __future__ import annotations
@@ -25,7 +27,9 @@ from rediffuser.envs.batch import EpisodeBatch
 from rediffuser.errors import ConfigError
 from rediffuser.evaluation.results import check_protocol, summarize_seeds
 from rediffuser.planning.base import Plan, Planner
+from rediffuser.randomness import EpisodeStreams
 from rediffuser.tasks import ControlScheme, Task, task_of_env
+from rediffuser.training.trainer import distributed_failure, distributed_rank, distributed_timeout
 
 
 def plan_actions(batch: EpisodeBatch, plans: list[Plan], t: int) -> np.ndarray:
@@ -48,8 +52,8 @@ class _Decisions:
     """Counts and times the planner calls of one seed, and keeps every executed plan's value and confidence per
     episode (in decision order), where the planner gives them."""
 
-    def __init__(self, planner: Planner, batch: EpisodeBatch, generator: torch.Generator) -> None:
-        self.planner, self.batch, self.generator = planner, batch, generator
+    def __init__(self, planner: Planner, batch: EpisodeBatch, random: EpisodeStreams | torch.Generator) -> None:
+        self.planner, self.batch, self.random = planner, batch, random
         self.seconds, self.count, self.calls = 0.0, 0, 0
         self.first: list[Plan] | None = None
         self.values: list[float] = []  # the executed (chosen) plan's value, per decision, where guided
@@ -60,7 +64,8 @@ class _Decisions:
     def __call__(self, rows: np.ndarray) -> list[Plan]:
         goals = None if self.batch.goals is None else self.batch.goals[rows]
         began = time.perf_counter()
-        plans = self.planner.plan(self.batch.observations[rows], goals, self.generator)
+        streams = self.random.view(rows) if isinstance(self.random, EpisodeStreams) else self.random
+        plans = self.planner.plan(self.batch.observations[rows], goals, streams)
         self.seconds += time.perf_counter() - began
         self.count += len(rows)
         self.calls += 1
@@ -77,10 +82,11 @@ class _Decisions:
 
 
 def run_episodes(
-    planner: Planner, batch: EpisodeBatch, control: ControlScheme, generator: torch.Generator
+    planner: Planner, batch: EpisodeBatch, control: ControlScheme, random: EpisodeStreams | torch.Generator
 ) -> _Decisions:
-    """Roll ``batch`` out under ``control``; returns the planner-call record (first plans, count, seconds)."""
-    decide = _Decisions(planner, batch, generator)
+    """Roll ``batch`` out under ``control`` (each episode's draws from its stream in ``random``, or every draw
+    from one shared generator); returns the planner-call record (first plans, count, seconds)."""
+    decide = _Decisions(planner, batch, random)
     if control.kind == "plan_once":
         follow_plans(batch, decide(np.arange(len(batch.running))))
     elif control.kind == "replan":
@@ -112,13 +118,14 @@ def rollout_seed(
     seed: int,
     multi_task: bool = False,
     batch: EpisodeBatch | None = None,
+    first: int = 0,
 ) -> tuple[dict[str, Any], list[Plan], EpisodeBatch]:
-    """Run ``episodes`` episodes of one seed (the task's episode batch for the seed, or ``batch``); return the
-    seed's results, the first decision's plans and the batch."""
-    batch = task.make_episodes(env_name, episodes, seed, multi_task) if batch is None else batch
-    generator = torch.Generator().manual_seed(seed)
+    """Run episodes ``first .. first + episodes - 1`` of one seed (the task's episode batch for them, or
+    ``batch``); return the seed's results, the first decision's plans and the batch."""
+    batch = task.make_episodes(env_name, episodes, seed, multi_task, first=first) if batch is None else batch
+    streams = EpisodeStreams(seed, range(first, first + len(batch.running)))
     began = time.perf_counter()
-    decisions = run_episodes(planner, batch, task.control, generator)
+    decisions = run_episodes(planner, batch, task.control, streams)
     first = decisions.first or []
     result = {"seed": seed, **batch.results()}
     result["plan_horizons"] = [plan.horizon for plan in first]
@@ -157,9 +164,15 @@ def evaluate(
     the first seed's first decisions (where the environment draws one)."""
     check_protocol(episodes, seeds)
     task = task or task_of_env(env_name)
+    rank, world = distributed_rank()
+    if world > episodes:
+        raise ConfigError(f"{world} ranks for {episodes} episodes per seed: launch at most {episodes} processes")
     per_seed, first_seed = [], None
-    for seed in tqdm(seeds, desc=f"eval {env_name}", disable=not progress):
-        result, plans, batch = rollout_seed(planner, task, env_name, episodes, seed, multi_task)
+    for seed in tqdm(seeds, desc=f"eval {env_name}", disable=not progress or rank > 0):
+        first, count = shard(episodes, rank, world)
+        result, plans, batch = rollout_seed(planner, task, env_name, count, seed, multi_task, first=first)
+        if world > 1:
+            result = gather_shards(result, count)
         per_seed.append(result)
         if first_seed is None:
             first_seed = (plans, batch)
@@ -182,8 +195,66 @@ def evaluate(
             "seconds_per_episode": float(np.mean([r["timing"]["seconds_per_episode"] for r in per_seed])),
         },
     }
-    if plot_path is not None and first_seed is not None:
+    if world > 1:
+        payload["ranks"] = world
+    if plot_path is not None and first_seed is not None and rank == 0:
         from rediffuser.evaluation.plots import plot_rollout
 
         plot_rollout(first_seed[1], first_seed[0], plot_path, n_plot, planner.describe()["planner"])
     return payload
+
+
+def shard(episodes: int, rank: int, world: int) -> tuple[int, int]:
+    """The first episode and the number of episodes of rank ``rank``'s contiguous share (sizes differ by <= 1)."""
+    base, extra = divmod(episodes, world)
+    first = rank * base + min(rank, extra)
+    return first, base + (1 if rank < extra else 0)
+
+
+def gather_shards(result: dict[str, Any], episodes: int) -> dict[str, Any]:
+    """All ranks' results of one seed, merged on every rank into what one process would have returned (the
+    per-episode lists in episode order, means and rates weighted by episodes, counts summed, timing combined)."""
+    parts: list[Any] = [None] * torch.distributed.get_world_size()
+    try:
+        torch.distributed.all_gather_object(parts, (result, episodes))
+    except RuntimeError as error:
+        raise distributed_failure("the episode results were not gathered", distributed_timeout(), error) from None
+    return merge_shards(parts)
+
+
+def merge_shards(parts: list[tuple[dict[str, Any], int]]) -> dict[str, Any]:
+    """Merge ``(result, episodes)`` of consecutive shards of one seed (see :func:`gather_shards`)."""
+    counts = np.array([n for _, n in parts], dtype=np.float64)
+    results = [r for r, _ in parts]
+    merged: dict[str, Any] = {}
+    for key, value in results[0].items():
+        values = [r[key] for r in results]
+        if key == "timing":
+            merged[key] = _merge_timing(values, counts)
+        elif isinstance(value, list) and all(len(v) == n for v, n in zip(values, counts, strict=True)):
+            merged[key] = [item for v in values for item in v]
+        elif key == "executed_plan_value_mean":  # a mean over decisions: weighted by decisions
+            weights = np.array([r["timing"]["decisions"] for r in results], dtype=np.float64)
+            merged[key] = float(np.dot(values, weights) / weights.sum())
+        elif isinstance(value, float):  # a mean or rate over episodes
+            merged[key] = float(np.dot(values, counts) / counts.sum())
+        elif isinstance(value, int) and not isinstance(value, bool) and key != "seed":  # a count
+            merged[key] = int(sum(values))
+        else:
+            merged[key] = value
+    return merged
+
+
+def _merge_timing(parts: list[dict[str, Any]], counts: np.ndarray) -> dict[str, Any]:
+    seconds = sum(p["plan_seconds"] for p in parts)
+    decisions = sum(p["decisions"] for p in parts)
+    calls = max(p["planner_calls"] for p in parts)
+    return {
+        "plan_seconds": seconds,
+        "decisions": decisions,
+        "planner_calls": calls,
+        "seconds_per_decision": seconds / max(decisions, 1),
+        "seconds_per_call": max(p["seconds_per_call"] for p in parts),
+        "seconds_per_episode": float(np.dot([p["seconds_per_episode"] for p in parts], counts) / counts.sum()),
+        "ranks": len(parts),
+    }

@@ -50,6 +50,7 @@ from rediffuser.planning.fallback import ConfidenceFallback
 from rediffuser.planning.options import PlannerOptions
 from rediffuser.planning.rediffuser import ReDiffuserPlanner, load_rediffuser_planner
 from rediffuser.presets import diffuser_preset
+from rediffuser.randomness import EpisodeStreams, StreamView
 from rediffuser.tasks import get_task
 from rediffuser.tasks.maze2d import MAZES
 from rediffuser.training.checkpoint import CHECKPOINT_DIR, load_checkpoint
@@ -277,6 +278,9 @@ def run_seed(
         extras[name] = {"paths": result.pop("paths"), "plans": plans}
         variants[name] = result
 
+    def streams(offset: int = 0) -> StreamView:  # each episode's own stream (offset: a separate draw's)
+        return EpisodeStreams(offset + seed, range(episodes)).view(range(episodes))
+
     began = time.perf_counter()
     scored_diffuser = ReDiffuserPlanner(
         diffuser,
@@ -288,12 +292,12 @@ def run_seed(
     )
     record(
         "diffuser",
-        scored_diffuser.plan(starts, goals, torch.Generator().manual_seed(seed)),
+        scored_diffuser.plan(starts, goals, streams()),
         (time.perf_counter() - began) / episodes,
     )
 
     began = time.perf_counter()
-    generator = torch.Generator().manual_seed(seed)
+    generator = streams()
     proposals = rediffuser.propose(starts, goals, generator)
     main_plans = rediffuser.choose(proposals, generator)
     main_seconds = (time.perf_counter() - began) / episodes
@@ -302,15 +306,15 @@ def run_seed(
     for beta in config.betas:
         if beta > 0:
             plans = rediffuser.choose(
-                proposals, torch.Generator().manual_seed(1000 + seed), beta=beta, selection=config.beta_selection
+                proposals, streams(1000), beta=beta, selection=config.beta_selection
             )
             record(f"beta={beta:g}", plans, main_seconds)
     for p in config.ps:
-        record(f"p={p:g}", rediffuser.choose(proposals, torch.Generator().manual_seed(2000 + seed), p=p), main_seconds)
+        record(f"p={p:g}", rediffuser.choose(proposals, streams(2000), p=p), main_seconds)
 
     began = time.perf_counter()
     fallback = ConfidenceFallback(rediffuser, threshold, config.fallback_rounds)
-    fallback_plans = fallback.improve(starts, goals, proposals, main_plans, torch.Generator().manual_seed(3000 + seed))
+    fallback_plans = fallback.improve(starts, goals, proposals, main_plans, streams(3000))
     record("fallback", fallback_plans, main_seconds + (time.perf_counter() - began) / episodes)
     variants["fallback"]["rounds"] = [p.info["fallback_rounds"] for p in fallback_plans]
     variants["fallback"]["low_confidence"] = [p.info["low_confidence"] for p in fallback_plans]

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from rediffuser import randomness
 from rediffuser.errors import ConfigError
 from rediffuser.planning.base import Plan
 from rediffuser.planning.rediffuser import Proposals, ReDiffuserPlanner
@@ -89,9 +90,10 @@ class ConfidenceFallback:
             if still.size == 0:
                 break
             active = active[still]
-            extra = self.planner.propose(observations[active], None if goals is None else goals[active], generator)
+            streams = randomness.subset(generator, active)  # each episode keeps drawing from its own stream
+            extra = self.planner.propose(observations[active], None if goals is None else goals[active], streams)
             current = merge_proposals(current, extra, still)
-            for episode, plan in zip(active, self.planner.choose(current, generator), strict=True):
+            for episode, plan in zip(active, self.planner.choose(current, streams), strict=True):
                 plans[episode] = plan
                 rounds[episode] += 1
         for plan, used in zip(plans, rounds, strict=True):

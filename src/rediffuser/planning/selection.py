@@ -29,6 +29,7 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
+from rediffuser import randomness
 from rediffuser.errors import ConfigError
 
 SELECTIONS = ("reference", "reference-softmax", "guidance", "guidance-argmax")
@@ -73,7 +74,7 @@ def guidance(c: np.ndarray, h: int | np.ndarray, longest: int, beta: float, p: f
 
 def uniforms(generator: torch.Generator, shape: tuple[int, ...]) -> np.ndarray:
     """Uniform draws in [0, 1) from ``generator`` (on its own device), as float64 numpy."""
-    return torch.rand(shape, generator=generator, device=generator.device, dtype=torch.float64).cpu().numpy()
+    return randomness.uniform(shape, generator).cpu().numpy()
 
 
 def sample_categorical(logits: np.ndarray, draws: np.ndarray) -> np.ndarray:

@@ -157,7 +157,8 @@ class Task:
         control: how plans are executed in evaluation.
         confidence: the confidence function's layout and collection.
         published: the paper's scores, ``{"diffuser": ..., "rediffuser": ...}`` per setting.
-        episodes: entry point ``module:callable`` of its episode batch (``(env, episodes, seed, multi_task)``).
+        episodes: entry point ``module:callable`` of its episode batch (``(env, episodes, seed, multi_task,
+            first=0)``; ``first`` is the index of the batch's first episode, for shards of a seed's episodes).
         presets: entry point ``module:callable`` of its Diffuser presets (``(task, preset) -> DiffuserConfig``).
         value_steps: value-function training steps per preset.
         fixed_goal: entry point ``module:callable`` of the task's fixed goal ``(x, y)`` (``(task) -> array``),
@@ -209,9 +210,11 @@ class Task:
         """The task's fixed goal ``(x, y)`` (Maze2D's re-segmentation of its datasets), or None."""
         return None if self.fixed_goal is None else _entry_point(self.fixed_goal)(self)
 
-    def make_episodes(self, env_name: str, episodes: int, seed: int, multi_task: bool = False) -> Any:
-        """A fresh episode batch of ``episodes`` episodes of evaluation seed ``seed`` on ``env_name``."""
-        return _entry_point(self.episodes)(env_name, episodes, seed, multi_task)
+    def make_episodes(
+        self, env_name: str, episodes: int, seed: int, multi_task: bool = False, first: int = 0
+    ) -> Any:
+        """A fresh episode batch of episodes ``first .. first + episodes - 1`` of evaluation seed ``seed``."""
+        return _entry_point(self.episodes)(env_name, episodes, seed, multi_task, first=first)
 
     def require_dims(self, observation_dim: int, action_dim: int, what: str) -> None:
         """Refuse data or a model whose observation / action sizes are not this task's."""

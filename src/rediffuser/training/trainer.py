@@ -83,7 +83,7 @@ def setup_device(name: str | None = "auto") -> torch.device:
         return device
     if not torch.distributed.is_available():
         raise ConfigError("this PyTorch build has no torch.distributed; run without torchrun")
-    timeout = datetime.timedelta(seconds=float(os.environ.get("REDIFFUSER_DIST_TIMEOUT", "300")))
+    timeout = distributed_timeout()
     if device.type == "cuda":
         local = int(os.environ.get("LOCAL_RANK", "0"))
         if local >= torch.cuda.device_count():
@@ -93,14 +93,34 @@ def setup_device(name: str | None = "auto") -> torch.device:
             )
         device = torch.device("cuda", local)
         torch.cuda.set_device(device)
-    torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo", timeout=timeout)
+    try:
+        torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo", timeout=timeout)
+    except RuntimeError as error:  # a rank that never started, or died before joining
+        raise distributed_failure("the process group did not form", timeout, error) from None
     return device
+
+
+def distributed_failure(what: str, timeout: datetime.timedelta, error: BaseException) -> ConfigError:
+    """A one-line error for a collective that failed or timed out (a killed or missing rank)."""
+    reason = str(error).strip().splitlines()[0][:160] if str(error).strip() else type(error).__name__
+    rank = os.environ.get("RANK", "?")
+    return ConfigError(
+        f"rank {rank}: {what} within {timeout.total_seconds():.0f} s ({reason}); a rank was killed or never started: "
+        "check the other ranks' output and launch them all with torchrun (REDIFFUSER_DIST_TIMEOUT sets the wait)"
+    )
+
+
+def distributed_timeout() -> datetime.timedelta:
+    """How long collectives wait for a missing rank: ``REDIFFUSER_DIST_TIMEOUT`` seconds (default 300)."""
+    return datetime.timedelta(seconds=float(os.environ.get("REDIFFUSER_DIST_TIMEOUT", "300")))
 
 
 def refuse_torchrun(command: str) -> None:
     """Refuse a command that does not run data-parallel when ``torchrun`` launched several processes."""
     if launched_world_size() > 1:
-        raise ConfigError(f"'{command}' runs in one process; launch it without torchrun (torchrun is for training)")
+        raise ConfigError(
+            f"'{command}' runs in one process; launch it without torchrun (torchrun is for training and eval)"
+        )
 
 
 def shard_batch(batch: Any, rank: int, world: int) -> tuple[Any, float]:
