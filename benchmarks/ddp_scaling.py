@@ -1,12 +1,14 @@
-"""Data-parallel scaling on this machine: training steps per second with 1 and with N torchrun processes (gloo, one
-thread each), the same global batch, measured back to back in one run.
+"""Data-parallel scaling on this machine: training steps per second and evaluation episodes per second with 1 and
+with N torchrun processes (gloo, one thread each), measured back to back in one run.
 
-    python benchmarks/ddp_scaling.py --processes 1 2 --steps 200 --preset quick --task hopper
+    python benchmarks/ddp_scaling.py --processes 1 2 --steps 200 --preset quick --episodes 40
 
-Each configuration trains the task's preset Diffuser (the given preset's model, with ``--steps`` steps) on a
-synthetic dataset of the task's sizes, with torchrun; the rate is read from the run's ``metrics.jsonl`` (steps
-per second after the first logged row, so start-up and the first steps do not count). The speed-up is each
-rate over the one-process rate.
+Training: hopper's preset Diffuser (with ``--steps`` steps) on a synthetic dataset of hopper's sizes, the same
+global batch; the rate is read from the run's ``metrics.jsonl`` (steps per second after the first logged row, so
+start-up and the first steps do not count). Evaluation: the shipped quick umaze Diffuser (DDIM 16), ``--episodes``
+episodes of one seed sharded over the ranks; the rate is episodes over the planning and rollout time that the
+result JSON records (start-up excluded), and the per-episode scores are checked to equal the one-process run's.
+The speed-up is each rate over the one-process rate.
 """
 
 from __future__ import annotations
@@ -54,6 +56,33 @@ def train_rate(dataset: Path, out: Path, processes: int, steps: int, preset: str
     }
 
 
+def eval_rate(out: Path, processes: int, episodes: int) -> dict:
+    """Episodes per second of one sharded torchrun evaluation (plan + rollout time, start-up excluded)."""
+    from rediffuser.assets import shipped_checkpoint
+
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    command = [
+        sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", str(processes),
+        "-m", "rediffuser", "eval", "--checkpoint", str(shipped_checkpoint("maze2d-umaze-quick-diffuser")),
+        "--env", "maze2d-umaze-v1", "--episodes", str(episodes), "--seeds", "0", "--sampler", "ddim",
+        "--sampling-steps", "16", "--out", str(out), "--no-plot", "--no-progress", "--device", "cpu",
+    ]  # fmt: skip
+    began = time.perf_counter()
+    done = subprocess.run(command, capture_output=True, text=True, env=env)
+    if done.returncode:
+        raise SystemExit(f"torchrun eval with {processes} processes failed:\n{done.stderr[-3000:]}")
+    result = json.loads(out.read_text())
+    seed = result["per_seed"][0]
+    seconds = seed["timing"]["seconds_per_episode"] * episodes / processes  # each rank's share runs in parallel
+    return {
+        "processes": processes,
+        "episodes": episodes,
+        "wall_seconds": round(time.perf_counter() - began, 1),
+        "episodes_per_second": round(episodes / seconds, 2),
+        "normalized_scores": seed["normalized_scores"],
+    }
+
+
 def main() -> None:
     from rediffuser.data.hdf5 import save_d4rl
 
@@ -63,6 +92,7 @@ def main() -> None:
     parser.add_argument("--processes", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--preset", default="quick")
+    parser.add_argument("--episodes", type=int, default=40)
     parser.add_argument("--out", type=Path, default=RESULTS / "ddp_scaling.json")
     args = parser.parse_args()
     rows = []
@@ -71,14 +101,23 @@ def main() -> None:
         for processes in args.processes:
             rows.append(train_rate(dataset, Path(scratch) / f"run{processes}", processes, args.steps, args.preset))
             print(f"{processes} process(es): {rows[-1]['steps_per_second']:.2f} steps/s", flush=True)
+        evals = []
+        for processes in args.processes:
+            evals.append(eval_rate(Path(scratch) / f"eval{processes}.json", processes, args.episodes))
+            print(f"{processes} process(es): {evals[-1]['episodes_per_second']:.2f} episodes/s", flush=True)
     base = rows[0]["steps_per_second"]
     for row in rows:
         row["speedup_vs_first"] = round(row["steps_per_second"] / base, 3)
+    first_scores, first_rate = evals[0]["normalized_scores"], evals[0]["episodes_per_second"]
+    for row in evals:
+        row["speedup_vs_first"] = round(row["episodes_per_second"] / first_rate, 3)
+        row["same_scores_as_first"] = row.pop("normalized_scores") == first_scores
     payload = {
         "command": "python benchmarks/ddp_scaling.py " + " ".join(sys.argv[1:]),
         "provenance": provenance(",".join(map(str, sorted(os.sched_getaffinity(0))))),
         "note": "hopper's preset Diffuser on synthetic hopper-sized data; global batch = the preset's batch",
         "results": rows,
+        "evaluation": evals,
     }
     write_json_atomic(args.out, payload)
     print(f"wrote {args.out}")

@@ -16,7 +16,11 @@ from rediffuser.tasks.maze2d import tiny_train
 def kuka_preset(task: Task, preset: str) -> DiffuserConfig:
     """``paper``: width 128 (1, 2, 4, 8), horizon 128, 1000 diffusion steps, L1 loss on the noise, batch 32, lr
     2e-5, 700k steps; ``quick``: width 16 (about 1/64 of the compute of width 128; a step of batch 32 takes about
-    0.14 s on one AMD EPYC core), 100 diffusion steps, 20k steps at lr 2e-4; ``tiny``: tests. States
+    0.14 s on one AMD EPYC core), 100 diffusion steps, 20k steps at lr 2e-4, predicting ``x_0`` instead of the
+    noise: the U-Net's last layer maps ``width`` features to the 39 state numbers at each step, so a network
+    narrower than 39 cannot predict 39 independent noise values (with width 16 the L1 loss on the noise fell only
+    from 0.82 to 0.75 in 1,800 steps), while 16 directions hold 81% of the normalized states' variance (24: 97%):
+    a width below about 24 limits even ``x_0`` prediction; ``tiny``: tests. States
     only (no actions), per-dimension min-max normalisation, every window inside a demonstration (of at most 300
     steps), conditioned on its first, last or both states in training."""
     data = DataConfig(normalizer="limits", windows="ends", max_path_length=300)
@@ -30,7 +34,7 @@ def kuka_preset(task: Task, preset: str) -> DiffuserConfig:
     if preset == "quick":
         return DiffuserConfig(
             ModelConfig(dim=16, dim_mults=(1, 2, 4, 8)),
-            DiffusionConfig(128, 100, predict_epsilon=True, clip_denoised=True, action_weight=1.0, loss="l1"),
+            DiffusionConfig(128, 100, predict_epsilon=False, clip_denoised=True, action_weight=1.0, loss="l1"),
             data,
             TrainConfig(steps=20_000, gradient_accumulation=1, save_every=2_000),
         )
