@@ -15,12 +15,14 @@ from rediffuser.tasks.maze2d import tiny_train
 
 def kuka_preset(task: Task, preset: str) -> DiffuserConfig:
     """``paper``: width 128 (1, 2, 4, 8), horizon 128, 1000 diffusion steps, L1 loss on the noise, batch 32, lr
-    2e-5, 700k steps; ``quick``: width 16 (about 1/64 of the compute of width 128; a step of batch 32 takes about
-    0.14 s on one AMD EPYC core), 100 diffusion steps, 20k steps at lr 2e-4, predicting ``x_0`` instead of the
-    noise: the U-Net's last layer maps ``width`` features to the 39 state numbers at each step, so a network
-    narrower than 39 cannot predict 39 independent noise values (with width 16 the L1 loss on the noise fell only
-    from 0.82 to 0.75 in 1,800 steps), while 16 directions hold 81% of the normalized states' variance (24: 97%):
-    a width below about 24 limits even ``x_0`` prediction; ``tiny``: tests. States
+    2e-5, 700k steps; ``quick``: width 32 with three levels (1, 2, 4), about 1M parameters (a step of batch 32
+    about 0.2 s on one AMD EPYC core), 100 diffusion steps, 12k steps at lr 2e-4, predicting ``x_0`` instead of
+    the noise. Why: the U-Net's last layer maps ``width`` features to the 39 state numbers at each step, so a
+    network narrower than 39 cannot predict 39 independent noise values (width 16: the L1 loss on the noise fell
+    only from 0.82 to 0.75 in 1,800 steps), and 16 directions hold only 81% of the normalized states' variance
+    (24: 97%), so width 16 also stalls on ``x_0`` (L1 0.264 from step 1,000 to 7,400,
+    ``results/kuka/probes/width16-x0-metrics.jsonl``); the fourth level is dropped to pay for the width;
+    ``tiny``: tests. States
     only (no actions), per-dimension min-max normalisation, every window inside a demonstration (of at most 300
     steps), conditioned on its first, last or both states in training."""
     data = DataConfig(normalizer="limits", windows="ends", max_path_length=300)
@@ -33,10 +35,10 @@ def kuka_preset(task: Task, preset: str) -> DiffuserConfig:
         )
     if preset == "quick":
         return DiffuserConfig(
-            ModelConfig(dim=16, dim_mults=(1, 2, 4, 8)),
+            ModelConfig(dim=32, dim_mults=(1, 2, 4)),
             DiffusionConfig(128, 100, predict_epsilon=False, clip_denoised=True, action_weight=1.0, loss="l1"),
             data,
-            TrainConfig(steps=20_000, gradient_accumulation=1, save_every=2_000),
+            TrainConfig(steps=12_000, gradient_accumulation=1, save_every=2_000),
         )
     return DiffuserConfig(
         ModelConfig(dim=16, dim_mults=(1, 2)),
