@@ -87,22 +87,9 @@ def locomotion(
     progress: ProgressOption = True,
 ) -> None:
     """Diffuser vs ReDiffuser (value-embedded planning) on paired episodes: Table 3 beside the published columns."""
-    config = locomotion_experiment.experiment_preset(preset)
-    out = claim_output(out or Path("results/locomotion") / f"experiment-{preset}", EXPERIMENT)
-    if seeds:
-        unique_seeds(seeds)
-    changes = {
-        "datasets": datasets,
-        "seeds": seeds,
-        "episodes": episodes,
-        "candidates": candidates,
-        "sampler": sampler,
-        "sampling_steps": sampling_steps,
-    }
-    config = with_changes(config, changes)
-    locomotion_experiment.run_experiment(preset, out, runs, pick_device(device), config, progress)
-    typer.echo((out / "tables.md").read_text())
-    typer.echo(f"wrote {out / 'summary.json'} and {out / 'tables.md'}")
+    changes = {"datasets": datasets, "episodes": episodes, "candidates": candidates}
+    changes |= {"seeds": seeds, "sampler": sampler, "sampling_steps": sampling_steps}
+    run_experiment_command(locomotion_experiment, "locomotion", preset, out, runs, device, progress, changes)
 
 
 @experiment_app.command("kuka")
@@ -127,19 +114,21 @@ def kuka(
 ) -> None:
     """Diffuser vs ReDiffuser with naive confidence on paired stacking episodes: Table 1's KUKA row and Table 4's
     beta ablation beside the published numbers."""
-    config = kuka_experiment.experiment_preset(preset)
-    out = claim_output(out or Path("results/kuka") / f"experiment-{preset}", EXPERIMENT)
-    if seeds:
-        unique_seeds(seeds)
-    changes = {
-        "seeds": seeds,
-        "episodes": episodes,
-        "betas": betas,
-        "sampler": sampler,
-        "sampling_steps": sampling_steps,
-        "decisions": decisions,
-    }
-    config = with_changes(config, changes)
-    kuka_experiment.run_experiment(preset, out, runs, pick_device(device), config, progress)
+    changes = {"episodes": episodes, "betas": betas, "decisions": decisions}
+    changes |= {"seeds": seeds, "sampler": sampler, "sampling_steps": sampling_steps}
+    run_experiment_command(kuka_experiment, "kuka", preset, out, runs, device, progress, changes)
+
+
+def run_experiment_command(
+    module: Any, family: str, preset: str, out: Path | None, runs: Path, device: str, progress: bool,
+    changes: dict[str, Any],
+) -> None:  # fmt: skip
+    """An experiment module's preset with the user's changes, run into ``out`` (default
+    ``results/<family>/experiment-<preset>``); prints its table."""
+    out = claim_output(out or Path("results") / family / f"experiment-{preset}", EXPERIMENT)
+    if changes.get("seeds"):
+        unique_seeds(changes["seeds"])
+    config = with_changes(module.experiment_preset(preset), changes)
+    module.run_experiment(preset, out, runs, pick_device(device), config, progress)
     typer.echo((out / "tables.md").read_text())
     typer.echo(f"wrote {out / 'summary.json'} and {out / 'tables.md'}")
