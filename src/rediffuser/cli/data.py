@@ -17,7 +17,10 @@ from rediffuser.cli._common import ProgressOption
 from rediffuser.errors import ConfigError, DatasetError
 from rediffuser.outputs import DATASET, claim_output
 
-_OBS_NAMES = {4: ("x", "y", "vx", "vy")}
+_KUKA_NAMES = tuple(f"q{j}" for j in range(1, 8)) + tuple(
+    f"b{i}.{part}" for i in range(4) for part in ("x", "y", "z", "qx", "qy", "qz", "qw", "att")
+)
+_OBS_NAMES = {4: ("x", "y", "vx", "vy"), 39: _KUKA_NAMES}
 
 
 def _default_out(name: str, size: int, seed: int) -> Path:
@@ -202,13 +205,13 @@ def format_info(stats: dict[str, Any]) -> str:
     width = max(len(key) for key, _ in rows)
     lines = [f"{key:<{width}}  {value}" for key, value in rows]
     names = _OBS_NAMES.get(stats["observation_dim"], tuple(f"o{k}" for k in range(stats["observation_dim"])))
-    lines += ["", f"{'obs':<6} {'min':>10} {'max':>10}"]
+    lines += ["", f"{'obs':<7} {'min':>10} {'max':>10}"]
     lines += [
-        f"{n:<6} {low:>10.4f} {high:>10.4f}"
+        f"{n:<7} {low:>10.4f} {high:>10.4f}"
         for n, low, high in zip(names, stats["observation_min"], stats["observation_max"], strict=True)
     ]
     lines += [
-        f"{'a' + str(k):<6} {low:>10.4f} {high:>10.4f}"
+        f"{'a' + str(k):<7} {low:>10.4f} {high:>10.4f}"
         for k, (low, high) in enumerate(zip(stats["action_min"], stats["action_max"], strict=True))
     ]
     if stats["attrs"]:
