@@ -16,6 +16,8 @@ from rediffuser.experiments.maze2d import experiment_preset, run_experiment
 from rediffuser.outputs import EXPERIMENT, claim_output
 from rediffuser.training.trainer import pick_device
 
+RunsOption = Annotated[Path, typer.Option("--runs", help="Folder of the model runs (reused when present).")]
+
 
 def with_changes(config: Any, changes: dict[str, Any]) -> Any:
     """The preset's config with the options the user gave (lists as tuples); options left unset keep the preset's."""
@@ -39,9 +41,7 @@ def maze2d(
             help="Results folder (per-seed JSON, tables, figures). Default: results/maze2d/experiment-<preset>.",
         ),
     ] = None,
-    runs: Annotated[Path, typer.Option("--runs", help="Folder of the model runs (reused when present).")] = Path(
-        "runs"
-    ),
+    runs: RunsOption = Path("runs"),
     device: DeviceOption = "auto",
     progress: ProgressOption = True,
 ) -> None:
@@ -80,9 +80,7 @@ def locomotion(
         Path | None,
         typer.Option("--out", help="Results folder. Default: results/locomotion/experiment-<preset>."),
     ] = None,
-    runs: Annotated[Path, typer.Option("--runs", help="Folder of the model runs (reused when present).")] = Path(
-        "runs"
-    ),
+    runs: RunsOption = Path("runs"),
     device: DeviceOption = "auto",
     progress: ProgressOption = True,
 ) -> None:
@@ -106,9 +104,7 @@ def kuka(
     out: Annotated[
         Path | None, typer.Option("--out", help="Results folder. Default: results/kuka/experiment-<preset>.")
     ] = None,
-    runs: Annotated[Path, typer.Option("--runs", help="Folder of the model runs (reused when present).")] = Path(
-        "runs"
-    ),
+    runs: RunsOption = Path("runs"),
     device: DeviceOption = "auto",
     progress: ProgressOption = True,
 ) -> None:
