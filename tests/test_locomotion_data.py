@@ -145,9 +145,11 @@ def test_cli_generate_with_a_user_actor(tmp_path, capsys, monkeypatch):
     assert data.observation_dim == 17 and len(data) == 300
     assert (tmp_path / "w.hdf5.sha256").is_file()
     save_d4rl(tmp_path / "copy.hdf5", data)  # the written file round-trips through the D4RL loader
+    monkeypatch.setattr("rediffuser.assets.assets_root", lambda: tmp_path / "no-assets")  # a version shipping none
     with pytest.raises(SystemExit) as done:
-        main(["data", "generate", "halfcheetah-expert-v2", "--no-progress"])  # no halfcheetah expert shipped yet
+        main(["data", "generate", "halfcheetah-expert-v2", "--no-progress"])
     assert done.value.code == 2
+    assert "ships no expert behaviour actor for halfcheetah" in capsys.readouterr().err
 
 
 def d4rl_like_file(path, n=1200, partial=37):

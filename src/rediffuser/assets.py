@@ -16,11 +16,16 @@ SHIPPED = {
 }
 
 
+def assets_root() -> Path:
+    """The folder of the package's shipped files (``rediffuser/assets``)."""
+    return Path(str(resources.files("rediffuser") / "assets"))
+
+
 def shipped_actor(env: str, level: str) -> Path:
     """The shipped behaviour actor of ``env`` at ``level`` (medium / expert); see ``assets/behaviour/README.md``."""
     from rediffuser.errors import DatasetError
 
-    path = Path(str(resources.files("rediffuser") / "assets" / "behaviour" / f"{env}-{level}.safetensors"))
+    path = assets_root() / "behaviour" / f"{env}-{level}.safetensors"
     if not path.is_file():
         raise DatasetError(
             f"this version ships no {level} behaviour actor for {env}; train one with 'rediffuser behaviour train "
@@ -36,7 +41,7 @@ def shipped_replay(env: str) -> tuple[list[Path], dict]:
 
     from rediffuser.errors import DatasetError
 
-    folder = Path(str(resources.files("rediffuser") / "assets" / "behaviour" / f"{env}-replay"))
+    folder = assets_root() / "behaviour" / f"{env}-replay"
     manifest = folder / "manifest.json"
     if not manifest.is_file():
         raise DatasetError(
@@ -51,7 +56,7 @@ def shipped_checkpoint(name: str) -> Path:
     """The folder of a shipped checkpoint (see its README.md for the command and config that made it)."""
     if name not in SHIPPED:
         raise CheckpointError(f"no shipped checkpoint '{name}'; shipped: {', '.join(SHIPPED)}")
-    folder = Path(str(resources.files("rediffuser") / "assets" / SHIPPED[name]))
+    folder = assets_root() / SHIPPED[name]
     if not (folder / "meta.json").exists():
         raise CheckpointError(
             f"the shipped checkpoint '{name}' is missing from this install ({folder}); reinstall the package "
