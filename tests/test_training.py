@@ -330,7 +330,7 @@ def test_torchrun_two_processes_follow_one_process_and_resume_under_another_worl
     assert odd.returncode != 0 and "must be divisible by the 2 processes" in odd.stderr
 
 
-def test_commands_other_than_train_and_eval_refuse_torchrun(monkeypatch, capsys):
+def test_commands_other_than_train_eval_and_experiment_refuse_torchrun(monkeypatch, capsys):
     from rediffuser.cli import main
 
     monkeypatch.setenv("WORLD_SIZE", "2")

@@ -44,12 +44,12 @@ def expand_multi_value_options(argv: list[str]) -> list[str]:
 
 
 def _refuse_torchrun_outside_training(argv: list[str]) -> None:
-    """Under ``torchrun`` only ``train`` (data-parallel) and ``eval`` (episodes sharded) run; every other command
-    would run N times side by side."""
+    """Under ``torchrun`` only ``train`` (data-parallel), ``eval`` and ``experiment`` (episodes sharded) run; every
+    other command would run N times side by side."""
     from rediffuser.training.trainer import refuse_torchrun
 
     command = next((token for token in argv if not token.startswith("-")), None)
-    if command not in (None, "train", "eval"):
+    if command not in (None, "train", "eval", "experiment"):
         refuse_torchrun(f"rediffuser {command}")
 
 

@@ -12,9 +12,10 @@ from rediffuser.cli._app import experiment_app
 from rediffuser.cli._common import DeviceOption, ProgressOption, unique_seeds
 from rediffuser.experiments import kuka as kuka_experiment
 from rediffuser.experiments import locomotion as locomotion_experiment
-from rediffuser.experiments.maze2d import experiment_preset, run_experiment
+from rediffuser.experiments import maze2d as maze2d_experiment
+from rediffuser.experiments._ranks import is_writer
 from rediffuser.outputs import EXPERIMENT, claim_output
-from rediffuser.training.trainer import pick_device
+from rediffuser.training.trainer import setup_device
 
 RunsOption = Annotated[Path, typer.Option("--runs", help="Folder of the model runs (reused when present).")]
 
@@ -46,10 +47,6 @@ def maze2d(
     progress: ProgressOption = True,
 ) -> None:
     """Diffuser vs ReDiffuser (paired), the beta and p ablations, Figure 4, calibration and the fallback rule."""
-    config = experiment_preset(preset)
-    out = claim_output(out or Path("results/maze2d") / f"experiment-{preset}", EXPERIMENT)
-    if seeds:
-        unique_seeds(seeds)
     changes = {
         "mazes": mazes,
         "seeds": seeds,
@@ -59,10 +56,7 @@ def maze2d(
         "sampling_steps": sampling_steps,
         "decisions": decisions,
     }
-    config = with_changes(config, changes)
-    run_experiment(preset, out, runs, pick_device(device), config, progress)
-    typer.echo((out / "tables.md").read_text())
-    typer.echo(f"wrote {out / 'summary.json'}, {out / 'tables.md'} and the figures under {out}")
+    run_experiment_command(maze2d_experiment, "maze2d", preset, out, runs, device, progress, changes)
 
 
 @experiment_app.command("locomotion")
@@ -125,6 +119,9 @@ def run_experiment_command(
     if changes.get("seeds"):
         unique_seeds(changes["seeds"])
     config = with_changes(module.experiment_preset(preset), changes)
-    module.run_experiment(preset, out, runs, pick_device(device), config, progress)
+    torch_device = setup_device(device)  # under torchrun: the process group (models train data-parallel)
+    module.run_experiment(preset, out, runs, torch_device, config, progress and is_writer())
+    if not is_writer():
+        return
     typer.echo((out / "tables.md").read_text())
-    typer.echo(f"wrote {out / 'summary.json'} and {out / 'tables.md'}")
+    typer.echo(f"wrote {out / 'summary.json'}, {out / 'tables.md'} and the figures under {out}")

@@ -16,7 +16,7 @@ import fcntl
 import hashlib
 import os
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -302,6 +302,20 @@ def resolve_dataset(name_or_path: str | os.PathLike[str], progress: bool = True)
     if problem is not None:  # pragma: no cover - a freshly written file is always complete
         raise DatasetError(f"generated {target} but it is unusable ({problem}); check the disk and retry")
     return target
+
+
+def generate_once(path: Path, write: Callable[[Path], None]) -> Path:
+    """``path``, written by ``write(temporary path)`` unless it exists; under the per-file lock, so processes that
+    ask at once (the ranks of a ``torchrun`` experiment) wait for one writer and reuse its file."""
+    from rediffuser._io import atomic_path
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with _cache_lock(path):
+        _remove_orphans(path)
+        if not path.exists():
+            with atomic_path(path, suffix=path.suffix) as tmp:
+                write(tmp)
+    return path
 
 
 def write_cached(target: Path, expected: DatasetRecipe, progress: bool = True) -> Path:

@@ -16,6 +16,7 @@ other episodes share its calls.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -165,14 +166,9 @@ def evaluate(
     check_protocol(episodes, seeds)
     task = task or task_of_env(env_name)
     rank, world = distributed_rank()
-    if world > episodes:
-        raise ConfigError(f"{world} ranks for {episodes} episodes per seed: launch at most {episodes} processes")
     per_seed, first_seed = [], None
     for seed in tqdm(seeds, desc=f"eval {env_name}", disable=not progress or rank > 0):
-        first, count = shard(episodes, rank, world)
-        result, plans, batch = rollout_seed(planner, task, env_name, count, seed, multi_task, first=first)
-        if world > 1:
-            result = gather_shards(result, count)
+        result, plans, batch = rollout_shard(planner, task, env_name, episodes, seed, multi_task)
         per_seed.append(result)
         if first_seed is None:
             first_seed = (plans, batch)
@@ -204,6 +200,33 @@ def evaluate(
     return payload
 
 
+def rollout_shard(
+    planner: Planner,
+    task: Task,
+    env_name: str,
+    episodes: int,
+    seed: int,
+    multi_task: bool = False,
+    make_batch: Callable[[int, int], EpisodeBatch] | None = None,
+) -> tuple[dict[str, Any], list[Plan], EpisodeBatch]:
+    """:func:`rollout_seed` of all ``episodes`` of ``seed``; under ``torchrun`` each rank runs its :func:`shard`
+    and every rank gets the merged result (the plans and batch stay this rank's own). ``make_batch(first, count)``
+    builds the episode batch when the task's default is not wanted."""
+    first, count = episode_shard(episodes)
+    batch = None if make_batch is None else make_batch(first, count)
+    result, plans, batch = rollout_seed(planner, task, env_name, count, seed, multi_task, batch=batch, first=first)
+    return (gather_shards(result, count) if count != episodes else result), plans, batch
+
+
+def episode_shard(episodes: int) -> tuple[int, int]:
+    """This rank's :func:`shard` of ``episodes`` (all of them outside ``torchrun``); refuses more ranks than
+    episodes."""
+    rank, world = distributed_rank()
+    if world > episodes:
+        raise ConfigError(f"{world} ranks for {episodes} episodes per seed: launch at most {episodes} processes")
+    return shard(episodes, rank, world)
+
+
 def shard(episodes: int, rank: int, world: int) -> tuple[int, int]:
     """The first episode and the number of episodes of rank ``rank``'s contiguous share (sizes differ by <= 1)."""
     base, extra = divmod(episodes, world)
@@ -231,12 +254,14 @@ def merge_shards(parts: list[tuple[dict[str, Any], int]]) -> dict[str, Any]:
         values = [r[key] for r in results]
         if key == "timing":
             merged[key] = _merge_timing(values, counts)
+        elif isinstance(value, dict):  # e.g. one result per planner variant: merged the same way
+            merged[key] = merge_shards(list(zip(values, counts.astype(int).tolist(), strict=True)))
         elif isinstance(value, list) and all(len(v) == n for v, n in zip(values, counts, strict=True)):
             merged[key] = [item for v in values for item in v]
         elif key == "executed_plan_value_mean":  # a mean over decisions: weighted by decisions
             weights = np.array([r["timing"]["decisions"] for r in results], dtype=np.float64)
             merged[key] = float(np.dot(values, weights) / weights.sum())
-        elif isinstance(value, float):  # a mean or rate over episodes
+        elif isinstance(value, float) and any(v != value for v in values):  # a mean or rate over episodes
             merged[key] = float(np.dot(values, counts) / counts.sum())
         elif isinstance(value, int) and not isinstance(value, bool) and key != "seed":  # a count
             merged[key] = int(sum(values))

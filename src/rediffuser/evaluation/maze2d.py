@@ -17,10 +17,11 @@ __all__ = ["episode_seed", "evaluate_maze2d", "execute_plans", "goal_states", "m
 
 
 def make_episodes(
-    env_name: str, episodes: int, seed: int, multi_task: bool
+    env_name: str, episodes: int, seed: int, multi_task: bool, first: int = 0
 ) -> tuple[Maze2DEpisodes, np.ndarray, np.ndarray]:
-    """A fresh episode batch of ``seed``, its start states and its targets (the same for the same arguments)."""
-    batch = Maze2DEpisodes(env_name, episodes, seed, multi_task)
+    """A fresh batch of episodes ``first .. first + episodes - 1`` of ``seed``, their start states and their
+    targets (the same for the same arguments)."""
+    batch = Maze2DEpisodes(env_name, episodes, seed, multi_task, first=first)
     return batch, batch.starts.copy(), batch.targets.copy()
 
 

@@ -15,6 +15,7 @@ from rediffuser._io import write_json_atomic
 from rediffuser.confidence import DecisionSet, confidence_preset, train_confidence
 from rediffuser.config import to_dict
 from rediffuser.errors import ConfigError
+from rediffuser.experiments._ranks import is_writer, log, sync
 from rediffuser.outputs import EXPERIMENT, claim_output
 from rediffuser.training.checkpoint import CHECKPOINT_DIR, load_checkpoint
 from rediffuser.training.trainer import same_run_setting
@@ -23,7 +24,8 @@ from rediffuser.training.trainer import same_run_setting
 def open_experiment(out: Path, preset: str, config: Any) -> None:
     """Check ``out`` may hold this experiment and mark it (``experiment.json``) as the experiment's output."""
     claim_output(out, EXPERIMENT, quiet=True)
-    if not (out / "experiment.json").exists():
+    sync("checking the output folder")  # every rank checked it before rank 0 writes into it
+    if is_writer() and not (out / "experiment.json").exists():
         write_json_atomic(out / "experiment.json", {"preset": preset, "config": config.__dict__})
 
 
@@ -36,9 +38,10 @@ def stored_result(path: Path, settings: dict[str, Any]) -> dict[str, Any] | None
 
 
 def store_result(path: Path, result: dict[str, Any], settings: dict[str, Any]) -> dict[str, Any]:
-    """Write ``result`` with the ``settings`` it was computed with (atomically); returns it."""
+    """Write ``result`` with the ``settings`` it was computed with (atomically, on rank 0); returns it."""
     result["settings"] = settings
-    write_json_atomic(path, result)
+    if is_writer():
+        write_json_atomic(path, result)
     return result
 
 
@@ -70,7 +73,9 @@ def ensure_confidence(
     )
     if same and stored.get("step") in (None, stored.get("train_steps")):
         return
-    if not same and folder.exists():  # the experiment's own run of other settings: start it afresh
-        shutil.rmtree(folder)
-    print(f"[{name}] training the confidence model in {folder}", flush=True)
+    if not same:  # a run of other settings there is the experiment's own: start it afresh
+        if is_writer() and folder.exists():
+            shutil.rmtree(folder)
+        sync(f"removing {folder}")
+    log(f"[{name}] training the confidence model in {folder}")
     train_confidence(decisions, wanted, folder, device, progress)

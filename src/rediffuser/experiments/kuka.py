@@ -33,12 +33,13 @@ from rediffuser.confidence.identity import diffuser_identity
 from rediffuser.config import apply_overrides, doc, to_dict
 from rediffuser.data.hdf5 import load_d4rl
 from rediffuser.data.kuka_generator import write_kuka
-from rediffuser.data.registry import data_dir, record_checksum, resolve_dataset
+from rediffuser.data.registry import checksum_path, data_dir, generate_once, record_checksum, resolve_dataset
 from rediffuser.errors import ConfigError
 from rediffuser.evaluation.calibration import auroc
-from rediffuser.evaluation.harness import rollout_seed
+from rediffuser.evaluation.harness import rollout_shard
 from rediffuser.evaluation.loading import build_planner
 from rediffuser.evaluation.results import summarize_seeds
+from rediffuser.experiments._ranks import is_writer, log
 from rediffuser.experiments._resume import ensure_confidence, finished_run, open_experiment, store_result, stored_result
 from rediffuser.planning.diffuser import DiffuserPlanner
 from rediffuser.planning.options import PlannerOptions
@@ -95,19 +96,18 @@ class KukaModels:
     rediffuser: ReDiffuserPlanner
 
 
-def _log(message: str) -> None:
-    print(message, flush=True)
-
-
 def training_data(config: KukaExperimentConfig, progress: bool) -> Path:
     """The demonstrations: the named set, or ``dataset_size`` of them in the dataset cache (generated once)."""
     if config.dataset_size is None:
         return resolve_dataset(DATASET, progress=progress)
     path = data_dir() / f"{DATASET}-n{config.dataset_size}-s0.hdf5"
-    if not path.exists():
-        _log(f"[kuka] generating {config.dataset_size} demonstrations into {path}")
-        with atomic_path(path, suffix=".hdf5") as tmp:
-            write_kuka(tmp, config.dataset_size, 0, progress=progress)
+
+    def write(tmp: Path) -> None:
+        log(f"[kuka] generating {config.dataset_size} demonstrations into {path}")
+        write_kuka(tmp, config.dataset_size, 0, progress=progress)
+
+    generate_once(path, write)
+    if not checksum_path(path).exists():
         record_checksum(path)
     return path
 
@@ -121,7 +121,7 @@ def ensure_models(
     stem = DATASET if config.dataset_size is None else f"{DATASET}-{config.dataset_size}"
     diffuser_dir = runs / f"{stem}-{preset}-diffuser"
     if not finished_run(diffuser_dir, to_dict(diffuser_config)):
-        _log(f"[kuka] training the {preset} Diffuser in {diffuser_dir}")
+        log(f"[kuka] training the {preset} Diffuser in {diffuser_dir}")
         data = load_d4rl(training_data(config, progress))
         run = prepare_diffuser_run(data, DATASET, task.name, diffuser_config, diffuser_dir, device, progress=progress)
         run.trainer.fit()
@@ -148,13 +148,14 @@ def _ensure_decisions(
         decisions = DecisionSet.load(path, task="kuka")
         if len(decisions) == config.decisions and decisions.source.get("weights_sha256") == identity["weights_sha256"]:
             return decisions
-        _log(f"[kuka] {path} was collected with other settings or another Diffuser; collecting anew")
-    _log(f"[kuka] collecting {config.decisions} decisions chained from the model's own plans")
+        log(f"[kuka] {path} was collected with other settings or another Diffuser; collecting anew")
+    log(f"[kuka] collecting {config.decisions} decisions chained from the model's own plans")
     decisions = collect_decisions(
         planner, "kuka", config.decisions, 1, 64, torch.Generator().manual_seed(12345), progress=progress,
         source_meta=meta,
     )  # fmt: skip
-    decisions.save(path)
+    if is_writer():
+        decisions.save(path)
     return decisions
 
 
@@ -181,8 +182,7 @@ def run_seed(
     variants, renders = {}, {}
     for beta in config.betas:
         planner = ReDiffuserPlanner(models.diffuser, models.rediffuser.confidence, models.rediffuser.options, beta=beta)
-        batch = task.make_episodes(ENV, config.episodes, seed)
-        result, _, _ = rollout_seed(planner, task, ENV, config.episodes, seed, batch=batch)
+        result, _, batch = rollout_shard(planner, task, ENV, config.episodes, seed)
         if figure is not None:
             renders[beta_label(beta)] = [(scene.render(), score) for scene, score in
                                          zip(batch.scenes[:4], result["normalized_scores"], strict=False)]  # fmt: skip
@@ -257,7 +257,7 @@ def run_experiment(
     device: torch.device,
     config: KukaExperimentConfig | None = None,
     progress: bool = True,
-    report: Callable[[str], None] = _log,
+    report: Callable[[str], None] = log,
 ) -> dict[str, Any]:
     """Run (or resume) the experiment and write per-seed JSON, ``summary.json`` and ``tables.md``."""
     config = config or experiment_preset(preset)
@@ -272,10 +272,12 @@ def run_experiment(
         result = stored_result(path, settings)
         if result is None:
             report(f"[kuka] seed {seed}: {config.episodes} paired episodes x {len(config.betas)} betas")
-            figure = out / "final-scenes.png" if seed == config.seeds[0] else None
+            figure = out / "final-scenes.png" if seed == config.seeds[0] and is_writer() else None
             result = store_result(path, run_seed(seed, config, models, figure), settings)
         results.append(result)
     summary = summarize(results, config)
+    if not is_writer():
+        return summary
     write_json_atomic(out / "summary.json", {"preset": preset, "config": config.__dict__, "summary": summary})
     with atomic_path(out / "tables.md") as tmp:
         tmp.write_text(table_markdown(summary, preset, config))

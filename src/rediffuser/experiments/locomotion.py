@@ -32,13 +32,14 @@ from rediffuser.confidence import DecisionSet, collect_decisions
 from rediffuser.confidence.identity import diffuser_identity
 from rediffuser.config import apply_overrides, doc, to_dict
 from rediffuser.data.hdf5 import load_d4rl
-from rediffuser.data.registry import recipe, resolve_dataset, write_locomotion
+from rediffuser.data.registry import generate_once, recipe, resolve_dataset, write_locomotion
 from rediffuser.envs.locomotion import MAX_EPISODE_STEPS, LocomotionEpisodes
 from rediffuser.errors import ConfigError
 from rediffuser.evaluation.calibration import fall_warning
-from rediffuser.evaluation.harness import rollout_seed
+from rediffuser.evaluation.harness import rollout_shard
 from rediffuser.evaluation.loading import build_planner
 from rediffuser.evaluation.results import summarize_seeds
+from rediffuser.experiments._ranks import is_writer, log
 from rediffuser.experiments._resume import ensure_confidence, finished_run, open_experiment, store_result, stored_result
 from rediffuser.planning.diffuser import DiffuserPlanner
 from rediffuser.planning.options import PlannerOptions
@@ -110,19 +111,14 @@ class DatasetModels:
     rediffuser: ReDiffuserPlanner
 
 
-def _log(message: str) -> None:
-    print(message, flush=True)
-
-
 def training_data(name: str, config: LocomotionExperimentConfig, runs: Path, progress: bool) -> Path:
     """The dataset's file: the cached named dataset, or a smaller one generated into ``runs`` (tests)."""
     if config.dataset_size is None:
         return resolve_dataset(name, progress=progress)
-    path = runs / f"{name}-{config.dataset_size}.hdf5"
-    if not path.exists():
-        with atomic_path(path, suffix=".hdf5") as tmp:
-            write_locomotion(tmp, recipe(name), size=config.dataset_size, progress=progress)
-    return path
+    return generate_once(
+        runs / f"{name}-{config.dataset_size}.hdf5",
+        lambda tmp: write_locomotion(tmp, recipe(name), size=config.dataset_size, progress=progress),
+    )
 
 
 def ensure_models(
@@ -137,13 +133,13 @@ def ensure_models(
     diffuser_dir, value_dir = runs / f"{stem}-{preset}-diffuser", runs / f"{stem}-{preset}-value"
     data = None
     if not finished_run(diffuser_dir, to_dict(diffuser_config)):
-        _log(f"[{name}] training the {preset} Diffuser in {diffuser_dir}")
+        log(f"[{name}] training the {preset} Diffuser in {diffuser_dir}")
         data = load_d4rl(training_data(name, config, runs, progress))
         prepare_diffuser_run(
             data, name, task.name, diffuser_config, diffuser_dir, device, progress=progress
         ).trainer.fit()
     if not finished_run(value_dir, to_dict(value_config)):
-        _log(f"[{name}] training the {preset} value function in {value_dir}")
+        log(f"[{name}] training the {preset} value function in {value_dir}")
         data = data or load_d4rl(training_data(name, config, runs, progress))
         run = prepare_value_run(
             data, name, task.name, value_config, value_dir, device, diffuser_checkpoint=diffuser_dir, progress=progress
@@ -190,13 +186,14 @@ def _ensure_decisions(
             and decisions.source.get("weights_sha256") == identity["weights_sha256"]
         ):
             return decisions
-        _log(f"[{name}] {path} was collected with other settings or another Diffuser; collecting anew")
-    _log(f"[{name}] collecting {config.decisions} value-guided decisions (top {config.keep} of {config.candidates})")
+        log(f"[{name}] {path} was collected with other settings or another Diffuser; collecting anew")
+    log(f"[{name}] collecting {config.decisions} value-guided decisions (top {config.keep} of {config.candidates})")
     decisions = collect_decisions(
         planner, task, config.decisions, config.candidates, max(1, 256 // config.candidates),
         torch.Generator().manual_seed(12345), progress=progress, source_meta=meta, keep=config.keep,
     )  # fmt: skip
-    decisions.save(path)
+    if is_writer():
+        decisions.save(path)
     return decisions
 
 
@@ -225,9 +222,10 @@ def run_seed(name: str, seed: int, config: LocomotionExperimentConfig, models: D
     )
     variants = {}
     for label, planner in (("diffuser", scored_diffuser), ("rediffuser", models.rediffuser)):
-        batch = LocomotionEpisodes(env, config.episodes, seed, max_steps=config.max_episode_steps)
-        result, _, _ = rollout_seed(planner, task, env, config.episodes, seed, batch=batch)
-        variants[label] = result
+        def batch(first: int, count: int) -> LocomotionEpisodes:
+            return LocomotionEpisodes(env, count, seed, max_steps=config.max_episode_steps, first=first)
+
+        variants[label], _, _ = rollout_shard(planner, task, env, config.episodes, seed, make_batch=batch)
     return {"dataset": name, "env": env, "seed": seed, "episodes": config.episodes, "variants": variants}
 
 
@@ -292,7 +290,7 @@ def run_experiment(
     device: torch.device,
     config: LocomotionExperimentConfig | None = None,
     progress: bool = True,
-    report: Callable[[str], None] = _log,
+    report: Callable[[str], None] = log,
     bc_dir: Path | None = Path("results/locomotion/bc"),
 ) -> dict[str, Any]:
     """Run (or resume) the experiment and write per-seed JSON, ``summary.json`` and ``tables.md``."""
@@ -313,6 +311,8 @@ def run_experiment(
                 result = store_result(path, run_seed(name, seed, config, models), settings)
             results.append(result)
     summary = summarize(results, bc_dir)
+    if not is_writer():
+        return summary
     write_json_atomic(out / "summary.json", {"preset": preset, "config": config.__dict__, "summary": summary})
     with atomic_path(out / "tables.md") as tmp:
         tmp.write_text(table_markdown(summary, preset, config))

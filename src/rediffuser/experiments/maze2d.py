@@ -36,13 +36,15 @@ from rediffuser.confidence.identity import diffuser_identity
 from rediffuser.config import apply_overrides, doc, to_dict
 from rediffuser.data.hdf5 import load_d4rl
 from rediffuser.data.maze2d_generator import write_maze2d
-from rediffuser.data.registry import resolve_dataset
+from rediffuser.data.registry import generate_once, resolve_dataset
 from rediffuser.envs.maze2d import env_name_for, goal_xy
 from rediffuser.errors import ConfigError
 from rediffuser.evaluation.calibration import calibration_report, plot_reliability
+from rediffuser.evaluation.harness import episode_shard, gather_shards
 from rediffuser.evaluation.loading import build_planner
 from rediffuser.evaluation.maze2d import execute_plans, goal_states, make_episodes
 from rediffuser.evaluation.results import summarize_seeds
+from rediffuser.experiments._ranks import is_writer, log, sync
 from rediffuser.experiments._resume import open_experiment, store_result, stored_result
 from rediffuser.planning.base import Plan
 from rediffuser.planning.diffuser import DiffuserPlanner
@@ -118,10 +120,6 @@ class MazeModels:
     rediffuser: ReDiffuserPlanner  # over the maze's Diffuser planner (``rediffuser.diffuser``)
 
 
-def _log(message: str) -> None:
-    print(message, flush=True)
-
-
 def _diffuser_planner(
     diffuser_dir: Path, maze: str, config: Maze2DExperimentConfig, device: torch.device
 ) -> DiffuserPlanner:
@@ -147,14 +145,15 @@ def ensure_diffuser(
             )
         if stored.get("step", 0) >= train_config.train.steps:
             return folder
-    _log(f"[{maze}] training the {preset} Diffuser in {folder}")
+    log(f"[{maze}] training the {preset} Diffuser in {folder}")
     env_name = env_name_for(maze)
     if config.dataset_size is None:
         path = resolve_dataset(env_name, progress=progress)
     else:
-        path = runs / f"{env_name}-{config.dataset_size}.hdf5"
-        if not path.exists():
-            write_maze2d(path, env_name, size=config.dataset_size, seed=0, progress=progress)
+        path = generate_once(
+            runs / f"{env_name}-{config.dataset_size}.hdf5",
+            lambda tmp: write_maze2d(tmp, env_name, size=config.dataset_size, seed=0, progress=progress),
+        )
     data = load_d4rl(path)
     run = prepare_diffuser_run(data, env_name, f"maze2d-{maze}", train_config, folder, device, goal_xy(maze), progress)
     run.trainer.fit()
@@ -179,10 +178,10 @@ def ensure_confidence(
     identity = diffuser_identity(model, meta)
     decisions = DecisionSet.load(decisions_path, task=task) if decisions_path.exists() else None
     if decisions is not None and not _decisions_fit(decisions, wanted, config, identity):
-        _log(f"[{maze}] {decisions_path} was collected with other settings or another Diffuser; collecting anew")
+        log(f"[{maze}] {decisions_path} was collected with other settings or another Diffuser; collecting anew")
         decisions = None
     if decisions is None:
-        _log(f"[{maze}] collecting {wanted} historical decisions")
+        log(f"[{maze}] collecting {wanted} historical decisions")
         planner = _diffuser_planner(diffuser_dir, maze, config, device)
         decisions = collect_decisions(
             planner,
@@ -194,7 +193,8 @@ def ensure_confidence(
             progress=progress,
             source_meta=meta,
         )
-        decisions.save(decisions_path)
+        if is_writer():
+            decisions.save(decisions_path)
     confidence_dir = runs / f"maze2d-{maze}-{preset}-confidence"
     meta_path = confidence_dir / CHECKPOINT_DIR / "meta.json"
     stored = json.loads(meta_path.read_text()) if meta_path.exists() else {}
@@ -202,12 +202,13 @@ def ensure_confidence(
     wanted_config = json.loads(json.dumps(to_dict(confidence_preset(config.confidence_preset))))
     finished = stored.get("step") is None or stored.get("step") == stored.get("train_steps")
     if trained_on.get("fingerprint") != decisions.fingerprint() or stored.get("config") != wanted_config:
-        if confidence_dir.exists():  # the experiment's own run of other settings: start it afresh
+        if is_writer() and confidence_dir.exists():  # the experiment's own run of other settings: start afresh
             shutil.rmtree(confidence_dir)
-        _log(f"[{maze}] training the confidence model in {confidence_dir}")
+        sync(f"removing {confidence_dir}")
+        log(f"[{maze}] training the confidence model in {confidence_dir}")
         train_confidence(decisions, confidence_preset(config.confidence_preset), confidence_dir, device, progress)
     elif not finished:
-        _log(f"[{maze}] resuming the confidence model in {confidence_dir}")
+        log(f"[{maze}] resuming the confidence model in {confidence_dir}")
         train_confidence(decisions, confidence_preset(config.confidence_preset), confidence_dir, device, progress)
     planner = load_rediffuser_planner(
         _diffuser_planner(diffuser_dir, maze, config, device),
@@ -249,8 +250,10 @@ def seed_settings(config: Maze2DExperimentConfig, models: MazeModels) -> dict[st
     return json.loads(json.dumps(settings))
 
 
-def _variant(env_name: str, episodes: int, seed: int, multi: bool, plans: list[Plan], seconds: float) -> dict:
-    batch, _, _ = make_episodes(env_name, episodes, seed, multi)
+def _variant(
+    env_name: str, episodes: int, seed: int, multi: bool, plans: list[Plan], seconds: float, first: int = 0
+) -> dict:
+    batch, _, _ = make_episodes(env_name, episodes, seed, multi, first=first)
     result = execute_plans(batch, plans)
     result["seconds_per_decision"] = seconds
     return result
@@ -265,21 +268,23 @@ def run_seed(
     rediffuser: ReDiffuserPlanner,
     threshold: float,
 ) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Every variant on the paired episodes of one seed; returns (JSON-ready results, paths and plans)."""
+    """Every variant on the paired episodes of one seed; returns (JSON-ready results, paths and plans). Under
+    ``torchrun`` each rank plans its shard of the episodes; the results are merged on every rank, the paths and
+    plans stay the rank's own."""
     env_name, multi = env_name_for(maze), mode == "multi"
-    episodes = config.episodes
-    _, starts, targets = make_episodes(env_name, episodes, seed, multi)
+    first, episodes = episode_shard(config.episodes)
+    _, starts, targets = make_episodes(env_name, episodes, seed, multi, first=first)
     goals = goal_states(targets)
     variants: dict[str, dict[str, Any]] = {}
     extras: dict[str, Any] = {}
 
     def record(name: str, plans: list[Plan], seconds: float) -> None:
-        result = _variant(env_name, episodes, seed, multi, plans, seconds)
+        result = _variant(env_name, episodes, seed, multi, plans, seconds, first)
         extras[name] = {"paths": result.pop("paths"), "plans": plans}
         variants[name] = result
 
     def streams(offset: int = 0) -> StreamView:  # each episode's own stream (offset: a separate draw's)
-        return EpisodeStreams(offset + seed, range(episodes)).view(range(episodes))
+        return EpisodeStreams(offset + seed, range(first, first + episodes)).view(range(episodes))
 
     began = time.perf_counter()
     scored_diffuser = ReDiffuserPlanner(
@@ -329,7 +334,7 @@ def run_seed(
         "proposal_seconds_per_decision": proposals.seconds,
         "variants": variants,
     }
-    return payload, extras
+    return (gather_shards(payload, episodes) if config.episodes != episodes else payload), extras
 
 
 def plot_paired_paths(env_name: str, extras: dict[str, Any], out: Path, count: int = 4) -> Path:
@@ -533,7 +538,7 @@ def run_experiment(
     device: torch.device,
     config: Maze2DExperimentConfig | None = None,
     progress: bool = True,
-    report: Callable[[str], None] = _log,
+    report: Callable[[str], None] = log,
 ) -> dict[str, Any]:
     """Run (or resume) the whole experiment set and write per-seed JSON, summary.json, tables.md and figures."""
     config = config or experiment_preset(preset)
@@ -544,6 +549,7 @@ def run_experiment(
         if mode not in MODES:
             raise ConfigError(f"unknown mode '{mode}'; choose single or multi")
     open_experiment(out, preset, config)
+    writer = is_writer()
     results = []
     history: dict[str, np.ndarray] = {}
     for maze in config.mazes:
@@ -561,10 +567,12 @@ def run_experiment(
                     report(f"[{maze}/{mode}] seed {seed}: {config.episodes} paired episodes")
                     result, extras = run_seed(maze, mode, seed, config, diffuser, rediffuser, models.threshold)
                     store_result(path, result, settings)
-                    if seed == config.seeds[0]:
+                    if seed == config.seeds[0] and writer:
                         plot_paired_paths(env_name_for(maze), extras, out / maze / f"figure4-{mode}.png")
                 results.append(result)
     summary = summarize(results, history)
+    if not writer:
+        return summary
     write_json_atomic(out / "summary.json", {"preset": preset, "config": config.__dict__, "summary": summary})
     with atomic_path(out / "tables.md") as tmp:
         tmp.write_text(tables_markdown(summary, config, preset))

@@ -115,11 +115,21 @@ def distributed_timeout() -> datetime.timedelta:
     return datetime.timedelta(seconds=float(os.environ.get("REDIFFUSER_DIST_TIMEOUT", "300")))
 
 
+def sync(after: str) -> None:
+    """Wait until every rank got here (after rank 0 wrote files that the others read next); no-op alone."""
+    if distributed_rank()[1] == 1:
+        return
+    try:
+        torch.distributed.barrier()
+    except RuntimeError as error:
+        raise distributed_failure(f"the ranks did not meet after {after}", distributed_timeout(), error) from None
+
+
 def refuse_torchrun(command: str) -> None:
     """Refuse a command that does not run data-parallel when ``torchrun`` launched several processes."""
     if launched_world_size() > 1:
         raise ConfigError(
-            f"'{command}' runs in one process; launch it without torchrun (torchrun is for training and eval)"
+            f"'{command}' runs in one process; launch it without torchrun (torchrun is for train, eval and experiment)"
         )
 
 
@@ -339,8 +349,10 @@ class Trainer:
         return [float(row[key]) for row in rows if key in row]
 
     def save(self) -> Path | None:
-        """Write the current state as the run's checkpoint (atomically; rank 0 only, other ranks return None)."""
+        """Write the current state as the run's checkpoint (atomically; rank 0 writes, the other ranks wait for it
+        and return None). Every rank calls it at the same step."""
         if self.rank != 0:
+            sync("the checkpoint was written")
             return None
         weights = {f"model.{k}": v for k, v in unwrap(self.model).state_dict().items()}
         weights.update({f"ema.{k}": v for k, v in self.ema.module.state_dict().items()})
@@ -360,7 +372,9 @@ class Trainer:
         if hasattr(self.dataset, "state_dict"):
             trainer_state["source"] = self.dataset.state_dict()
         meta = {**self.meta, "step": self.step, "train_steps": self.config.steps}
-        return save_checkpoint(self.checkpoint_dir, weights, meta, tensors, trainer_state)
+        written = save_checkpoint(self.checkpoint_dir, weights, meta, tensors, trainer_state)
+        sync("the checkpoint was written")
+        return written
 
     # -------------------------------------------------------------------------------------------- loop
     def train_step(self) -> float:
