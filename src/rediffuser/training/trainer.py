@@ -115,6 +115,15 @@ def distributed_timeout() -> datetime.timedelta:
     return datetime.timedelta(seconds=float(os.environ.get("REDIFFUSER_DIST_TIMEOUT", "300")))
 
 
+def _no_buffer_sync() -> dict[str, bool]:
+    """DDP's option not to re-send the (constant) buffers at every forward: ``forward_sync_buffers`` from PyTorch
+    2.13, ``broadcast_buffers`` before it."""
+    import inspect
+
+    names = inspect.signature(nn.parallel.DistributedDataParallel.__init__).parameters
+    return {"forward_sync_buffers": False} if "forward_sync_buffers" in names else {"broadcast_buffers": False}
+
+
 def sync(after: str) -> None:
     """Wait until every rank got here (after rank 0 wrote files that the others read next); no-op alone."""
     if distributed_rank()[1] == 1:
@@ -280,7 +289,7 @@ class Trainer:
             self.parallel = nn.parallel.DistributedDataParallel(
                 _LossModule(self.model, loss_fn),
                 device_ids=[self.device.index] if self.device.type == "cuda" else None,
-                broadcast_buffers=False,
+                **_no_buffer_sync(),
             )
         self.step = 0
         self._pending_losses: list[float] = []  # losses since the last log row (kept across a resume)
