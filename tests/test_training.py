@@ -355,3 +355,15 @@ def test_checkpoint_keys_do_not_depend_on_a_data_parallel_wrapper(tmp_path):
     assert keys == set(load_checkpoint(tmp_path / "wrapped").weights) and not any("module." in k for k in keys)
     for key, value in load_checkpoint(tmp_path / "plain").weights.items():  # same seed, same weights
         torch.testing.assert_close(value, load_checkpoint(tmp_path / "wrapped").weights[key])
+
+
+def test_a_run_made_before_a_field_existed_matches_only_that_fields_former_behaviour():
+    from rediffuser.training.trainer import same_run_setting
+
+    stored = {"train": {"steps": 10, "learning_rate": 2e-4}, "diffusion": {"n_timesteps": 64}}
+    current = {"train": {"steps": 20, "learning_rate": 2e-4, "compile": False}, "diffusion": {"n_timesteps": 64}}
+    assert same_run_setting(stored, current)  # more steps, an added field left off
+    assert same_run_setting(stored, {**current, "diffusion": {"n_timesteps": 64, "loss": "l2"}})  # the old loss
+    assert not same_run_setting(stored, {**current, "diffusion": {"n_timesteps": 64, "loss": "l1"}})
+    assert not same_run_setting(stored, {**current, "train": {"learning_rate": 2e-4, "compile": True}})
+    assert not same_run_setting(stored, {**current, "train": {"learning_rate": 1e-4}})

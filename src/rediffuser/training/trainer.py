@@ -473,20 +473,24 @@ class Trainer:
 
 # Settings that may change between an interrupted run and its resumption without changing the weights.
 _RESUMABLE_CHANGES = ("steps", "save_every", "log_every")
+# Fields added after runs were made, with the value that means what those runs did (besides False / None / 0).
+_ADDED_FIELDS = {"loss": "l2"}
 
 
 def same_run_setting(stored: Any, current: Any) -> bool:
     """Whether a stored run setting equals the current one for resuming.
 
     ``train.steps`` / ``save_every`` / ``log_every`` may change (``--steps`` extends a run), and a field that a
-    newer version added with an off default (False, None, 0) matches a checkpoint that lacks it.
+    newer version added with an off default (False, None, 0, or the former behaviour named in ``_ADDED_FIELDS``)
+    matches a checkpoint that lacks it.
     """
     if isinstance(stored, dict) and isinstance(current, dict):
         for key in set(stored) | set(current):
             if key in _RESUMABLE_CHANGES:
                 continue
             if key not in stored or key not in current:
-                if (stored.get(key) if key in stored else current.get(key)) not in (False, None, 0):
+                value = stored.get(key) if key in stored else current.get(key)
+                if value not in (False, None, 0) and value != _ADDED_FIELDS.get(key):
                     return False
             elif not same_run_setting(stored[key], current[key]):
                 return False
