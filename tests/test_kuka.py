@@ -12,7 +12,7 @@ from rediffuser.cli import main
 from rediffuser.data.hdf5 import load_d4rl
 from rediffuser.data.kuka_generator import build_tower, generate_kuka
 from rediffuser.data.windows import WindowDataset
-from rediffuser.diffusion.gaussian import apply_conditions
+from rediffuser.diffusion.gaussian import apply_training_conditions
 from rediffuser.envs.kuka import (
     BLOCKS,
     FLAG_INDICES,
@@ -153,7 +153,7 @@ def test_ends_windows_condition_first_last_or_both_and_inpainting_skips_nan():
     shares = [(~first & last).float().mean(), (first & ~last).float().mean(), (~first & ~last).float().mean()]
     assert all(abs(float(share) - 1 / 3) < 0.04 for share in shares)
     x = torch.zeros(3000, 32, 39)
-    apply_conditions(x, batch.conditions, 0)
+    apply_training_conditions(x, batch.conditions, 0)
     assert torch.equal(x[~first, 0], batch.conditions[0][~first]) and (x[first, 0] == 0).all()
     assert torch.isfinite(x).all()
 

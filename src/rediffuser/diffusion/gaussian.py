@@ -98,14 +98,20 @@ def noisy_training_input(
     t = t[rows].to(x0.device)
     noise = noise_like((batch * world, *x0.shape[1:]), generator, x0.device)[rows]
     x_t = _at(module.sqrt_alphas_cumprod, t) * x0 + _at(module.sqrt_one_minus_alphas_cumprod, t) * noise
-    return apply_conditions(x_t, conditions, module.action_dim), t, noise
+    return apply_training_conditions(x_t, conditions, module.action_dim), t, noise
 
 
 def apply_conditions(x: torch.Tensor, conditions: Conditions, action_dim: int) -> torch.Tensor:
-    """Inpaint: overwrite the observation columns at each conditioned time index (in place; returns ``x``).
+    """Inpaint: overwrite the observation columns at each conditioned time index (in place; returns ``x``). The
+    sampling loop's form: every condition row is a state."""
+    for index, state in conditions.items():
+        x[:, index, action_dim:] = state
+    return x
 
-    A row of NaN in a condition leaves that trajectory free at that index (training batches that condition each
-    window on its first, last or both states)."""
+
+def apply_training_conditions(x: torch.Tensor, conditions: Conditions, action_dim: int) -> torch.Tensor:
+    """:func:`apply_conditions` where a row of NaN leaves that trajectory free at that index (training batches
+    that condition each window on its first, last or both states, the KUKA windows)."""
     for index, state in conditions.items():
         if state.dtype.is_floating_point and bool(state.isnan().any()):
             x[:, index, action_dim:] = torch.where(state.isnan(), x[:, index, action_dim:], state)
@@ -245,7 +251,7 @@ class GaussianDiffusion(nn.Module):
         if self.predict_epsilon:
             target = noise
         else:
-            output = apply_conditions(output, conditions, self.action_dim)
+            output = apply_training_conditions(output, conditions, self.action_dim)
             target = x0
         weights = (
             self.weights
