@@ -309,7 +309,10 @@ class Trainer:
             return
         checkpoint = load_checkpoint(self.out_dir, with_trainer=True)
         for key in ("kind", "config", "dataset"):
-            if not same_run_setting(checkpoint.meta.get(key), json.loads(json.dumps(self.meta.get(key)))):
+            stored, current = checkpoint.meta.get(key), json.loads(json.dumps(self.meta.get(key)))
+            if key == "dataset" and isinstance(stored, dict) and isinstance(current, dict):
+                stored, current = _without_name(stored), _without_name(current)  # the same data under any name
+            if not same_run_setting(stored, current):
                 raise CheckpointError(
                     f"{self.out_dir} holds a run with another {key}; choose a new --out folder to start afresh"
                 )
@@ -496,6 +499,10 @@ def same_run_setting(stored: Any, current: Any) -> bool:
                 return False
         return True
     return stored == current
+
+
+def _without_name(dataset: dict[str, Any]) -> dict[str, Any]:
+    return {key: value for key, value in dataset.items() if key != "name"}
 
 
 def _tensorboard_writer(out_dir: Path) -> Any:
