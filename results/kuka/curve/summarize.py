@@ -1,0 +1,79 @@
+"""Collect the quick KUKA Diffuser's score against training steps into ``curve.json`` and ``curve.png``.
+
+Reads ``diffuser-quick-step*-ddim10.json`` beside this file (written by ``run_curve.sh``; the 12k point is
+``../diffuser-quick-step12000-ddim10.json``) and the run's ``metrics.jsonl`` (training loss).
+
+    python results/kuka/curve/summarize.py [--metrics runs/kuka-stacking-4000-quick-diffuser/metrics.jsonl]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+
+
+def points() -> list[dict]:
+    first = HERE.parent / "diffuser-quick-step12000-ddim10.json"
+    files = [*sorted(HERE.glob("diffuser-quick-step*-ddim10.json")), first]
+    rows = []
+    for path in files:
+        if not path.exists():
+            continue
+        result = json.loads(path.read_text())
+        step = int(re.search(r"step(\d+)", path.name).group(1))
+        per_seed = result["per_seed"]
+        rows.append({
+            "step": step,
+            "score": result["overall"]["mean"],
+            "sem": result["overall"]["sem"],
+            "std_across_seeds": result["overall"]["std_across_seeds"],
+            "full_towers": result["overall"]["success_rate"],
+            "episodes_with_a_block_stacked": int(sum(np.count_nonzero(np.asarray(s["normalized_scores"]) > 0)
+                                                     for s in per_seed)),
+            "episodes": result["overall"]["episodes"],
+            "file": str(path.relative_to(HERE.parent.parent.parent)),
+        })  # fmt: skip
+    return sorted(rows, key=lambda row: row["step"])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--metrics", type=Path, default=Path("runs/kuka-stacking-4000-quick-diffuser/metrics.jsonl"))
+    args = parser.parse_args()
+    rows = points()
+    losses = [json.loads(line) for line in args.metrics.read_text().splitlines()] if args.metrics.exists() else []
+    for row in rows:
+        near = [m["loss"] for m in losses if row["step"] - 500 < m["step"] <= row["step"]]
+        row["train_loss"] = float(np.mean(near)) if near else None
+    (HERE / "curve.json").write_text(json.dumps({"preset": "quick (width 32, (1, 2, 4), x0, L1, T 100, batch 32)",
+                                                 "evaluation": "Diffuser, DDIM 10, 1 sample per plan, 3 seeds x 20",
+                                                 "points": rows}, indent=1) + "\n")  # fmt: skip
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, score_axis = plt.subplots(figsize=(6, 3.5))
+    steps = [r["step"] for r in rows]
+    score_axis.errorbar(steps, [r["score"] for r in rows], yerr=[r["sem"] for r in rows], marker="o", label="score")
+    score_axis.set_xlabel("training steps")
+    score_axis.set_ylabel("score (partial credit, 3 x 20)")
+    if losses:
+        loss_axis = score_axis.twinx()
+        loss_axis.plot([m["step"] for m in losses], [m["loss"] for m in losses], color="gray", alpha=0.5)
+        loss_axis.set_ylabel("training loss (L1 on x0)", color="gray")
+    score_axis.set_title("Quick KUKA Diffuser: score against steps")
+    fig.tight_layout()
+    fig.savefig(HERE / "curve.png", dpi=120)
+    for row in rows:
+        print(row)
+
+
+if __name__ == "__main__":
+    main()
