@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -79,3 +80,21 @@ def ensure_confidence(
         sync(f"removing {folder}")
     log(f"[{name}] training the confidence model in {folder}")
     train_confidence(decisions, wanted, folder, device, progress)
+
+
+def ensure_decisions(
+    name: str, path: Path, task: str, fits: Callable[[DecisionSet], bool], collect: Callable[[], DecisionSet],
+    what: str,
+) -> DecisionSet:  # fmt: skip
+    """The historical decisions stored at ``path`` if ``fits(them)`` (same count, samples and Diffuser), else
+    ``collect()``-ed anew (``what`` names them in the log) and stored (by rank 0)."""
+    if path.exists():
+        decisions = DecisionSet.load(path, task=task)
+        if fits(decisions):
+            return decisions
+        log(f"[{name}] {path} was collected with other settings or another Diffuser; collecting anew")
+    log(f"[{name}] collecting {what}")
+    decisions = collect()
+    if is_writer():
+        decisions.save(path)
+    return decisions

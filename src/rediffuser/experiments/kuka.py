@@ -40,7 +40,14 @@ from rediffuser.evaluation.harness import rollout_shard
 from rediffuser.evaluation.loading import build_planner
 from rediffuser.evaluation.results import summarize_seeds
 from rediffuser.experiments._ranks import is_writer, log
-from rediffuser.experiments._resume import ensure_confidence, finished_run, open_experiment, store_result, stored_result
+from rediffuser.experiments._resume import (
+    ensure_confidence,
+    ensure_decisions,
+    finished_run,
+    open_experiment,
+    store_result,
+    stored_result,
+)
 from rediffuser.planning.diffuser import DiffuserPlanner
 from rediffuser.planning.options import PlannerOptions
 from rediffuser.planning.rediffuser import ReDiffuserPlanner, load_rediffuser_planner
@@ -144,19 +151,15 @@ def _ensure_decisions(
     """The chained historical decisions (collected unless a file of the same Diffuser and count exists)."""
     meta = load_checkpoint(diffuser_dir).meta
     identity = diffuser_identity(planner.diffusion, meta)
-    if path.exists():
-        decisions = DecisionSet.load(path, task="kuka")
-        if len(decisions) == config.decisions and decisions.source.get("weights_sha256") == identity["weights_sha256"]:
-            return decisions
-        log(f"[kuka] {path} was collected with other settings or another Diffuser; collecting anew")
-    log(f"[kuka] collecting {config.decisions} decisions chained from the model's own plans")
-    decisions = collect_decisions(
-        planner, "kuka", config.decisions, 1, 64, torch.Generator().manual_seed(12345), progress=progress,
-        source_meta=meta,
+    return ensure_decisions(
+        "kuka", path, "kuka",
+        lambda d: len(d) == config.decisions and d.source.get("weights_sha256") == identity["weights_sha256"],
+        lambda: collect_decisions(
+            planner, "kuka", config.decisions, 1, 64, torch.Generator().manual_seed(12345), progress=progress,
+            source_meta=meta,
+        ),
+        f"{config.decisions} decisions chained from the model's own plans",
     )  # fmt: skip
-    if is_writer():
-        decisions.save(path)
-    return decisions
 
 
 def seed_settings(config: KukaExperimentConfig, models: KukaModels) -> dict[str, Any]:

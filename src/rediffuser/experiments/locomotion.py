@@ -40,7 +40,14 @@ from rediffuser.evaluation.harness import rollout_shard
 from rediffuser.evaluation.loading import build_planner
 from rediffuser.evaluation.results import summarize_seeds
 from rediffuser.experiments._ranks import is_writer, log
-from rediffuser.experiments._resume import ensure_confidence, finished_run, open_experiment, store_result, stored_result
+from rediffuser.experiments._resume import (
+    ensure_confidence,
+    ensure_decisions,
+    finished_run,
+    open_experiment,
+    store_result,
+    stored_result,
+)
 from rediffuser.planning.diffuser import DiffuserPlanner
 from rediffuser.planning.options import PlannerOptions
 from rediffuser.planning.rediffuser import ReDiffuserPlanner, load_rediffuser_planner
@@ -178,23 +185,22 @@ def _ensure_decisions(
     """The value-guided historical decisions (collected unless a file of the same Diffuser and counts exists)."""
     meta = load_checkpoint(diffuser_dir).meta
     identity = diffuser_identity(planner.diffusion, meta)
-    if path.exists():
-        decisions = DecisionSet.load(path, task=task.name)
-        if (
+
+    def fits(decisions: DecisionSet) -> bool:
+        return (
             len(decisions) == config.decisions
             and decisions.samples_per_condition == config.keep
             and decisions.source.get("weights_sha256") == identity["weights_sha256"]
-        ):
-            return decisions
-        log(f"[{name}] {path} was collected with other settings or another Diffuser; collecting anew")
-    log(f"[{name}] collecting {config.decisions} value-guided decisions (top {config.keep} of {config.candidates})")
-    decisions = collect_decisions(
-        planner, task, config.decisions, config.candidates, max(1, 256 // config.candidates),
-        torch.Generator().manual_seed(12345), progress=progress, source_meta=meta, keep=config.keep,
-    )  # fmt: skip
-    if is_writer():
-        decisions.save(path)
-    return decisions
+        )
+
+    def collect() -> DecisionSet:
+        return collect_decisions(
+            planner, task, config.decisions, config.candidates, max(1, 256 // config.candidates),
+            torch.Generator().manual_seed(12345), progress=progress, source_meta=meta, keep=config.keep,
+        )  # fmt: skip
+
+    what = f"{config.decisions} value-guided decisions (top {config.keep} of {config.candidates})"
+    return ensure_decisions(name, path, task.name, fits, collect, what)
 
 
 def seed_settings(config: LocomotionExperimentConfig, models: DatasetModels) -> dict[str, Any]:

@@ -45,7 +45,7 @@ from rediffuser.evaluation.loading import build_planner
 from rediffuser.evaluation.maze2d import execute_plans, goal_states, make_episodes
 from rediffuser.evaluation.results import summarize_seeds
 from rediffuser.experiments._ranks import is_writer, log, sync
-from rediffuser.experiments._resume import open_experiment, store_result, stored_result
+from rediffuser.experiments._resume import ensure_decisions, open_experiment, store_result, stored_result
 from rediffuser.planning.base import Plan
 from rediffuser.planning.diffuser import DiffuserPlanner
 from rediffuser.planning.fallback import ConfidenceFallback
@@ -176,25 +176,18 @@ def ensure_confidence(
     decisions_path = out / maze / "decisions.safetensors"
     model, meta = load_diffusion_model(diffuser_dir, device)
     identity = diffuser_identity(model, meta)
-    decisions = DecisionSet.load(decisions_path, task=task) if decisions_path.exists() else None
-    if decisions is not None and not _decisions_fit(decisions, wanted, config, identity):
-        log(f"[{maze}] {decisions_path} was collected with other settings or another Diffuser; collecting anew")
-        decisions = None
-    if decisions is None:
-        log(f"[{maze}] collecting {wanted} historical decisions")
+
+    def collect() -> DecisionSet:
         planner = _diffuser_planner(diffuser_dir, maze, config, device)
-        decisions = collect_decisions(
-            planner,
-            task,
-            wanted,
-            config.samples_per_condition,
-            64,
-            torch.Generator().manual_seed(12345),
-            progress=progress,
-            source_meta=meta,
-        )
-        if is_writer():
-            decisions.save(decisions_path)
+        return collect_decisions(
+            planner, task, wanted, config.samples_per_condition, 64, torch.Generator().manual_seed(12345),
+            progress=progress, source_meta=meta,
+        )  # fmt: skip
+
+    decisions = ensure_decisions(
+        maze, decisions_path, task, lambda d: _decisions_fit(d, wanted, config, identity), collect,
+        f"{wanted} historical decisions",
+    )  # fmt: skip
     confidence_dir = runs / f"maze2d-{maze}-{preset}-confidence"
     meta_path = confidence_dir / CHECKPOINT_DIR / "meta.json"
     stored = json.loads(meta_path.read_text()) if meta_path.exists() else {}
