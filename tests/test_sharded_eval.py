@@ -115,3 +115,27 @@ def test_a_missing_rank_ends_with_a_clear_error_not_a_hang(umaze_run, tmp_path):
     assert done.returncode == 2, done.stderr[-1500:]
     assert "rank 0: the process group did not form within 3 s" in done.stderr and "Traceback" not in done.stderr
     assert not (tmp_path / "r.json").exists()
+
+
+def test_a_rank_that_dies_after_the_group_formed_ends_the_others_with_one_line(umaze_run, tmp_path):
+    import socket
+
+    with socket.socket() as probe:  # a free port for the rendezvous
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    base = {**os.environ, "WORLD_SIZE": "2", "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port),
+            "REDIFFUSER_DIST_TIMEOUT": "60", "OMP_NUM_THREADS": "1"}  # fmt: skip
+    command = [sys.executable, "-m", "rediffuser", "eval", "--env", ENV, "--episodes", "2", "--sampler", "ddim",
+               "--sampling-steps", "2", "--out", str(tmp_path / "r.json"), "--no-progress",
+               "--device", "cpu"]  # fmt: skip
+    ranks = [  # rank 1 joins the group, then fails on its checkpoint: rank 0 is left waiting for its episodes
+        subprocess.Popen([*command, "--checkpoint", str(checkpoint)],
+                         env={**base, "RANK": str(r), "LOCAL_RANK": str(r)},
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+        for r, checkpoint in enumerate([umaze_run, tmp_path / "no-such-run"])
+    ]  # fmt: skip
+    (_, zero_err), (_, one_err) = (rank.communicate(timeout=180) for rank in ranks)
+    assert ranks[1].returncode == 2 and "no-such-run" in one_err
+    assert ranks[0].returncode == 2, zero_err[-1500:]
+    assert "rank 0: the episode results were not gathered" in zero_err and "Traceback" not in zero_err
+    assert not (tmp_path / "r.json").exists()
