@@ -27,6 +27,8 @@ def provenance(cores: str) -> dict[str, Any]:
     import mujoco
     import numpy
 
+    from rediffuser.hardware import cpu_model
+
     try:
         commit = subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"],
@@ -44,13 +46,7 @@ def provenance(cores: str) -> dict[str, Any]:
         "mujoco": mujoco.__version__,
         "numpy": numpy.__version__,
         "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
-        "cpu_model": _cpu_model(),
+        "cpu_model": cpu_model(),
         "cpu_count": os.cpu_count(),
         "cores_used": cores,
     }
-
-
-def _cpu_model() -> str:
-    from rediffuser.hardware import cpu_model
-
-    return cpu_model()

@@ -16,9 +16,9 @@ from pathlib import Path
 
 import torch
 
-from rediffuser.cli.evaluate import machine
 from rediffuser.evaluation.harness import rollout_seed
 from rediffuser.evaluation.loading import build_planner
+from rediffuser.hardware import machine
 from rediffuser.planning.diffuser import DiffuserPlanner
 from rediffuser.presets import diffuser_preset
 from rediffuser.tasks import task_of_env

@@ -78,3 +78,19 @@ def compile_module(module: torch.nn.Module, backend: str = "inductor") -> torch.
     so checkpoints and EMA copies are unaffected). The first call pays the compilation (about a minute on a CPU)."""
     module.forward = torch.compile(module.forward, dynamic=False, backend=backend)  # type: ignore[method-assign]
     return module
+
+
+def machine() -> dict[str, object]:
+    """What a result was measured on (written into every result file)."""
+    import platform
+
+    import torch
+
+    return {
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "cpu": cpu_model(),
+        "torch": torch.__version__,
+        "threads": torch.get_num_threads(),
+        "cuda": torch.cuda.get_device_name() if torch.cuda.is_available() else None,
+    }

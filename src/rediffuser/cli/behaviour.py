@@ -127,7 +127,7 @@ def evaluate(
     if out is not None:
         from rediffuser._io import write_json_atomic
         from rediffuser.cli._app import command_line
-        from rediffuser.cli.evaluate import machine
+        from rediffuser.hardware import machine
 
         overall = {"normalized_mean": result["normalized_mean"], "episodes": episodes, "seed": seed}
         payload = {"command": command_line(), "actor": str(actor), "actor_metadata": policy.metadata,

@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import platform
 from pathlib import Path
 from typing import Annotated
 
-import torch
 import typer
 
 from rediffuser._io import write_json_atomic
@@ -33,24 +31,12 @@ from rediffuser.errors import ConfigError
 from rediffuser.evaluation.harness import evaluate as evaluate_planner
 from rediffuser.evaluation.loading import PLANNERS, build_planner
 from rediffuser.evaluation.results import print_table
-from rediffuser.hardware import cpu_model
+from rediffuser.hardware import machine
 from rediffuser.outputs import PLOT, RESULT_JSON, claim_output
 from rediffuser.planning.options import GuideOptions, PlannerOptions
 from rediffuser.tasks import task_of_env
 from rediffuser.training.checkpoint import resolve_checkpoint_dir
 from rediffuser.training.trainer import distributed_rank, setup_device
-
-
-def machine() -> dict[str, object]:
-    """What a result was measured on."""
-    return {
-        "platform": platform.platform(),
-        "processor": platform.processor() or platform.machine(),
-        "cpu": cpu_model(),
-        "torch": torch.__version__,
-        "threads": torch.get_num_threads(),
-        "cuda": torch.cuda.get_device_name() if torch.cuda.is_available() else None,
-    }
 
 
 @app.command("eval")

@@ -16,7 +16,6 @@ from rediffuser._io import write_json_atomic
 from rediffuser.assets import shipped_checkpoint
 from rediffuser.cli._app import app
 from rediffuser.cli._common import DeviceOption, ProgressOption, unique_seeds
-from rediffuser.cli.evaluate import machine
 from rediffuser.confidence import collect_decisions, confidence_preset, train_confidence
 from rediffuser.data.hdf5 import load_d4rl
 from rediffuser.data.registry import resolve_dataset
@@ -25,6 +24,7 @@ from rediffuser.errors import ConfigError
 from rediffuser.evaluation.loading import build_planner
 from rediffuser.evaluation.maze2d import evaluate_maze2d
 from rediffuser.evaluation.results import print_table
+from rediffuser.hardware import machine
 from rediffuser.outputs import PLOT, RESULT_JSON, claim_output
 from rediffuser.planning.options import PlannerOptions
 from rediffuser.presets import diffuser_preset

@@ -17,6 +17,7 @@ from rediffuser.confidence import DecisionSet, confidence_preset, train_confiden
 from rediffuser.config import to_dict
 from rediffuser.errors import ConfigError
 from rediffuser.experiments._ranks import is_writer, log, sync
+from rediffuser.hardware import machine
 from rediffuser.outputs import EXPERIMENT, claim_output
 from rediffuser.training.checkpoint import CHECKPOINT_DIR, load_checkpoint
 from rediffuser.training.trainer import same_run_setting
@@ -28,6 +29,12 @@ def open_experiment(out: Path, preset: str, config: Any) -> None:
     sync("checking the output folder")  # every rank checked it before rank 0 writes into it
     if is_writer() and not (out / "experiment.json").exists():
         write_json_atomic(out / "experiment.json", {"preset": preset, "config": config.__dict__})
+
+
+def write_summary(out: Path, preset: str, config: Any, summary: dict[str, Any]) -> None:
+    """``summary.json``: the preset, config, summary and the machine it was measured on (its timings' CPU)."""
+    payload = {"preset": preset, "config": config.__dict__, "summary": summary, "machine": machine()}
+    write_json_atomic(out / "summary.json", payload)
 
 
 def stored_result(path: Path, settings: dict[str, Any]) -> dict[str, Any] | None:

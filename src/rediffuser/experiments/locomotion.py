@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from rediffuser._io import atomic_path, write_json_atomic
+from rediffuser._io import atomic_path
 from rediffuser.confidence import DecisionSet, collect_decisions
 from rediffuser.confidence.identity import diffuser_identity
 from rediffuser.config import apply_overrides, doc, to_dict
@@ -47,6 +47,7 @@ from rediffuser.experiments._resume import (
     open_experiment,
     store_result,
     stored_result,
+    write_summary,
 )
 from rediffuser.planning.diffuser import DiffuserPlanner
 from rediffuser.planning.options import PlannerOptions
@@ -319,7 +320,7 @@ def run_experiment(
     summary = summarize(results, bc_dir)
     if not is_writer():
         return summary
-    write_json_atomic(out / "summary.json", {"preset": preset, "config": config.__dict__, "summary": summary})
+    write_summary(out, preset, config, summary)
     with atomic_path(out / "tables.md") as tmp:
         tmp.write_text(table_markdown(summary, preset, config))
     return summary

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from rediffuser._io import atomic_path, write_json_atomic
+from rediffuser._io import atomic_path
 from rediffuser.confidence import DecisionSet, collect_decisions, confidence_preset, train_confidence
 from rediffuser.confidence.identity import diffuser_identity
 from rediffuser.config import apply_overrides, doc, to_dict
@@ -45,7 +45,7 @@ from rediffuser.evaluation.loading import build_planner
 from rediffuser.evaluation.maze2d import execute_plans, goal_states, make_episodes
 from rediffuser.evaluation.results import summarize_seeds
 from rediffuser.experiments._ranks import is_writer, log, sync
-from rediffuser.experiments._resume import ensure_decisions, open_experiment, store_result, stored_result
+from rediffuser.experiments._resume import ensure_decisions, open_experiment, store_result, stored_result, write_summary
 from rediffuser.planning.base import Plan
 from rediffuser.planning.diffuser import DiffuserPlanner
 from rediffuser.planning.fallback import ConfidenceFallback
@@ -566,7 +566,7 @@ def run_experiment(
     summary = summarize(results, history)
     if not writer:
         return summary
-    write_json_atomic(out / "summary.json", {"preset": preset, "config": config.__dict__, "summary": summary})
+    write_summary(out, preset, config, summary)
     with atomic_path(out / "tables.md") as tmp:
         tmp.write_text(tables_markdown(summary, config, preset))
     for key, entry in summary.items():

@@ -363,9 +363,11 @@ class Trainer:
     def save(self) -> Path | None:
         """Write the current state as the run's checkpoint (atomically; rank 0 writes, the other ranks wait for it
         and return None). Every rank calls it at the same step."""
-        if self.rank != 0:
-            sync("the checkpoint was written")
-            return None
+        written = self._write_checkpoint() if self.rank == 0 else None
+        sync("the checkpoint was written")
+        return written
+
+    def _write_checkpoint(self) -> Path:
         weights = {f"model.{k}": v for k, v in unwrap(self.model).state_dict().items()}
         weights.update({f"ema.{k}": v for k, v in self.ema.module.state_dict().items()})
         optimizer = self.optimizer.state_dict()
@@ -384,9 +386,7 @@ class Trainer:
         if hasattr(self.dataset, "state_dict"):
             trainer_state["source"] = self.dataset.state_dict()
         meta = {**self.meta, "step": self.step, "train_steps": self.config.steps}
-        written = save_checkpoint(self.checkpoint_dir, weights, meta, tensors, trainer_state)
-        sync("the checkpoint was written")
-        return written
+        return save_checkpoint(self.checkpoint_dir, weights, meta, tensors, trainer_state)
 
     # -------------------------------------------------------------------------------------------- loop
     def train_step(self) -> float:
