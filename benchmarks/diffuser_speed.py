@@ -6,8 +6,10 @@ Settings (the published ones, 2-thread CPU): Maze2D umaze (H 128, T 64, (1, 4, 8
 steps). Paths: ``ddpm`` (the baseline: the reference numerics, ``use_reference_kernels``), ``ddpm-fast`` (the
 same DDPM with the fast kernels, the default), ``ddpm-bf16`` (autocast; measured only where the CPU computes bf16
 natively, or with ``--all-bf16``), ``ddpm-compiled`` (torch.compile, inductor; compile time reported apart),
-``ddim-k`` and ``dpm++2m-k`` on the same DDPM-trained weights. Each path reports its latency, its speed-up over
-the baseline, its achieved GFLOP/s (FLOPs counted by ``torch.utils.flop_counter``) and the fraction of a
+``ddim-k`` and ``dpm++2m-k`` on the same DDPM-trained weights; a ``-winograd`` suffix runs the same path with
+the denoiser's kernel-5 convolutions as Winograd F(4, 5) (``--conv winograd``). Each path reports its latency, its
+speed-up over the baseline, its achieved GFLOP/s (FLOPs counted by ``torch.utils.flop_counter``; Winograd paths are
+rated by the direct convolution's FLOPs, their executed count kept apart) and the fraction of a
 2048 x 2048 fp32 matrix product's GFLOP/s measured in the same run. Paths are timed round-robin (every path once
 per round, the best of ``--repeats`` rounds), so that a slow spell of a shared machine hits all of them alike.
 
@@ -32,7 +34,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from rediffuser.config import DiffuserConfig, DiffusionConfig, ModelConfig, ValueConfig
 from rediffuser.diffusion.factory import build_diffusion, build_value
 from rediffuser.diffusion.gaussian import Guide
-from rediffuser.diffusion.networks import parameter_count, use_reference_kernels
+from rediffuser.diffusion.networks import parameter_count, set_conv_algorithm, use_reference_kernels
 from rediffuser.hardware import compile_module, cpu_model, native_bf16
 
 SETTINGS = {
@@ -98,9 +100,15 @@ def count_flops(fn: Callable[[], object]) -> float:
 
 
 def _kind_steps(path: str) -> tuple[str, int | None]:
-    """``"dpm++2m-4"`` -> ``("dpm++2m", 4)``; ``"ddpm"`` / ``"ddpm-bf16"`` -> ``("ddpm", None)``."""
-    kind, _, steps = path.partition("-")
+    """``"dpm++2m-4"`` / ``"dpm++2m-4-winograd"`` -> ``("dpm++2m", 4)``; ``"ddpm"`` / ``"ddpm-bf16"`` ->
+    ``("ddpm", None)``."""
+    kind, _, rest = path.partition("-")
+    steps = rest.partition("-")[0]
     return kind, int(steps) if steps.isdigit() else None
+
+
+def _conv(path: str) -> str:
+    return "winograd" if path.endswith("-winograd") else "direct"
 
 
 def build(name: str):
@@ -132,10 +140,16 @@ def measure(name: str, repeats: int, gemm: float, all_bf16: bool, compile_paths:
             use_reference_kernels(guide.value.model, enabled)
 
     def decision(
-        kind: str, steps: int | None, bf16: bool = False, _no_guide: bool = False, reference: bool = False
+        kind: str,
+        steps: int | None,
+        bf16: bool = False,
+        _no_guide: bool = False,
+        reference: bool = False,
+        conv: str = "direct",
     ) -> Callable[[], object]:
         def run() -> object:
             set_reference(reference)
+            set_conv_algorithm(diffusion.model, conv)
             with torch.autocast(DEVICE.type, dtype=torch.bfloat16, enabled=bf16):
                 return diffusion.sample(
                     conditions,
@@ -150,12 +164,14 @@ def measure(name: str, repeats: int, gemm: float, all_bf16: bool, compile_paths:
     paths: dict[str, Callable[[], object]] = {
         "ddpm": decision("ddpm", None, reference=True),
         "ddpm-fast": decision("ddpm", None),
+        "ddpm-winograd": decision("ddpm", None, conv="winograd"),
     }
     if all_bf16 or native_bf16(DEVICE):
         paths["ddpm-bf16"] = decision("ddpm", None, bf16=True)
     for steps in s["fast"]:
         paths[f"ddim-{steps}"] = decision("ddim", steps)
         paths[f"dpm++2m-{steps}"] = decision("dpm++2m", steps)
+        paths[f"dpm++2m-{steps}-winograd"] = decision("dpm++2m", steps, conv="winograd")
 
     def guide_flops(path: str) -> float:
         """FLOPs of the value gradients of a guided call (counted apart: the counter cannot see autograd.grad)."""
@@ -171,11 +187,12 @@ def measure(name: str, repeats: int, gemm: float, all_bf16: bool, compile_paths:
     timings = round_robin(paths, repeats)
     for path, fn in paths.items():
         if guide is not None:
-            flops = count_flops(decision(*_kind_steps(path), _no_guide=True)) + guide_flops(path)
+            flops = count_flops(decision(*_kind_steps(path), _no_guide=True, conv=_conv(path))) + guide_flops(path)
         else:
             flops = count_flops(fn)
         seconds = timings[path]
         rows[path] = {"ms": 1000 * seconds, "gflop": flops / 1e9, "gflops_per_s": flops / seconds / 1e9}
+    count_winograd_as_direct(rows)
     compile_seconds = None
     if compile_paths:
         began = time.perf_counter()
@@ -232,9 +249,22 @@ def measure(name: str, repeats: int, gemm: float, all_bf16: bool, compile_paths:
     }
 
 
+def count_winograd_as_direct(rows: dict[str, dict]) -> None:
+    """Winograd paths execute fewer FLOPs for the same function: keep the counted ones as ``executed_gflop`` and
+    rate every path by the direct convolution's FLOPs (effective GFLOP/s), so that rows compare."""
+    for path, row in rows.items():
+        direct = path.removesuffix("-winograd")
+        if direct != path:
+            direct = "ddpm-fast" if direct == "ddpm" else direct
+            row["executed_gflop"] = row["gflop"]
+            row["gflop"] = rows[direct]["gflop"]
+            row["gflops_per_s"] = row["gflop"] / row["ms"] * 1000
+
+
 def profile_fastest(name: str, path: str) -> str:
     diffusion, guide, conditions = build(name)
     kind, steps = _kind_steps(path)
+    set_conv_algorithm(diffusion.model, _conv(path))
     profiler = cProfile.Profile()
     profiler.enable()
     diffusion.sample(conditions, generator(0), sampler=kind, steps=steps, guide=guide)
@@ -268,10 +298,10 @@ def main() -> None:
         result = measure(name, args.repeats, gemm["fp32"], args.all_bf16, not args.no_compile)
         results.append(result)
         print(f"\n{name} ({result['parameters']:,} parameters, {result['candidates']} candidates)")
-        print(f"  {'path':16s} {'ms':>9s} {'speed-up':>9s} {'GFLOP/s':>8s} {'of GEMM':>8s}")
+        print(f"  {'path':20s} {'ms':>9s} {'speed-up':>9s} {'GFLOP/s':>8s} {'of GEMM':>8s}")
         for path, row in result["decision"].items():
             print(
-                f"  {path:16s} {row['ms']:9.1f} {row['speedup_vs_baseline']:8.2f}x {row['gflops_per_s']:8.1f} "
+                f"  {path:20s} {row['ms']:9.1f} {row['speedup_vs_baseline']:8.2f}x {row['gflops_per_s']:8.1f} "
                 f"{row['fraction_of_gemm_peak']:7.0%}"
             )
         train = ", ".join(f"{k} {v:.1f} ms" for k, v in result["train_step_ms"].items())

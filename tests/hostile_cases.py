@@ -333,6 +333,10 @@ def _unknown_sampler(ws, fx):
     return eval_args(copy_run(ws, fx), ws, "--sampler", "euler")
 
 
+def _unknown_conv_algorithm(ws, fx):
+    return eval_args(copy_run(ws, fx), ws, "--conv", "fft")
+
+
 def _ddpm_with_sampling_steps(ws, fx):
     return eval_args(copy_run(ws, fx), ws, "--sampler", "ddpm", "--sampling-steps", "4")
 
@@ -540,6 +544,7 @@ CASES: dict[str, Builder] = {
         _duplicate_seeds,
         _zero_episodes,
         _unknown_sampler,
+        _unknown_conv_algorithm,
         _ddpm_with_sampling_steps,
         _negative_beta,
         _beta_that_the_argmin_rule_ignores,

@@ -111,6 +111,14 @@ TaskOption = Annotated[
     ),
 ]
 PrecisionOption = Annotated[str, typer.Option("--precision", help=PRECISION_HELP)]
+ConvOption = Annotated[
+    str,
+    typer.Option(
+        "--conv",
+        help="The denoiser's kernel-5 convolutions while planning: direct (PyTorch's), winograd (Winograd F(4, 5): "
+        "2.5x fewer multiplications, equal up to float32 rounding; fp32 only) or auto (winograd on CPUs).",
+    ),
+]
 CompileOption = Annotated[
     bool, typer.Option("--compile", help="torch.compile the networks (about a minute to compile; pays on long runs).")
 ]

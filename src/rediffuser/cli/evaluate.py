@@ -13,6 +13,7 @@ from rediffuser.cli._common import (
     BetaOption,
     CompileOption,
     ConfidenceOption,
+    ConvOption,
     DeviceOption,
     HorizonGapOption,
     POption,
@@ -90,6 +91,7 @@ def evaluate(
     scaling: ScalingOption = None,
     precision: PrecisionOption = "fp32",
     compile_: CompileOption = False,
+    conv: ConvOption = "auto",
     plot: Annotated[
         bool,
         typer.Option(
@@ -123,6 +125,7 @@ def evaluate(
         top_k=top_k,
         precision=precision,
         compile=compile_,
+        conv=conv,
     )
     task = task_of_env(env)
     if multi_task and not task.goal_conditioned:

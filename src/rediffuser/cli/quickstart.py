@@ -15,7 +15,7 @@ import typer
 from rediffuser._io import write_json_atomic
 from rediffuser.assets import shipped_checkpoint
 from rediffuser.cli._app import app
-from rediffuser.cli._common import DeviceOption, ProgressOption, unique_seeds
+from rediffuser.cli._common import ConvOption, DeviceOption, ProgressOption, unique_seeds
 from rediffuser.confidence import collect_decisions, confidence_preset, train_confidence
 from rediffuser.data.hdf5 import load_d4rl
 from rediffuser.data.registry import resolve_dataset
@@ -80,6 +80,7 @@ def quickstart(
         int | None, typer.Option("--sampling-steps", help="Model calls of dpm++2m (default 4) or ddim (default 16).")
     ] = None,
     diffuser_only: Annotated[bool, typer.Option("--diffuser-only", help="Skip the ReDiffuser evaluation.")] = False,
+    conv: ConvOption = "auto",
     device: DeviceOption = "auto",
     progress: ProgressOption = True,
 ) -> None:
@@ -93,6 +94,7 @@ def quickstart(
     if sampler == "ddpm" and sampling_steps is not None:
         raise ConfigError("--sampling-steps applies to the ddim and dpm++2m samplers; drop it or pass --sampler ddim")
     steps = sampling_steps or QUICKSTART_STEPS.get(sampler)
+    PlannerOptions(sampler=sampler, steps=steps, conv=conv)  # every option checked before any work
     dataset_path = resolve_dataset(ENV, progress=progress)
     torch_device = pick_device(device)
     if from_scratch:
@@ -102,7 +104,7 @@ def quickstart(
         confidence_dir = shipped_checkpoint("maze2d-umaze-quick-confidence")
     typer.echo(f"dataset: {dataset_path}\ndiffuser: {diffuser_dir}\nconfidence: {confidence_dir}")
     results = []
-    options = PlannerOptions(sampler=sampler, steps=steps, confidence=confidence_dir)
+    options = PlannerOptions(sampler=sampler, steps=steps, confidence=confidence_dir, conv=conv)
     for name in names:
         planner = build_planner(name, diffuser_dir, ENV, torch_device, options)
         result = evaluate_maze2d(planner, ENV, episodes, seeds, progress=progress, plot_path=out / f"{name}.png")

@@ -10,6 +10,11 @@ input is a temporary (after GroupNorm), with a hand-written backward; on CPUs wi
 it is about 4x faster and agrees with it to 1e-6. :func:`use_reference_kernels` switches a model back to
 PyTorch's ``aten::mish`` and out-of-place residual sums, the reference implementation's numerics (the speed
 benchmark's baseline).
+
+Convolutions: every kernel-5 convolution of the residual blocks is a :class:`TemporalConv`, a ``Conv1d`` (same
+weights and state-dict keys) that can run as Winograd's minimal filtering F(4, 5) (:func:`winograd_conv1d`), 2.5x
+fewer multiplications than the direct form; :func:`set_conv_algorithm` chooses ``direct`` (oneDNN) or
+``winograd`` for a model. Both give the same function up to float32 rounding (tested against float64).
 """
 
 from __future__ import annotations
@@ -90,6 +95,132 @@ def use_reference_kernels(model: nn.Module, enabled: bool = True) -> nn.Module:
     return model
 
 
+CONV_ALGORITHMS = ("direct", "winograd", "auto")
+WINOGRAD_TILE = 4  # outputs per tile of F(4, 5)
+WINOGRAD_POINTS = (0.0, 1.0, -1.0, 2.0, -2.0, 0.5, -0.5)  # the finite Toom-Cook points; the eighth is infinity
+WINOGRAD_MIN_CHANNELS = 64  # narrower layers stay direct: the transforms cost more than the products save there
+
+
+def winograd_matrices(tile: int, kernel: int, points: tuple[float, ...]) -> tuple[torch.Tensor, ...]:
+    """``(A^T, G, B^T)`` of the 1-D minimal filtering algorithm F(tile, kernel) (Winograd, 1980; Lavin & Gray,
+    2016, Eq. 6): ``y = A^T [(G g) * (B^T d)]`` is the correlation of an input tile ``d`` (``tile + kernel - 1``
+    values) with a kernel ``g``, ``y_i = sum_k d_{i+k} g_k``.
+
+    Built by Toom-Cook in float64: with ``E_n`` the matrix that evaluates a polynomial of ``n`` coefficients at
+    ``points`` and infinity, the linear convolution is ``V^{-1} (E_tile a * E_kernel g)`` (``V = E_alpha``), and the
+    correlation is its transpose: ``A^T = E_tile^T``, ``G = E_kernel``, ``B^T = V^{-T}``.
+    """
+    alpha = tile + kernel - 1
+    if len(points) != alpha - 1:
+        raise ConfigError(f"F({tile}, {kernel}) needs {alpha - 1} finite points, got {len(points)}")
+
+    def evaluation(n: int) -> torch.Tensor:
+        rows = torch.zeros(alpha, n, dtype=torch.float64)
+        for row, point in enumerate(points):
+            rows[row] = torch.tensor([point**k for k in range(n)], dtype=torch.float64)
+        rows[alpha - 1, n - 1] = 1.0  # the point at infinity: the leading coefficient
+        return rows
+
+    return evaluation(tile).T.contiguous(), evaluation(kernel), torch.linalg.inv(evaluation(alpha)).T.contiguous()
+
+
+_WINOGRAD_F45 = winograd_matrices(WINOGRAD_TILE, 5, WINOGRAD_POINTS)
+
+
+def winograd_weights(weight: torch.Tensor) -> torch.Tensor:
+    """The kernels in the transformed domain, ``U[j] = (G g)_j`` laid out ``[alpha, C_in, C_out]`` for the batched
+    products of :func:`winograd_conv1d`."""
+    out_channels, in_channels, kernel = weight.shape
+    g = _WINOGRAD_F45[1].to(weight.device, weight.dtype)
+    return (weight.reshape(-1, kernel) @ g.T).reshape(out_channels, in_channels, -1).permute(2, 1, 0).contiguous()
+
+
+def winograd_conv1d(
+    x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, transformed: torch.Tensor | None = None
+) -> torch.Tensor:
+    """``conv1d(x, weight, bias, padding=2)`` for kernel 5 as Winograd F(4, 5) (see :func:`winograd_matrices`).
+
+    ``x`` is ``[B, C_in, H]`` with ``H`` a multiple of 4. The input is cut into ``H / 4`` overlapping tiles of 8,
+    transformed by ``B^T``; the channel mixing is 8 matrix products ``[B H / 4, C_in] x [C_in, C_out]`` (2 multiplies
+    per output and channel pair instead of the direct form's 5); ``A^T`` maps the products back to 4 outputs per tile.
+    ``transformed`` is :func:`winograd_weights` of ``weight``, when cached. Differentiable.
+    """
+    batch, in_channels, length = x.shape
+    a_t, _, b_t = (m.to(x.device, x.dtype) for m in _WINOGRAD_F45)
+    alpha, tiles = b_t.shape[0], length // WINOGRAD_TILE
+    u = winograd_weights(weight) if transformed is None else transformed
+    out_channels = u.shape[2]
+    d = nn.functional.pad(x, (2, 2)).unfold(2, alpha, WINOGRAD_TILE)  # [B, C, tiles, alpha]
+    d = d.permute(3, 0, 2, 1).reshape(alpha, -1)  # [alpha, B * tiles * C]
+    v = (b_t @ d).view(alpha, batch * tiles, in_channels)
+    m = torch.bmm(v, u)  # [alpha, B * tiles, C_out]
+    y = (a_t @ m.view(alpha, -1)).view(WINOGRAD_TILE, batch, tiles, out_channels)
+    y = y.permute(1, 3, 2, 0).reshape(batch, out_channels, length)
+    return y if bias is None else y + bias[:, None]
+
+
+class TemporalConv(nn.Conv1d):
+    """``Conv1d(kernel k, padding k // 2)`` over time that runs as :func:`winograd_conv1d` when
+    ``algorithm == "winograd"`` and the call allows it (no gradient recorded, kernel 5, float32 outside autocast,
+    horizon a multiple of 4, at least :data:`WINOGRAD_MIN_CHANNELS` channels in and out); otherwise PyTorch's
+    direct convolution. The transformed kernels are cached and rebuilt whenever the weights change.
+
+    Inference only: in training (and for value-guidance gradients) the transforms' copies and their backward cost
+    more than the smaller products save on this project's layer sizes: a training step of batch 32 with a
+    Winograd forward and input gradient against the direct one measured umaze 0.89x, large 1.01x, hopper 0.74x
+    on one AMD EPYC core (``benchmarks/winograd_training.py``).
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, kernel_size: int) -> None:
+        super().__init__(in_channels, out_channels, kernel_size, padding=kernel_size // 2)
+        self.algorithm = "direct"
+        self._cache: tuple[tuple[int, int, torch.device], torch.Tensor] | None = None  # (weights' identity, U)
+
+    def _winograd_applies(self, x: torch.Tensor) -> bool:
+        return (
+            self.algorithm == "winograd"
+            and not torch.is_grad_enabled()
+            and self.kernel_size == (5,)
+            and min(self.in_channels, self.out_channels) >= WINOGRAD_MIN_CHANNELS
+            and x.dtype == torch.float32
+            and x.shape[-1] % WINOGRAD_TILE == 0
+            and not torch.is_autocast_enabled(x.device.type)
+        )
+
+    def _transformed(self) -> torch.Tensor:
+        key = (self.weight.data_ptr(), self.weight._version, self.weight.device)
+        if self._cache is None or self._cache[0] != key:
+            self._cache = (key, winograd_weights(self.weight.detach()))
+        return self._cache[1]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self._winograd_applies(x):
+            return winograd_conv1d(x, self.weight, self.bias, self._transformed())
+        return super().forward(x)
+
+
+def resolve_conv_algorithm(algorithm: str, device: torch.device) -> str:
+    """``direct`` or ``winograd`` for ``algorithm`` (:data:`CONV_ALGORITHMS`). ``auto`` is ``winograd`` on CPUs,
+    where it was measured faster on every benchmark path (``benchmarks/diffuser_speed.py``), and ``direct`` on
+    GPUs, whose cuDNN chooses its own convolution algorithms (Winograd among them)."""
+    if algorithm not in CONV_ALGORITHMS:
+        raise ConfigError(f"unknown convolution algorithm '{algorithm}'; choose one of {', '.join(CONV_ALGORITHMS)}")
+    if algorithm == "auto":
+        return "winograd" if torch.device(device).type == "cpu" else "direct"
+    return algorithm
+
+
+def set_conv_algorithm(model: nn.Module, algorithm: str) -> nn.Module:
+    """Run every :class:`TemporalConv` of ``model`` with ``algorithm`` (:data:`CONV_ALGORITHMS`, ``auto`` resolved
+    for the model's device). Returns ``model``."""
+    parameter = next(model.parameters(), None)
+    algorithm = resolve_conv_algorithm(algorithm, torch.device("cpu") if parameter is None else parameter.device)
+    for module in model.modules():
+        if isinstance(module, TemporalConv):
+            module.algorithm = algorithm
+    return model
+
+
 class SinusoidalEmbedding(nn.Module):
     """Sinusoidal step embedding ``[sin(t w_i), cos(t w_i)]`` with ``w_i = exp(-i ln(1e4) / (half - 1))``."""
 
@@ -116,7 +247,7 @@ class Conv1dBlock(nn.Sequential):
 
     def __init__(self, in_channels: int, out_channels: int, kernel_size: int, groups: int = 8) -> None:
         super().__init__(
-            nn.Conv1d(in_channels, out_channels, kernel_size, padding=kernel_size // 2),
+            TemporalConv(in_channels, out_channels, kernel_size),
             nn.GroupNorm(math.gcd(groups, out_channels), out_channels),
             Mish(inplace=True),
         )

@@ -89,6 +89,7 @@ def build_planner(
         steps=options.steps,
         guide=guide,
         precision=options.precision,
+        conv=options.conv,
     )
     if planner == "diffuser":
         return diffuser

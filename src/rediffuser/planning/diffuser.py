@@ -11,6 +11,7 @@ import torch
 
 from rediffuser.data.normalizers import Normalizer
 from rediffuser.diffusion.gaussian import GaussianDiffusion, Guide, Sampler, SampleResult, apply_conditions
+from rediffuser.diffusion.networks import resolve_conv_algorithm, set_conv_algorithm
 from rediffuser.errors import ConfigError
 from rediffuser.hardware import autocast, resolve_precision
 from rediffuser.planning.base import Plan
@@ -27,6 +28,8 @@ class DiffuserPlanner:
         horizon: planning horizon (default: the training horizon).
         guide: value guidance settings (locomotion).
         precision: ``fp32`` or ``bf16`` (autocast while sampling; results are fp32).
+        conv: the denoiser's convolution algorithm, ``direct``, ``winograd`` or ``auto``
+            (:func:`~rediffuser.diffusion.networks.resolve_conv_algorithm`); the resolved one is recorded.
     """
 
     name = "diffuser"
@@ -41,6 +44,7 @@ class DiffuserPlanner:
         horizon: int | None = None,
         guide: Guide | None = None,
         precision: str = "fp32",
+        conv: str = "direct",
     ) -> None:
         if n_candidates < 1:
             raise ConfigError(f"n_candidates must be at least 1, got {n_candidates}")
@@ -53,6 +57,7 @@ class DiffuserPlanner:
         self.horizon = diffusion.horizon if horizon is None else horizon
         self.guide = guide
         self.precision = resolve_precision(precision, self.device)
+        self.conv = resolve_conv_algorithm(conv, self.device)  # set on the (possibly shared) model at every call
         diffusion.timesteps(sampler, steps)  # validate the sampler settings up front
 
     @property
@@ -76,6 +81,7 @@ class DiffuserPlanner:
                 "scale_by_variance": self.guide.scale_by_variance,
             },
             "precision": self.precision,
+            "conv": self.conv,
         }
 
     def conditions(self, observations: np.ndarray, goals: np.ndarray | None, horizon: int) -> dict[int, torch.Tensor]:
@@ -97,6 +103,7 @@ class DiffuserPlanner:
         """Sample ``n_candidates`` normalized trajectories per episode (one batched model call)."""
         horizon = self.horizon if horizon is None else horizon
         conditions = self.conditions(observations, goals, horizon)
+        set_conv_algorithm(self.diffusion.model, self.conv)
         with autocast(self.precision, self.device):
             result = self.diffusion.sample(
                 conditions,

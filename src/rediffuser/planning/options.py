@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from rediffuser.diffusion.gaussian import SAMPLERS
+from rediffuser.diffusion.networks import CONV_ALGORITHMS
 from rediffuser.errors import ConfigError
 from rediffuser.hardware import PRECISIONS
 from rediffuser.planning.selection import SELECTIONS, check_beta
@@ -62,6 +63,9 @@ class PlannerOptions:
             planning, Sec. 3.3.2; needs ``value``; ``None`` with a value model: the dataset's).
         precision: ``fp32``, ``bf16`` (autocast) or ``auto`` (:func:`rediffuser.hardware.resolve_precision`).
         compile: ``torch.compile`` the denoiser (and the value network) before planning.
+        conv: the denoiser's kernel-5 convolutions, ``direct`` (PyTorch's), ``winograd`` (F(4, 5), fewer
+            multiplications; :func:`rediffuser.diffusion.networks.winograd_conv1d`; equal up to float32 rounding)
+            or ``auto`` (winograd on CPUs); ``direct`` by default, the numerics every committed result ran with.
     """
 
     sampler: str = "ddpm"
@@ -78,6 +82,7 @@ class PlannerOptions:
     top_k: int | None = None
     precision: str = "fp32"
     compile: bool = False
+    conv: str = "direct"
 
     def __post_init__(self) -> None:  # checked before any checkpoint is read
         if self.sampler not in SAMPLERS:
@@ -86,6 +91,8 @@ class PlannerOptions:
             raise ConfigError(f"--sampling-steps must be at least 1, got {self.steps}")
         if self.precision not in PRECISIONS:
             raise ConfigError(f"unknown --precision '{self.precision}'; choose one of {', '.join(PRECISIONS)}")
+        if self.conv not in CONV_ALGORITHMS:
+            raise ConfigError(f"unknown --conv '{self.conv}'; choose one of {', '.join(CONV_ALGORITHMS)}")
         if self.candidates < 1:
             raise ConfigError(f"--candidates must be at least 1, got {self.candidates}")
         if self.selection is not None and self.selection not in SELECTIONS:

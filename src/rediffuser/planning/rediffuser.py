@@ -155,6 +155,7 @@ class ReDiffuserPlanner:
             horizon=horizon,
             guide=diffuser.guide,
             precision=diffuser.precision,
+            conv=diffuser.conv,
         )
 
     def describe(self) -> dict[str, Any]:

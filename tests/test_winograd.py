@@ -1,0 +1,145 @@
+"""Winograd F(4, 5) convolutions (issue 11): the algorithm's matrices, equality with the direct convolution, the
+module's fallbacks and cache, and planning with ``--conv winograd``."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from torch.nn import functional as F
+
+from rediffuser.config import DiffuserConfig, DiffusionConfig, ModelConfig
+from rediffuser.data.normalizers import fit_normalizer
+from rediffuser.diffusion.factory import build_diffusion
+from rediffuser.diffusion.networks import (
+    WINOGRAD_POINTS,
+    TemporalConv,
+    TemporalUnet,
+    resolve_conv_algorithm,
+    set_conv_algorithm,
+    winograd_conv1d,
+    winograd_matrices,
+)
+from rediffuser.errors import ConfigError
+from rediffuser.planning.diffuser import DiffuserPlanner
+from rediffuser.planning.options import PlannerOptions
+
+
+def test_the_matrices_compute_a_correlation_exactly_in_float64():
+    a_t, g_matrix, b_t = winograd_matrices(4, 5, WINOGRAD_POINTS)
+    assert a_t.shape == (4, 8) and g_matrix.shape == (8, 5) and b_t.shape == (8, 8)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        d, g = torch.from_numpy(rng.normal(size=8)), torch.from_numpy(rng.normal(size=5))
+        expected = torch.stack([(d[i : i + 5] * g).sum() for i in range(4)])
+        torch.testing.assert_close(a_t @ ((g_matrix @ g) * (b_t @ d)), expected, rtol=0, atol=1e-12)
+    with pytest.raises(ConfigError, match="needs 7 finite points"):
+        winograd_matrices(4, 5, WINOGRAD_POINTS[:-1])
+
+
+@pytest.mark.parametrize("batch,channels,out_channels,length", [(1, 3, 2, 4), (2, 64, 128, 16), (3, 8, 5, 40)])
+def test_winograd_equals_the_direct_convolution(batch, channels, out_channels, length):
+    generator = torch.Generator().manual_seed(batch)
+    x = torch.randn(batch, channels, length, generator=generator, dtype=torch.float64)
+    weight = torch.randn(out_channels, channels, 5, generator=generator, dtype=torch.float64) / (5 * channels) ** 0.5
+    bias = torch.randn(out_channels, generator=generator, dtype=torch.float64)
+    exact = F.conv1d(x, weight, bias, padding=2)
+    torch.testing.assert_close(winograd_conv1d(x, weight, bias), exact, rtol=0, atol=1e-12)
+    torch.testing.assert_close(winograd_conv1d(x, weight, None), exact - bias[:, None], rtol=0, atol=1e-12)
+    # in float32 its rounding error is of the direct convolution's order
+    winograd = winograd_conv1d(x.float(), weight.float(), bias.float()).double()
+    direct = F.conv1d(x.float(), weight.float(), bias.float(), padding=2).double()
+    assert (winograd - exact).abs().max() <= 4 * (direct - exact).abs().max() + 1e-6
+
+
+def test_the_module_keeps_the_conv1d_state_dict_and_falls_back_where_winograd_does_not_apply():
+    conv = TemporalConv(64, 64, 5)
+    reference = torch.nn.Conv1d(64, 64, 5, padding=2)
+    assert conv.state_dict().keys() == reference.state_dict().keys()
+    conv.load_state_dict(reference.state_dict())
+    set_conv_algorithm(conv, "winograd")
+    x = torch.randn(2, 64, 12, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        fast, direct = conv(x), reference(x)
+        assert not torch.equal(fast, direct)  # the Winograd path ran
+        torch.testing.assert_close(fast, direct, rtol=1e-4, atol=1e-5)
+        assert torch.equal(conv(x[..., :10]), reference(x[..., :10]))  # a length that is not a multiple of 4
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            assert torch.equal(conv(x), reference(x))  # autocast: the direct bf16 kernel
+    assert torch.equal(conv(x), reference(x))  # gradients recorded (training, value guidance): direct
+    narrow = set_conv_algorithm(TemporalConv(32, 64, 5), "winograd")
+    with torch.no_grad():
+        assert torch.equal(narrow(x[:, :32]), F.conv1d(x[:, :32], narrow.weight, narrow.bias, padding=2))
+
+
+def test_the_cached_transformed_kernels_follow_new_weights():
+    conv = set_conv_algorithm(TemporalConv(64, 64, 5), "winograd")
+    x = torch.randn(1, 64, 8, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        before = conv(x)
+        conv.weight.mul_(2.0)  # an in-place update, as the EMA and load_state_dict do
+        conv.bias.zero_()
+        torch.testing.assert_close(conv(x), F.conv1d(x, conv.weight, None, padding=2), rtol=1e-4, atol=1e-5)
+    assert not torch.allclose(before, conv(x))
+
+
+def test_unet_outputs_agree_and_unknown_algorithms_are_refused():
+    torch.manual_seed(0)
+    net = TemporalUnet(6, dim=32, dim_mults=(1, 4)).eval()
+    x, t = torch.randn(3, 16, 6), torch.tensor([0, 5, 9])
+    with torch.no_grad():
+        direct = set_conv_algorithm(net, "direct")(x, t)
+        winograd = set_conv_algorithm(net, "winograd")(x, t)
+    assert not torch.equal(direct, winograd)
+    torch.testing.assert_close(winograd, direct, rtol=1e-4, atol=1e-5)
+    with pytest.raises(ConfigError, match="unknown convolution algorithm 'fft'"):
+        set_conv_algorithm(net, "fft")
+    with pytest.raises(ConfigError, match="unknown --conv 'fft'"):
+        PlannerOptions(conv="fft")
+    assert resolve_conv_algorithm("auto", torch.device("cpu")) == "winograd"
+    assert resolve_conv_algorithm("auto", torch.device("cuda")) == "direct"
+    assert resolve_conv_algorithm("direct", torch.device("cpu")) == "direct"
+
+
+def _planner_model() -> torch.nn.Module:
+    torch.manual_seed(0)
+    config = DiffuserConfig(
+        model=ModelConfig(dim=32, dim_mults=(1, 4)),
+        diffusion=DiffusionConfig(horizon=16, n_diffusion_steps=10, clip_denoised=True),
+    )
+    return build_diffusion(config, observation_dim=4, action_dim=2).eval()
+
+
+def test_winograd_planning_keeps_conditions_exact_is_deterministic_and_close_to_direct():
+    diffusion = _planner_model()
+    normalizer = fit_normalizer("limits", np.random.default_rng(0).uniform(-1, 1, (100, 6)))
+    starts, goals = np.random.default_rng(1).uniform(-0.5, 0.5, (2, 3, 4))
+    plans = {}
+    for conv in ("auto", "direct"):  # both planners share one model: each sets its algorithm when it samples
+        planner = DiffuserPlanner(diffusion, normalizer, sampler="ddim", steps=4, conv=conv)
+        plans[planner.describe()["conv"]] = planner  # the resolved algorithm is recorded
+    assert set(plans) == {"winograd", "direct"}
+    results = {conv: planner.sample(starts, goals, torch.Generator().manual_seed(0)) for conv, planner in plans.items()}
+    again = plans["winograd"].sample(starts, goals, torch.Generator().manual_seed(0))
+    assert torch.equal(again.trajectories, results["winograd"].trajectories)
+    conditions = plans["winograd"].conditions(starts, goals, 16)
+    for result in results.values():
+        assert torch.equal(result.trajectories[:, 0, 2:], conditions[0])
+        assert torch.equal(result.trajectories[:, 15, 2:], conditions[15])
+    assert not torch.equal(results["winograd"].trajectories, results["direct"].trajectories)
+    torch.testing.assert_close(results["winograd"].trajectories, results["direct"].trajectories, rtol=1e-3, atol=1e-4)
+    with pytest.raises(ConfigError, match="unknown convolution algorithm"):
+        DiffuserPlanner(diffusion, normalizer, conv="fft")
+
+
+def test_rediffuser_samples_with_the_diffusers_convolution_algorithm():
+    from rediffuser.confidence.identity import diffuser_identity
+    from rediffuser.confidence.rnd import ConfidenceModel
+    from rediffuser.planning.rediffuser import ReDiffuserPlanner
+
+    diffusion = _planner_model()
+    normalizer = fit_normalizer("limits", np.random.default_rng(0).uniform(-1, 1, (100, 6)))
+    diffuser = DiffuserPlanner(diffusion, normalizer, sampler="ddim", steps=2, conv="winograd")
+    confidence = ConfidenceModel("maze2d-umaze", 4, 16, 32, source=diffuser_identity(diffusion))
+    planner = ReDiffuserPlanner(diffuser, confidence, PlannerOptions(horizon_gap=8, samples_per_horizon=2))
+    assert planner._sampler.conv == "winograd" and planner.describe()["diffuser"]["conv"] == "winograd"
