@@ -20,6 +20,8 @@ def test_tiny_experiment_writes_tables_figures_and_resumes(tmp_path, capsys, mon
     seed = json.loads((out / "umaze" / "single" / "seed0.json").read_text())
     assert len(seed["variants"]["rediffuser"]["normalized_scores"]) == 3
     assert all(c <= 0 for c in seed["variants"]["diffuser"]["confidences"])  # Diffuser decisions scored too
+    crossing = seed["variants"]["rediffuser"]["plan_crosses_wall"]  # the wall check, beside every score
+    assert len(crossing) == 3 and 0.0 <= variants["rediffuser"]["plans_crossing_walls"] <= 1.0
     assert (out / "umaze" / "figure4-single.png").stat().st_size > 10_000
     assert (out / "umaze" / "reliability-single.png").exists()
     tables = (out / "tables.md").read_text()

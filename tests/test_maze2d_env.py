@@ -431,3 +431,23 @@ def test_equivalent_to_gymnasium_robotics_pointmaze(maze: str) -> None:
     worst, contacts = _compare_with_pointmaze(maze, seed=0, amplitude=1.0, hold=50, resync=False)
     assert contacts > 300
     assert worst < 1e-6, f"free-running deviation {worst:.2e}"
+
+
+@pytest.mark.parametrize("maze", MAZES)
+def test_the_wall_check_passes_shortest_paths_and_catches_shortcuts(maze: str) -> None:
+    from rediffuser.envs.maze2d import plan_crosses_wall
+
+    walls = wall_mask(maze)
+    cells = [tuple(c) for c in free_cells(maze)]
+    for start, target in [(cells[0], cells[-1]), (cells[1], cells[len(cells) // 2])]:
+        path = np.array([start, *plan_cells(maze, start, target)], dtype=np.float64)
+        dense = np.concatenate([np.linspace(a, b, 10, endpoint=False) for a, b in itertools.pairwise(path)] + [path[-1:]])
+        assert not plan_crosses_wall(maze, dense)  # through free cell centres: never inside a wall
+        assert not plan_crosses_wall(maze, dense + 0.25)  # off-centre by less than the free margin
+    wall = tuple(np.argwhere(walls[1:-1, 1:-1])[0] + 1)  # an inner wall cell
+    assert plan_crosses_wall(maze, np.array([wall], dtype=np.float64))
+    row, col = wall
+    around = [(row - 1, col), (row + 1, col)] if not walls[row - 1, col] and not walls[row + 1, col] else None
+    if around:  # two free cells on either side of the wall: the straight segment between them crosses it
+        assert plan_crosses_wall(maze, np.array(around, dtype=np.float64))
+    assert plan_crosses_wall(maze, np.array([cells[0], (-5.0, 1.0)]))  # leaving the maze

@@ -82,6 +82,8 @@ def test_harness_is_deterministic_and_scores_with_d4rl_constants(umaze_run):
         np.testing.assert_allclose(seed["normalized_scores"], 100 * (raw - 23.85) / (161.86 - 23.85), atol=1e-3)
         assert seed["targets"] == [[1.0, 1.0]] * 4  # single task: the G cell exactly
     assert a["overall"]["episodes"] == 8 and a["timing"]["seconds_per_decision"] > 0
+    crossing = [flag for seed in a["per_seed"] for flag in seed["plan_crosses_wall"]]  # every followed plan checked
+    assert len(crossing) == 8 and a["overall"]["plans_crossing_walls"] == pytest.approx(np.mean(crossing))
     assert normalized_score("maze2d-umaze-v1", 161.86) == pytest.approx(100.0)
 
 

@@ -212,6 +212,23 @@ def distance_to_walls(maze: str, xy: np.ndarray) -> np.ndarray:
     return np.hypot(dx, dy).min(axis=1)
 
 
+PLAN_CHECK_SUBSTEPS = 4  # points checked per segment between consecutive plan states
+
+
+def plan_crosses_wall(maze: str, xy: np.ndarray) -> bool:
+    """Whether a planned path ``(H, 2)`` of positions puts the ball's centre inside a wall box (or outside the maze)
+    at a plan state or on the straight segment between two consecutive ones (checked at
+    :data:`PLAN_CHECK_SUBSTEPS` points per segment): a plan no controller can follow."""
+    points = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    if len(points) > 1:
+        fractions = np.arange(PLAN_CHECK_SUBSTEPS)[None, :, None] / PLAN_CHECK_SUBSTEPS
+        segments = points[:-1, None] + fractions * (points[1:, None] - points[:-1, None])
+        points = np.concatenate([segments.reshape(-1, 2), points[-1:]])
+    cells = np.floor(points - (WALL_SHIFT - WALL_HALF_SIZE[0])).astype(np.int64)  # the cell each point lies in
+    outside = (cells < 0).any(axis=1) | (cells >= np.array(wall_mask(maze).shape)).any(axis=1)
+    return bool(outside.any() or (distance_to_walls(maze, points) == 0).any())
+
+
 def sample_reset_state(rng: np.random.Generator, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """D4RL's reset: a uniform free cell + ``U(-0.1, 0.1)`` per axis, velocity ``N(0, 0.1^2)`` per axis."""
     cell = cells[rng.integers(len(cells))]

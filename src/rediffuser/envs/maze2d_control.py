@@ -6,7 +6,14 @@ from typing import Any
 
 import numpy as np
 
-from rediffuser.envs.maze2d import GOAL_RADIUS, Maze2DEnv, canonical_env_name, normalized_score, parse_env_name
+from rediffuser.envs.maze2d import (
+    GOAL_RADIUS,
+    Maze2DEnv,
+    canonical_env_name,
+    normalized_score,
+    parse_env_name,
+    plan_crosses_wall,
+)
 
 
 def maze2d_follow_actions(plans: np.ndarray, lengths: np.ndarray, t: int, states: np.ndarray) -> np.ndarray:
@@ -49,6 +56,7 @@ class Maze2DEpisodes:
 
     def __init__(self, env_name: str, episodes: int, seed: int, multi_task: bool = False, first: int = 0) -> None:
         maze, reward_type = parse_env_name(env_name)
+        self.maze = maze
         self.env_name = canonical_env_name(env_name)
         self.envs = [Maze2DEnv(maze, reward_type=reward_type, multi_task=multi_task) for _ in range(episodes)]
         resets = [env.reset(seed=episode_seed(seed, i))[0] for i, env in enumerate(self.envs, first)]
@@ -63,10 +71,13 @@ class Maze2DEpisodes:
         self.paths = [self.observations[:, :2].copy()]
         self.t = 0
         self._planned: tuple[int, np.ndarray, np.ndarray] | None = None
+        self._first_plans_cross_walls: list[bool] | None = None
 
     def follow(self, plans: list[Any], t: int) -> np.ndarray:
         """The open-loop controller's actions towards each episode's plan at step ``t`` of the plan."""
         if self._planned is None or self._planned[0] != id(plans):
+            if self._first_plans_cross_walls is None:  # the first decision: the plan each episode follows
+                self._first_plans_cross_walls = [plan_crosses_wall(self.maze, p.observations[:, :2]) for p in plans]
             lengths = np.array([p.observations.shape[0] for p in plans])
             planned = np.zeros((len(plans), lengths.max(), self.observations.shape[1]))
             for i, p in enumerate(plans):
@@ -89,7 +100,8 @@ class Maze2DEpisodes:
 
     def results(self) -> dict[str, Any]:
         """Per-episode raw returns, normalized scores, success (within the goal radius at the end), reached (at
-        any step), final distances and targets."""
+        any step), final distances, targets, and whether the first plan crosses a wall
+        (:func:`~rediffuser.envs.maze2d.plan_crosses_wall`; with its rate)."""
         final_distance = np.linalg.norm(self.observations[:, :2] - self.targets, axis=1)
         scores = np.asarray(normalized_score(self.env_name, self.returns), dtype=np.float64)
         success = final_distance <= GOAL_RADIUS
@@ -102,7 +114,14 @@ class Maze2DEpisodes:
             "success": success.tolist(),
             "final_distance": final_distance.round(6).tolist(),
             "targets": self.targets.round(6).tolist(),
+            **self._wall_report(),
         }
+
+    def _wall_report(self) -> dict[str, Any]:
+        if self._first_plans_cross_walls is None:
+            return {}
+        crossing = self._first_plans_cross_walls
+        return {"plan_crosses_wall": crossing, "plans_crossing_walls": float(np.mean(crossing))}
 
     def executed_paths(self) -> np.ndarray:
         """The executed xy paths ``[N, T + 1, 2]``."""

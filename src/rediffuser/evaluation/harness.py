@@ -173,7 +173,7 @@ def evaluate(
         if first_seed is None:
             first_seed = (plans, batch)
     overall = summarize_seeds([r["normalized_scores"] for r in per_seed])
-    for rate in ("success_rate", "reached_rate"):
+    for rate in ("success_rate", "reached_rate", "plans_crossing_walls"):
         if rate in per_seed[0]:
             overall[rate] = float(np.mean([r[rate] for r in per_seed]))
     overall["raw_return_mean"] = float(np.mean([np.mean(r["raw_returns"]) for r in per_seed]))

@@ -54,10 +54,13 @@ def print_table(results: Sequence[dict[str, Any]], title: str = "results") -> No
     from rich.table import Table
 
     table = Table(title=title)
-    for column in ("env", "planner", "seeds x episodes", "normalized score", "std (seeds)", "success", "ms / decision"):
+    walls = all("plans_crossing_walls" in result["overall"] for result in results)
+    columns = ("env", "planner", "seeds x episodes", "normalized score", "std (seeds)", "success", "ms / decision")
+    for column in columns + (("plans in walls",) if walls else ()):
         table.add_column(column, justify="right" if column not in ("env", "planner") else "left")
     for result in results:
         overall = result["overall"]
+        wall_cell = (f"{100 * overall['plans_crossing_walls']:.0f}%",) if walls else ()
         table.add_row(
             result["env"] + (" (multi)" if result.get("multi_task") else ""),
             result["planner"]["planner"],
@@ -66,5 +69,6 @@ def print_table(results: Sequence[dict[str, Any]], title: str = "results") -> No
             f"{overall['std_across_seeds']:.2f}",
             f"{100 * overall['success_rate']:.0f}%",
             f"{1000 * result['timing']['seconds_per_decision']:.0f}",
+            *wall_cell,
         )
     Console(width=None if sys.stdout.isatty() else 160).print(table)

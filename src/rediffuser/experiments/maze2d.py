@@ -403,6 +403,10 @@ def summarize(results: list[dict[str, Any]], history: dict[str, np.ndarray] | No
             stats["gain_sem"] = float(gains.std(ddof=1) / np.sqrt(gains.size)) if gains.size > 1 else 0.0
             stats["success_rate"] = float(np.mean([np.mean(r["variants"][name]["success"]) for r in seeds]))
             stats["seconds_per_decision"] = float(np.mean([r["variants"][name]["seconds_per_decision"] for r in seeds]))
+            if all("plan_crosses_wall" in r["variants"][name] for r in seeds):
+                stats["plans_crossing_walls"] = float(
+                    np.mean(np.concatenate([r["variants"][name]["plan_crosses_wall"] for r in seeds]))
+                )
             stats["horizon_counts"] = {
                 str(h): int(c)
                 for h, c in zip(
@@ -444,9 +448,15 @@ def tables_markdown(summary: dict[str, Any], config: Maze2DExperimentConfig, pre
         "## Table 2: Diffuser vs ReDiffuser (normalized score, mean ± s.e. over all episodes; spread = std of",
         "per-seed means; gain = paired per-episode difference)",
         "",
-        "| maze | mode | seeds x episodes | Diffuser | spread | ReDiffuser | spread | gain | ms/decision D / R |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| maze | mode | seeds x episodes | Diffuser | spread | ReDiffuser | spread | gain | ms/decision D / R |"
+        " plans in walls D / R |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
+
+    def walls(stats: dict[str, Any]) -> str:
+        rate = stats.get("plans_crossing_walls")
+        return "n/a" if rate is None else f"{100 * rate:.0f}%"
+
     for key, entry in summary.items():
         maze, mode = key.split("/")
         d, r = entry["variants"]["diffuser"], entry["variants"]["rediffuser"]
@@ -454,7 +464,8 @@ def tables_markdown(summary: dict[str, Any], config: Maze2DExperimentConfig, pre
             f"| {maze} | {mode} | {len(entry['seeds'])} x {entry['episodes']} | {d['mean']:.1f} ± {d['sem']:.1f} | "
             f"{d['std_across_seeds']:.1f} | {r['mean']:.1f} ± {r['sem']:.1f} | {r['std_across_seeds']:.1f} | "
             f"{r['gain_over_diffuser']:+.1f} ± {r['gain_sem']:.1f} | "
-            f"{1000 * d['seconds_per_decision']:.0f} / {1000 * r['seconds_per_decision']:.0f} |"
+            f"{1000 * d['seconds_per_decision']:.0f} / {1000 * r['seconds_per_decision']:.0f} | "
+            f"{walls(d)} / {walls(r)} |"
         )
 
     def ablation(title: str, prefix: str, values: tuple[float, ...], zero_is_diffuser: bool) -> None:
