@@ -337,6 +337,14 @@ def _unknown_conv_algorithm(ws, fx):
     return eval_args(copy_run(ws, fx), ws, "--conv", "fft")
 
 
+def _no_actions_per_plan(ws, fx):
+    return eval_args(copy_run(ws, fx), ws, "--execute-actions", "0")
+
+
+def _gated_execution_on_a_maze(ws, fx):
+    return eval_args(copy_run(ws, fx), ws, "--execute-actions", "4", "--gate-confidence", "-0.5")
+
+
 def _ddpm_with_sampling_steps(ws, fx):
     return eval_args(copy_run(ws, fx), ws, "--sampler", "ddpm", "--sampling-steps", "4")
 
@@ -545,6 +553,8 @@ CASES: dict[str, Builder] = {
         _zero_episodes,
         _unknown_sampler,
         _unknown_conv_algorithm,
+        _no_actions_per_plan,
+        _gated_execution_on_a_maze,
         _ddpm_with_sampling_steps,
         _negative_beta,
         _beta_that_the_argmin_rule_ignores,

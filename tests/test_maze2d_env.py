@@ -441,7 +441,8 @@ def test_the_wall_check_passes_shortest_paths_and_catches_shortcuts(maze: str) -
     cells = [tuple(c) for c in free_cells(maze)]
     for start, target in [(cells[0], cells[-1]), (cells[1], cells[len(cells) // 2])]:
         path = np.array([start, *plan_cells(maze, start, target)], dtype=np.float64)
-        dense = np.concatenate([np.linspace(a, b, 10, endpoint=False) for a, b in itertools.pairwise(path)] + [path[-1:]])
+        legs = [np.linspace(a, b, 10, endpoint=False) for a, b in itertools.pairwise(path)]
+        dense = np.concatenate([*legs, path[-1:]])
         assert not plan_crosses_wall(maze, dense)  # through free cell centres: never inside a wall
         assert not plan_crosses_wall(maze, dense + 0.25)  # off-centre by less than the free margin
     wall = tuple(np.argwhere(walls[1:-1, 1:-1])[0] + 1)  # an inner wall cell

@@ -323,3 +323,14 @@ def test_auroc_and_reliability():
     report = calibration_report(np.linspace(-1, 0, 100), np.linspace(-1, 0, 100) > -0.3, n_bins=5)
     rates = [row["success_rate"] for row in report["bins"]]
     assert rates[0] == 0.0 and rates[-1] == 1.0 and sum(r["count"] for r in report["bins"]) == 100
+
+
+def test_confidence_of_rescores_plans_as_the_planner_scored_them(models):
+    _, diffuser, confidence, _ = models
+    planner = ReDiffuserPlanner(diffuser, confidence, horizon_gap=8, samples_per_horizon=2)
+    plans = planner.plan(STARTS, GOALS, _generator(2))
+    rescored = planner.confidence_of([plan.observations for plan in plans])  # plans of horizons 8 and 16 alike
+    np.testing.assert_allclose(rescored, [plan.confidence for plan in plans], rtol=1e-5, atol=1e-6)
+    assert (planner.confidence_of([plans[0].observations[3:]]) <= 0).all()  # a shorter rest of a plan
+    with pytest.raises(ConfigError, match="1 to 16 states"):
+        planner.confidence_of([np.zeros((17, 4))])

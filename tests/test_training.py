@@ -158,7 +158,12 @@ def test_another_config_in_the_same_folder_is_refused(tmp_path):
         _run(tmp_path, "a", _config(steps=20), data=locomotion_like(seed=5))
     # the same data under another name (a cached file given by its path) resumes
     renamed = prepare_diffuser_run(
-        locomotion_like(), "toy-copy.hdf5", "hopper", _config(steps=30), tmp_path / "a", torch.device("cpu"),
+        locomotion_like(),
+        "toy-copy.hdf5",
+        "hopper",
+        _config(steps=30),
+        tmp_path / "a",
+        torch.device("cpu"),
         progress=False,
     )
     assert renamed.trainer.step == 20

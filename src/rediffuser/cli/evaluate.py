@@ -29,6 +29,7 @@ from rediffuser.cli._common import (
     unique_seeds,
 )
 from rediffuser.errors import ConfigError
+from rediffuser.evaluation.harness import Execution, check_execution
 from rediffuser.evaluation.harness import evaluate as evaluate_planner
 from rediffuser.evaluation.loading import PLANNERS, build_planner
 from rediffuser.evaluation.results import print_table
@@ -92,6 +93,22 @@ def evaluate(
     precision: PrecisionOption = "fp32",
     compile_: CompileOption = False,
     conv: ConvOption = "auto",
+    execute_actions: Annotated[
+        int,
+        typer.Option(
+            "--execute-actions",
+            help="Locomotion: execute up to K actions of each plan before replanning (1: replan at every step, the "
+            "paper's protocol).",
+        ),
+    ] = 1,
+    gate_confidence: Annotated[
+        float | None,
+        typer.Option(
+            "--gate-confidence",
+            help="With --execute-actions K > 1: execute a plan's next action only while the confidence of the rest "
+            "of the plan from the state reached is at least this (c <= 0; needs --planner rediffuser).",
+        ),
+    ] = None,
     plot: Annotated[
         bool,
         typer.Option(
@@ -127,19 +144,23 @@ def evaluate(
         compile=compile_,
         conv=conv,
     )
+    execution = Execution(execute_actions, gate_confidence)
     task = task_of_env(env)
+    check_execution(execution, task.control, has_confidence=planner == "rediffuser")
     if multi_task and not task.goal_conditioned:
         raise ConfigError(f"--multi-task draws random goals; {task.name} has none, drop it")
     torch_device = setup_device(device)  # under torchrun: the process group; every rank runs its share of episodes
     rank, _ = distributed_rank()
     if rank > 0:  # rank 0 alone writes; the others plan their episodes and hand the results over
         built = build_planner(planner, checkpoint, env, torch_device, options)
-        evaluate_planner(built, env, episodes, seeds, multi_task, False, None, task=task)
+        evaluate_planner(built, env, episodes, seeds, multi_task, False, None, task=task, execution=execution)
         return
     out = claim_output(out, RESULT_JSON)
     plot_path = claim_output(out.with_suffix(".png"), PLOT, option="the plot beside --out") if plot else None
     built = build_planner(planner, checkpoint, env, torch_device, options)
-    result = evaluate_planner(built, env, episodes, seeds, multi_task, progress, plot_path, task=task)
+    result = evaluate_planner(
+        built, env, episodes, seeds, multi_task, progress, plot_path, task=task, execution=execution
+    )
     result["checkpoint"] = str(resolve_checkpoint_dir(checkpoint))
     result["machine"] = machine()
     result["command"] = command_line()

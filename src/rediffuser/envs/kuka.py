@@ -100,9 +100,7 @@ def _pybullet():
         import pybullet
         import pybullet_data
     except ImportError:  # pragma: no cover - the kuka extra is part of the test install
-        raise ConfigError(
-            "the KUKA stacking scene needs pybullet; install it with: pip install -e '.[kuka]'"
-        ) from None
+        raise ConfigError("the KUKA stacking scene needs pybullet; install it with: pip install -e '.[kuka]'") from None
     return pybullet, pybullet_data
 
 

@@ -251,8 +251,6 @@ def check_operation(
     error = float(np.linalg.norm(position[:2] - place_xy))
     height = float(position[2] - target_position[2])
     others = [i for i in range(BLOCKS) if i != block]
-    moved = max(
-        float(np.linalg.norm(after[block_columns(i)[0]] - before[block_columns(i)[0]])) for i in others
-    )
+    moved = max(float(np.linalg.norm(after[block_columns(i)[0]] - before[block_columns(i)[0]])) for i in others)
     kept = error <= LAND_HORIZONTAL and abs(height - BLOCK_HEIGHT) <= LAND_VERTICAL and moved <= OTHERS_MOVED
     return kept, error, moved

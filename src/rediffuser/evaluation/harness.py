@@ -7,6 +7,11 @@ Control schemes (:class:`~rediffuser.tasks.ControlScheme`):
 * ``replan`` (locomotion): plan at every step for the episodes still running and execute each plan's first action;
 * ``stages`` (KUKA): ``stages`` rounds of plan-and-execute, each executing the whole plan.
 
+Under ``replan``, :class:`Execution` may run more than the first action of a plan before the next decision: up to
+``actions`` of them, and with ``min_confidence`` only while the confidence of the rest of the plan, re-scored from
+the state actually reached, stays at or above it (confidence-gated execution; the paper's appendix reports that
+executing plans sequentially without a gate fails on locomotion).
+
 Each seed's episodes share one planner call per decision, and every episode draws its noise from its own random
 stream (:class:`~rediffuser.randomness.EpisodeStreams`, seeded from the evaluation seed and the episode's index),
 so an episode's result is reproducible from (planner, environment, seed, episode) and does not depend on which
@@ -17,6 +22,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +55,82 @@ def follow_plans(batch: EpisodeBatch, plans: list[Plan]) -> None:
         batch.step(rows, plan_actions(batch, plans, t))
 
 
+@dataclass(frozen=True)
+class Execution:
+    """How many planned actions run per decision under ``replan`` control.
+
+    Args:
+        actions: the most actions executed from one plan before replanning (1: replan at every step, the paper's
+            protocol).
+        min_confidence: after a plan's first action, execute its next one only while the confidence of
+            ``[state reached, rest of the plan]`` is at least this (``None``: no gate, ``actions`` open-loop steps).
+            Needs a planner with a confidence model (``confidence_of``).
+    """
+
+    actions: int = 1
+    min_confidence: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.actions < 1:
+            raise ConfigError(f"--execute-actions must be at least 1, got {self.actions}")
+        if self.min_confidence is not None and self.actions == 1:
+            raise ConfigError("--gate-confidence gates plans of several actions: add --execute-actions K with K > 1")
+        if self.min_confidence is not None and not np.isfinite(self.min_confidence):
+            raise ConfigError(f"--gate-confidence must be a finite confidence (c <= 0), got {self.min_confidence}")
+
+    def describe(self) -> dict[str, Any]:
+        return {"actions": self.actions, "min_confidence": self.min_confidence}
+
+
+def check_execution(execution: Execution, control: ControlScheme, has_confidence: bool) -> None:
+    """Refuse an :class:`Execution` that the task's control scheme or the planner cannot run."""
+    if execution != Execution() and control.kind != "replan":
+        raise ConfigError(
+            f"--execute-actions / --gate-confidence apply to tasks that replan at every step; this task's control "
+            f"is '{control.kind}'"
+        )
+    if execution.min_confidence is not None and not has_confidence:
+        raise ConfigError("--gate-confidence re-scores plans with a confidence model: use --planner rediffuser")
+
+
+def confident_rows(planner: Planner, batch: EpisodeBatch, rows: np.ndarray, plans: list[Plan], steps: np.ndarray,
+                   threshold: float) -> np.ndarray:  # fmt: skip
+    """Which of ``rows`` may execute the next action of their plan: the confidence of the remaining plan, its
+    planned state at the current step replaced by the state reached, is at least ``threshold``."""
+    rest = []
+    for row, plan, step in zip(rows, plans, steps, strict=True):
+        rest.append(np.concatenate([batch.observations[row][None], plan.observations[step + 1 :]]))
+    return np.asarray(planner.confidence_of(rest)) >= threshold  # type: ignore[attr-defined]
+
+
+def run_replanning(
+    decide: Callable[[np.ndarray], list[Plan]], planner: Planner, batch: EpisodeBatch, execution: Execution
+) -> int:
+    """``replan`` control under ``execution``: every running episode whose plan is used up (or not confident
+    enough) gets a new one in one batched call, then every running episode executes its plan's next action.
+    Returns the environment steps taken."""
+    episodes = len(batch.running)
+    current: list[Plan | None] = [None] * episodes
+    executed = np.zeros(episodes, dtype=np.int64)  # actions executed from the current plan
+    steps = 0
+    while batch.running.any():
+        rows = np.flatnonzero(batch.running)
+        limit = np.array([0 if current[r] is None else min(execution.actions, len(current[r].actions)) for r in rows])
+        keep = executed[rows] < limit
+        if execution.min_confidence is not None and keep.any():
+            kept = rows[keep]
+            plans = [current[r] for r in kept]
+            keep[keep] = confident_rows(planner, batch, kept, plans, executed[kept], execution.min_confidence)
+        due = rows[~keep]
+        if due.size:
+            for row, plan in zip(due, decide(due), strict=True):
+                current[row], executed[row] = plan, 0
+        batch.step(rows, np.stack([current[r].actions[executed[r]] for r in rows]))
+        executed[rows] += 1
+        steps += rows.size
+    return steps
+
+
 class _Decisions:
     """Counts and times the planner calls of one seed, and keeps every executed plan's value and confidence per
     episode (in decision order), where the planner gives them."""
@@ -56,6 +138,7 @@ class _Decisions:
     def __init__(self, planner: Planner, batch: EpisodeBatch, random: EpisodeStreams | torch.Generator) -> None:
         self.planner, self.batch, self.random = planner, batch, random
         self.seconds, self.count, self.calls = 0.0, 0, 0
+        self.steps: int | None = None  # environment steps, where the control scheme counts them (replan)
         self.first: list[Plan] | None = None
         self.values: list[float] = []  # the executed (chosen) plan's value, per decision, where guided
         episodes = len(batch.running)
@@ -83,18 +166,22 @@ class _Decisions:
 
 
 def run_episodes(
-    planner: Planner, batch: EpisodeBatch, control: ControlScheme, random: EpisodeStreams | torch.Generator
+    planner: Planner,
+    batch: EpisodeBatch,
+    control: ControlScheme,
+    random: EpisodeStreams | torch.Generator,
+    execution: Execution | None = None,
 ) -> _Decisions:
     """Roll ``batch`` out under ``control`` (each episode's draws from its stream in ``random``, or every draw
-    from one shared generator); returns the planner-call record (first plans, count, seconds)."""
+    from one shared generator; ``execution`` for ``replan``); returns the planner-call record (first plans,
+    count, seconds, environment steps)."""
     decide = _Decisions(planner, batch, random)
+    execution = execution or Execution()
+    check_execution(execution, control, hasattr(planner, "confidence_of"))
     if control.kind == "plan_once":
         follow_plans(batch, decide(np.arange(len(batch.running))))
     elif control.kind == "replan":
-        while batch.running.any():
-            rows = np.flatnonzero(batch.running)
-            plans = decide(rows)
-            batch.step(rows, np.stack([plan.actions[0] for plan in plans]))
+        decide.steps = run_replanning(decide, planner, batch, execution)
     elif control.kind == "stages":
         for _ in range(control.stages):
             rows = np.flatnonzero(batch.running)
@@ -120,13 +207,15 @@ def rollout_seed(
     multi_task: bool = False,
     batch: EpisodeBatch | None = None,
     first: int = 0,
+    execution: Execution | None = None,
 ) -> tuple[dict[str, Any], list[Plan], EpisodeBatch]:
     """Run episodes ``first .. first + episodes - 1`` of one seed (the task's episode batch for them, or
-    ``batch``); return the seed's results, the first decision's plans and the batch."""
+    ``batch``; ``execution`` as in :func:`run_episodes`); return the seed's results, the first decision's plans
+    and the batch."""
     batch = task.make_episodes(env_name, episodes, seed, multi_task, first=first) if batch is None else batch
     streams = EpisodeStreams(seed, range(first, first + len(batch.running)))
     began = time.perf_counter()
-    decisions = run_episodes(planner, batch, task.control, streams)
+    decisions = run_episodes(planner, batch, task.control, streams, execution)
     first = decisions.first or []
     result = {"seed": seed, **batch.results()}
     result["plan_horizons"] = [plan.horizon for plan in first]
@@ -146,6 +235,10 @@ def rollout_seed(
         "seconds_per_call": decisions.seconds / max(decisions.calls, 1),
         "seconds_per_episode": (time.perf_counter() - began) / episodes,
     }
+    if decisions.steps is not None:
+        result["timing"]["steps"] = decisions.steps
+        result["timing"]["decisions_per_step"] = decisions.count / max(decisions.steps, 1)
+        result["timing"]["seconds_per_step"] = decisions.seconds / max(decisions.steps, 1)
     return result, first, batch
 
 
@@ -159,6 +252,7 @@ def evaluate(
     plot_path: str | Path | None = None,
     n_plot: int = 6,
     task: Task | None = None,
+    execution: Execution | None = None,
 ) -> dict[str, Any]:
     """Evaluate ``planner`` on ``env_name`` over ``seeds`` x ``episodes``: per-seed and overall normalized score
     (mean, standard error and spread across seeds), success rates and time per decision; optionally a plot of
@@ -168,7 +262,7 @@ def evaluate(
     rank, world = distributed_rank()
     per_seed, first_seed = [], None
     for seed in tqdm(seeds, desc=f"eval {env_name}", disable=not progress or rank > 0):
-        result, plans, batch = rollout_shard(planner, task, env_name, episodes, seed, multi_task)
+        result, plans, batch = rollout_shard(planner, task, env_name, episodes, seed, multi_task, execution=execution)
         per_seed.append(result)
         if first_seed is None:
             first_seed = (plans, batch)
@@ -184,6 +278,7 @@ def evaluate(
         "episodes": episodes,
         "seeds": list(seeds),
         "planner": planner.describe(),
+        **({} if execution in (None, Execution()) else {"execution": execution.describe()}),
         "overall": overall,
         "per_seed": per_seed,
         "timing": {
@@ -191,6 +286,10 @@ def evaluate(
             "seconds_per_episode": float(np.mean([r["timing"]["seconds_per_episode"] for r in per_seed])),
         },
     }
+    if all("decisions_per_step" in r["timing"] for r in per_seed):
+        steps = sum(r["timing"]["steps"] for r in per_seed)
+        payload["timing"]["decisions_per_step"] = sum(r["timing"]["decisions"] for r in per_seed) / max(steps, 1)
+        payload["timing"]["seconds_per_step"] = sum(r["timing"]["plan_seconds"] for r in per_seed) / max(steps, 1)
     if world > 1:
         payload["ranks"] = world
     if plot_path is not None and first_seed is not None and rank == 0:
@@ -208,13 +307,16 @@ def rollout_shard(
     seed: int,
     multi_task: bool = False,
     make_batch: Callable[[int, int], EpisodeBatch] | None = None,
+    execution: Execution | None = None,
 ) -> tuple[dict[str, Any], list[Plan], EpisodeBatch]:
     """:func:`rollout_seed` of all ``episodes`` of ``seed``; under ``torchrun`` each rank runs its :func:`shard`
     and every rank gets the merged result (the plans and batch stay this rank's own). ``make_batch(first, count)``
     builds the episode batch when the task's default is not wanted."""
     first, count = episode_shard(episodes)
     batch = None if make_batch is None else make_batch(first, count)
-    result, plans, batch = rollout_seed(planner, task, env_name, count, seed, multi_task, batch=batch, first=first)
+    result, plans, batch = rollout_seed(
+        planner, task, env_name, count, seed, multi_task, batch=batch, first=first, execution=execution
+    )
     return (gather_shards(result, count) if count != episodes else result), plans, batch
 
 
@@ -274,7 +376,15 @@ def _merge_timing(parts: list[dict[str, Any]], counts: np.ndarray) -> dict[str, 
     seconds = sum(p["plan_seconds"] for p in parts)
     decisions = sum(p["decisions"] for p in parts)
     calls = max(p["planner_calls"] for p in parts)
-    return {
+    merged: dict[str, Any] = {}
+    if all("steps" in p for p in parts):
+        steps = sum(p["steps"] for p in parts)
+        merged = {
+            "steps": steps,
+            "decisions_per_step": decisions / max(steps, 1),
+            "seconds_per_step": seconds / max(steps, 1),
+        }
+    return merged | {
         "plan_seconds": seconds,
         "decisions": decisions,
         "planner_calls": calls,

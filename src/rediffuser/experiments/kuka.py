@@ -177,9 +177,7 @@ def beta_label(beta: float) -> str:
     return f"beta={beta:g}"
 
 
-def run_seed(
-    seed: int, config: KukaExperimentConfig, models: KukaModels, figure: Path | None = None
-) -> dict[str, Any]:
+def run_seed(seed: int, config: KukaExperimentConfig, models: KukaModels, figure: Path | None = None) -> dict[str, Any]:
     """Every beta of the ablation on the paired episodes of one seed (same block angles, same generator seed);
     with ``figure``, renders of the first episodes' final scenes under each beta."""
     task = get_task("kuka")
@@ -238,7 +236,8 @@ def table_markdown(summary: dict[str, Any], preset: str, config: KukaExperimentC
     published = summary["published"]
     lines = [
         f"KUKA stacking, preset {preset}: {len(config.seeds)} seeds x {config.episodes} paired episodes, sampler "
-        f"{config.sampler}" + (f" ({config.sampling_steps} steps)" if config.sampling_steps else "")
+        f"{config.sampler}"
+        + (f" ({config.sampling_steps} steps)" if config.sampling_steps else "")
         + f"; paper: Diffuser {published['diffuser']:.1f}, ReDiffuser {published['rediffuser']:.1f}",
         "",
         "| beta | planner | score (mean ± spread across seeds) | full towers | reference reward rule | ms / decision |",

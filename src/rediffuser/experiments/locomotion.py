@@ -229,6 +229,7 @@ def run_seed(name: str, seed: int, config: LocomotionExperimentConfig, models: D
     )
     variants = {}
     for label, planner in (("diffuser", scored_diffuser), ("rediffuser", models.rediffuser)):
+
         def batch(first: int, count: int) -> LocomotionEpisodes:
             return LocomotionEpisodes(env, count, seed, max_steps=config.max_episode_steps, first=first)
 

@@ -303,9 +303,7 @@ def run_seed(
 
     for beta in config.betas:
         if beta > 0:
-            plans = rediffuser.choose(
-                proposals, streams(1000), beta=beta, selection=config.beta_selection
-            )
+            plans = rediffuser.choose(proposals, streams(1000), beta=beta, selection=config.beta_selection)
             record(f"beta={beta:g}", plans, main_seconds)
     for p in config.ps:
         record(f"p={p:g}", rediffuser.choose(proposals, streams(2000), p=p), main_seconds)

@@ -183,6 +183,15 @@ class ReDiffuserPlanner:
             distances = self.confidence.distance(inputs)
         return distances.reshape(states.shape[:-2])
 
+    def confidence_of(self, states: list[np.ndarray]) -> np.ndarray:
+        """Confidence ``c = -d`` (Eq. 7) of state sequences ``[h_i, O]`` of any lengths ``h_i <= H``, each padded to
+        ``H`` in the task's layout (as a plan of horizon ``h_i`` is): e.g. the rest of a plan being executed."""
+        if any(len(s) > self.horizon or len(s) < 1 for s in states):
+            raise ConfigError(f"confidence_of takes 1 to {self.horizon} states per sequence")
+        inputs = np.stack([decision_inputs(np.asarray(s, np.float32), self.horizon, self.layout) for s in states])
+        with autocast(self.diffuser.precision, self.confidence.device):
+            return -self.confidence.distance(inputs)
+
     def plan(self, observations: np.ndarray, goals: np.ndarray | None, generator: torch.Generator) -> list[Plan]:
         """One plan per row of ``observations`` ``[N, O]``, towards ``goals`` ``[N, O]`` on goal-conditioned tasks."""
         goals = self._check_goals(goals)

@@ -210,9 +210,7 @@ class Task:
         """The task's fixed goal ``(x, y)`` (Maze2D's re-segmentation of its datasets), or None."""
         return None if self.fixed_goal is None else _entry_point(self.fixed_goal)(self)
 
-    def make_episodes(
-        self, env_name: str, episodes: int, seed: int, multi_task: bool = False, first: int = 0
-    ) -> Any:
+    def make_episodes(self, env_name: str, episodes: int, seed: int, multi_task: bool = False, first: int = 0) -> Any:
         """A fresh episode batch of episodes ``first .. first + episodes - 1`` of evaluation seed ``seed``."""
         return _entry_point(self.episodes)(env_name, episodes, seed, multi_task, first=first)
 
