@@ -411,6 +411,14 @@ def _quickstart_duplicate_seeds(ws, fx):
     return ["quickstart", "--out", str(ws / "q"), "--seeds", "1", "1"]
 
 
+def _quickstart_unknown_maze(ws, fx):
+    return ["quickstart", "--out", str(ws / "q"), "--maze", "huge"]
+
+
+def _quickstart_maze_without_shipped_models(ws, fx):
+    return ["quickstart", "--out", str(ws / "q"), "--maze", "large"]
+
+
 def _quickstart_ddpm_with_steps(ws, fx):
     return ["quickstart", "--out", str(ws / "q"), "--sampler", "ddpm", "--sampling-steps", "8"]
 
@@ -569,6 +577,8 @@ CASES: dict[str, Builder] = {
         _confidence_for_another_task,
         _quickstart_duplicate_seeds,
         _quickstart_ddpm_with_steps,
+        _quickstart_unknown_maze,
+        _quickstart_maze_without_shipped_models,
         _experiment_into_a_user_folder,
         _locomotion_experiment_on_a_maze,
         _kuka_demonstrations_zero,

@@ -64,3 +64,12 @@ def test_quickstart_with_the_shipped_checkpoint_is_eval_on_the_same_episodes(tmp
     assert (out / "diffuser.png").exists() and (out / "rediffuser.png").exists()
     gain = paired["overall"]["mean"] - result["overall"]["mean"]
     assert "quickstart" in printed and f"ReDiffuser - Diffuser: {gain:+.1f}" in printed
+
+
+def test_every_maze_names_its_env_and_task_and_only_shipped_mazes_have_models():
+    assert quickstart.maze_names("large") == ("maze2d-large-v1", "maze2d-large")
+    diffuser, confidence = quickstart.shipped_maze_models("umaze")
+    assert diffuser == shipped_checkpoint("maze2d-umaze-quick-diffuser")
+    assert confidence == shipped_checkpoint("maze2d-umaze-quick-confidence")
+    shipped = {maze for maze in quickstart.MAZES if quickstart.shipped_maze_models(maze) is not None}
+    assert shipped == {maze for maze in quickstart.MAZES if f"maze2d-{maze}-quick-diffuser" in quickstart.SHIPPED}

@@ -1,7 +1,8 @@
 """``rediffuser quickstart``: the main job on the embedded default (Maze2D umaze, generated locally).
 
 Diffuser and ReDiffuser plan the same episodes (same seeds, starts and sampler), so the two rows of the table are
-a paired comparison.
+a paired comparison. ``--maze medium|large`` runs the same job on the other mazes: on their shipped quick models
+where this version ships them (:func:`shipped_maze_models`), else with ``--from-scratch``.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import torch
 import typer
 
 from rediffuser._io import write_json_atomic
-from rediffuser.assets import shipped_checkpoint
+from rediffuser.assets import SHIPPED, shipped_checkpoint
 from rediffuser.cli._app import app
 from rediffuser.cli._common import ConvOption, DeviceOption, ProgressOption, unique_seeds
 from rediffuser.confidence import collect_decisions, confidence_preset, train_confidence
@@ -32,8 +33,10 @@ from rediffuser.training.checkpoint import CHECKPOINT_DIR
 from rediffuser.training.runs import load_diffusion_model, prepare_diffuser_run
 from rediffuser.training.trainer import pick_device
 
-ENV = "maze2d-umaze-v1"
-TASK = "maze2d-umaze"
+MAZES = ("umaze", "medium", "large")
+# Hours of 2 idle AMD EPYC cores to train a maze's quick Diffuser + confidence model here (umaze measured; medium
+# and large from their measured step cost, 2x and 3x umaze's, at their presets' steps).
+FROM_SCRATCH_HOURS = {"umaze": "about 1 hour", "medium": "about 2 hours", "large": "about 4 hours"}
 
 
 # Model calls per decision by sampler: the measured fastest settings within a point of DDPM on umaze
@@ -41,18 +44,36 @@ TASK = "maze2d-umaze"
 QUICKSTART_STEPS = {"dpm++2m": 4, "ddim": 16}
 
 
-def train_from_scratch(out: Path, device: torch.device, progress: bool) -> tuple[Path, Path]:
-    """Train the quick Diffuser, collect its decisions and train the confidence model (about 50 minutes)."""
-    data = load_d4rl(resolve_dataset(ENV, progress=progress))
+def maze_names(maze: str) -> tuple[str, str]:
+    """The environment id and task name of a maze (``umaze`` -> ``maze2d-umaze-v1``, ``maze2d-umaze``)."""
+    if maze not in MAZES:
+        raise ConfigError(f"--maze must be one of {', '.join(MAZES)}, got '{maze}'")
+    return f"maze2d-{maze}-v1", f"maze2d-{maze}"
+
+
+def shipped_maze_models(maze: str) -> tuple[Path, Path] | None:
+    """The shipped quick Diffuser and confidence model of ``maze``, or ``None`` where this version ships none."""
+    names = (f"maze2d-{maze}-quick-diffuser", f"maze2d-{maze}-quick-confidence")
+    if not all(name in SHIPPED for name in names):
+        return None
+    diffuser, confidence = (shipped_checkpoint(name) for name in names)
+    return diffuser, confidence
+
+
+def train_from_scratch(maze: str, out: Path, device: torch.device, progress: bool) -> tuple[Path, Path]:
+    """Train the maze's quick Diffuser, collect its decisions and train the confidence model (resumes from
+    ``out`` when interrupted; :data:`FROM_SCRATCH_HOURS` says how long)."""
+    env, task = maze_names(maze)
+    data = load_d4rl(resolve_dataset(env, progress=progress))
     run = prepare_diffuser_run(
-        data, ENV, TASK, diffuser_preset(TASK, "quick"), out / "diffuser", device, goal_xy("umaze"), progress
+        data, env, task, diffuser_preset(task, "quick"), out / "diffuser", device, goal_xy(maze), progress
     )
     run.trainer.fit()
     diffuser_dir = run.trainer.checkpoint_dir
-    planner = build_planner("diffuser", diffuser_dir, ENV, device, PlannerOptions(sampler="ddim", steps=16))
+    planner = build_planner("diffuser", diffuser_dir, env, device, PlannerOptions(sampler="ddim", steps=16))
     _, meta = load_diffusion_model(diffuser_dir, device)
     decisions = collect_decisions(
-        planner, TASK, 8192, 16, 64, torch.Generator().manual_seed(12345), progress=progress, source_meta=meta
+        planner, task, 8192, 16, 64, torch.Generator().manual_seed(12345), progress=progress, source_meta=meta
     )
     train_confidence(decisions, confidence_preset("quick"), out / "confidence", device, progress)
     return diffuser_dir, out / "confidence" / CHECKPOINT_DIR
@@ -63,8 +84,21 @@ def quickstart(
     out: Annotated[
         Path, typer.Option("--out", help="Folder for results, plots and (with --from-scratch) the runs.")
     ] = Path("quickstart"),
+    maze: Annotated[
+        str,
+        typer.Option(
+            "--maze",
+            help="Maze2D maze: umaze, medium or large. Without --from-scratch it needs the maze's shipped quick "
+            "models (this version ships umaze's).",
+        ),
+    ] = "umaze",
     from_scratch: Annotated[
-        bool, typer.Option("--from-scratch", help="Train everything here (~50 min) instead of the shipped models.")
+        bool,
+        typer.Option(
+            "--from-scratch",
+            help="Train the Diffuser and confidence model here instead of the shipped ones (umaze about 1 hour, "
+            "medium about 2, large about 4 on 2 cores; resumes when run again).",
+        ),
     ] = False,
     episodes: Annotated[int, typer.Option("--episodes", help="Episodes per seed.")] = 100,
     seeds: Annotated[list[int] | None, typer.Option("--seeds", help="Evaluation seeds.")] = None,
@@ -84,8 +118,15 @@ def quickstart(
     device: DeviceOption = "auto",
     progress: ProgressOption = True,
 ) -> None:
-    """Generate the umaze dataset if missing, get Diffuser + confidence (shipped or trained), evaluate both on
+    """Generate the maze's dataset if missing, get Diffuser + confidence (shipped or trained), evaluate both on
     the same episodes, print the table and plot."""
+    env, _ = maze_names(maze)
+    shipped = None if from_scratch else shipped_maze_models(maze)
+    if not from_scratch and shipped is None:
+        raise ConfigError(
+            f"this version ships no quick {maze} models; add --from-scratch to train them here "
+            f"({FROM_SCRATCH_HOURS[maze]} on 2 cores) or use --maze umaze"
+        )
     seeds = unique_seeds(seeds or [0, 1, 2])
     names = ("diffuser",) if diffuser_only else ("diffuser", "rediffuser")
     for name in names:  # every file it writes, checked before any work
@@ -95,23 +136,22 @@ def quickstart(
         raise ConfigError("--sampling-steps applies to the ddim and dpm++2m samplers; drop it or pass --sampler ddim")
     steps = sampling_steps or QUICKSTART_STEPS.get(sampler)
     PlannerOptions(sampler=sampler, steps=steps, conv=conv)  # every option checked before any work
-    dataset_path = resolve_dataset(ENV, progress=progress)
+    dataset_path = resolve_dataset(env, progress=progress)
     torch_device = pick_device(device)
-    if from_scratch:
-        diffuser_dir, confidence_dir = train_from_scratch(out, torch_device, progress)
+    if shipped is None:
+        diffuser_dir, confidence_dir = train_from_scratch(maze, out, torch_device, progress)
     else:
-        diffuser_dir = shipped_checkpoint("maze2d-umaze-quick-diffuser")
-        confidence_dir = shipped_checkpoint("maze2d-umaze-quick-confidence")
+        diffuser_dir, confidence_dir = shipped
     typer.echo(f"dataset: {dataset_path}\ndiffuser: {diffuser_dir}\nconfidence: {confidence_dir}")
     results = []
     options = PlannerOptions(sampler=sampler, steps=steps, confidence=confidence_dir, conv=conv)
     for name in names:
-        planner = build_planner(name, diffuser_dir, ENV, torch_device, options)
-        result = evaluate_maze2d(planner, ENV, episodes, seeds, progress=progress, plot_path=out / f"{name}.png")
+        planner = build_planner(name, diffuser_dir, env, torch_device, options)
+        result = evaluate_maze2d(planner, env, episodes, seeds, progress=progress, plot_path=out / f"{name}.png")
         result.update(checkpoint=str(diffuser_dir), confidence=str(confidence_dir), machine=machine())
         write_json_atomic(out / f"{name}.json", result)
         results.append(result)
-    print_table(results, title="quickstart: Maze2D umaze (single task), paired episodes")
+    print_table(results, title=f"quickstart: Maze2D {maze} (single task), paired episodes")
     if len(results) == 2:
         gain = results[1]["overall"]["mean"] - results[0]["overall"]["mean"]
         typer.echo(
