@@ -106,3 +106,24 @@ def test_rollout_reports_compute_per_step_and_bad_executions_are_refused():
     maze = SyntheticEpisodes("maze2d-umaze", 1, seed=0)
     with pytest.raises(ConfigError, match="control is 'plan_once'"):
         run_episodes(LabelledPlanner(), maze, get_task("maze2d-umaze").control, torch.Generator(), Execution(2))
+
+
+def test_step_time_counts_the_gate_and_the_scoring_share_is_pooled():
+    task = get_task("hopper")
+
+    class TimedScoring(ScoringPlanner):
+        def plan(self, observations, goals, generator):
+            plans = super().plan(observations, goals, generator)
+            for plan in plans:
+                plan.info["scoring_seconds"] = 0.25
+            return plans
+
+    batch = LoggedEpisodes("hopper", 2, seed=0)
+    execution = Execution(actions=2, min_confidence=-0.5)
+    result, _, _ = rollout_seed(TimedScoring(-0.1), task, "hopper", 2, 0, batch=batch, execution=execution)
+    timing = result["timing"]
+    assert timing["gate_seconds"] > 0 and timing["scoring_seconds"] == pytest.approx(0.25 * timing["decisions"])
+    assert timing["seconds_per_step"] == pytest.approx((timing["plan_seconds"] + timing["gate_seconds"]) / 10)
+    assert timing["scoring_share"] == pytest.approx(timing["scoring_seconds"] / timing["plan_seconds"])
+    unscored, _, _ = rollout_seed(LabelledPlanner(), task, "hopper", 2, 0, batch=LoggedEpisodes("hopper", 2, seed=0))
+    assert "scoring_share" not in unscored["timing"] and unscored["timing"]["gate_seconds"] == 0.0

@@ -103,12 +103,10 @@ def confident_rows(planner: Planner, batch: EpisodeBatch, rows: np.ndarray, plan
     return np.asarray(planner.confidence_of(rest)) >= threshold  # type: ignore[attr-defined]
 
 
-def run_replanning(
-    decide: Callable[[np.ndarray], list[Plan]], planner: Planner, batch: EpisodeBatch, execution: Execution
-) -> int:
+def run_replanning(decide: _Decisions, planner: Planner, batch: EpisodeBatch, execution: Execution) -> int:
     """``replan`` control under ``execution``: every running episode whose plan is used up (or not confident
     enough) gets a new one in one batched call, then every running episode executes its plan's next action.
-    Returns the environment steps taken."""
+    Returns the environment steps taken; the gate's scoring time goes to ``decide.gate_seconds``."""
     episodes = len(batch.running)
     current: list[Plan | None] = [None] * episodes
     executed = np.zeros(episodes, dtype=np.int64)  # actions executed from the current plan
@@ -120,7 +118,9 @@ def run_replanning(
         if execution.min_confidence is not None and keep.any():
             kept = rows[keep]
             plans = [current[r] for r in kept]
+            began = time.perf_counter()
             keep[keep] = confident_rows(planner, batch, kept, plans, executed[kept], execution.min_confidence)
+            decide.gate_seconds += time.perf_counter() - began
         due = rows[~keep]
         if due.size:
             for row, plan in zip(due, decide(due), strict=True):
@@ -131,6 +131,21 @@ def run_replanning(
     return steps
 
 
+def step_timing(steps: int, decisions: int, plan_seconds: float, gate_seconds: float) -> dict[str, Any]:
+    """Compute per environment step under ``replan`` control: planner calls plus the gate's re-scoring."""
+    return {
+        "steps": steps,
+        "gate_seconds": gate_seconds,
+        "decisions_per_step": decisions / max(steps, 1),
+        "seconds_per_step": (plan_seconds + gate_seconds) / max(steps, 1),
+    }
+
+
+def scoring_timing(scoring_seconds: float, plan_seconds: float) -> dict[str, Any]:
+    """The confidence scoring's time inside the planner calls and its share of them."""
+    return {"scoring_seconds": scoring_seconds, "scoring_share": scoring_seconds / max(plan_seconds, 1e-12)}
+
+
 class _Decisions:
     """Counts and times the planner calls of one seed, and keeps every executed plan's value and confidence per
     episode (in decision order), where the planner gives them."""
@@ -138,7 +153,9 @@ class _Decisions:
     def __init__(self, planner: Planner, batch: EpisodeBatch, random: EpisodeStreams | torch.Generator) -> None:
         self.planner, self.batch, self.random = planner, batch, random
         self.seconds, self.count, self.calls = 0.0, 0, 0
+        self.scoring_seconds: float | None = None  # the confidence scoring inside the calls, where planners time it
         self.steps: int | None = None  # environment steps, where the control scheme counts them (replan)
+        self.gate_seconds = 0.0  # re-scoring plans between decisions (confidence-gated execution)
         self.first: list[Plan] | None = None
         self.values: list[float] = []  # the executed (chosen) plan's value, per decision, where guided
         episodes = len(batch.running)
@@ -153,6 +170,9 @@ class _Decisions:
         self.seconds += time.perf_counter() - began
         self.count += len(rows)
         self.calls += 1
+        scoring = [plan.info["scoring_seconds"] for plan in plans if "scoring_seconds" in plan.info]
+        if scoring:
+            self.scoring_seconds = (self.scoring_seconds or 0.0) + float(sum(scoring))
         for row, plan in zip(rows, plans, strict=True):
             if plan.values is not None:
                 value = float(plan.values[plan.chosen])
@@ -235,10 +255,10 @@ def rollout_seed(
         "seconds_per_call": decisions.seconds / max(decisions.calls, 1),
         "seconds_per_episode": (time.perf_counter() - began) / episodes,
     }
+    if decisions.scoring_seconds is not None:
+        result["timing"] |= scoring_timing(decisions.scoring_seconds, decisions.seconds)
     if decisions.steps is not None:
-        result["timing"]["steps"] = decisions.steps
-        result["timing"]["decisions_per_step"] = decisions.count / max(decisions.steps, 1)
-        result["timing"]["seconds_per_step"] = decisions.seconds / max(decisions.steps, 1)
+        result["timing"] |= step_timing(decisions.steps, decisions.count, decisions.seconds, decisions.gate_seconds)
     return result, first, batch
 
 
@@ -286,10 +306,7 @@ def evaluate(
             "seconds_per_episode": float(np.mean([r["timing"]["seconds_per_episode"] for r in per_seed])),
         },
     }
-    if all("decisions_per_step" in r["timing"] for r in per_seed):
-        steps = sum(r["timing"]["steps"] for r in per_seed)
-        payload["timing"]["decisions_per_step"] = sum(r["timing"]["decisions"] for r in per_seed) / max(steps, 1)
-        payload["timing"]["seconds_per_step"] = sum(r["timing"]["plan_seconds"] for r in per_seed) / max(steps, 1)
+    payload["timing"] |= _pooled_timing([r["timing"] for r in per_seed])
     if world > 1:
         payload["ranks"] = world
     if plot_path is not None and first_seed is not None and rank == 0:
@@ -372,19 +389,23 @@ def merge_shards(parts: list[tuple[dict[str, Any], int]]) -> dict[str, Any]:
     return merged
 
 
+def _pooled_timing(parts: list[dict[str, Any]]) -> dict[str, Any]:
+    """Step and scoring timings (where every part has them) pooled over seeds or ranks."""
+    pooled: dict[str, Any] = {}
+    seconds = sum(p["plan_seconds"] for p in parts)
+    if all("scoring_seconds" in p for p in parts):
+        pooled |= scoring_timing(sum(p["scoring_seconds"] for p in parts), seconds)
+    if all("steps" in p for p in parts):
+        total = (sum(p[key] for p in parts) for key in ("steps", "decisions", "plan_seconds", "gate_seconds"))
+        pooled |= step_timing(*total)
+    return pooled
+
+
 def _merge_timing(parts: list[dict[str, Any]], counts: np.ndarray) -> dict[str, Any]:
     seconds = sum(p["plan_seconds"] for p in parts)
     decisions = sum(p["decisions"] for p in parts)
     calls = max(p["planner_calls"] for p in parts)
-    merged: dict[str, Any] = {}
-    if all("steps" in p for p in parts):
-        steps = sum(p["steps"] for p in parts)
-        merged = {
-            "steps": steps,
-            "decisions_per_step": decisions / max(steps, 1),
-            "seconds_per_step": seconds / max(steps, 1),
-        }
-    return merged | {
+    return _pooled_timing(parts) | {
         "plan_seconds": seconds,
         "decisions": decisions,
         "planner_calls": calls,
