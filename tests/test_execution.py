@@ -127,3 +127,16 @@ def test_step_time_counts_the_gate_and_the_scoring_share_is_pooled():
     assert timing["scoring_share"] == pytest.approx(timing["scoring_seconds"] / timing["plan_seconds"])
     unscored, _, _ = rollout_seed(LabelledPlanner(), task, "hopper", 2, 0, batch=LoggedEpisodes("hopper", 2, seed=0))
     assert "scoring_share" not in unscored["timing"] and unscored["timing"]["gate_seconds"] == 0.0
+
+
+def test_the_table_shows_compute_per_step_for_locomotion_only(capsys):
+    from rediffuser.evaluation.results import print_table
+
+    overall = {"seeds": 1, "mean": 50.0, "sem": 1.0, "std_across_seeds": 0.0, "success_rate": 1.0}
+    base = {"env": "Hopper-v4", "planner": {"planner": "rediffuser"}, "episodes": 2, "overall": overall}
+    stepped = base | {"timing": {"seconds_per_decision": 0.5, "decisions_per_step": 0.25, "seconds_per_step": 0.125}}
+    print_table([stepped])
+    printed = capsys.readouterr().out
+    assert "ms / step" in printed and "0.25" in printed and "125" in printed
+    print_table([stepped, base | {"timing": {"seconds_per_decision": 0.5}}])
+    assert "ms / step" not in capsys.readouterr().out

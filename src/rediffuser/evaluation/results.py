@@ -49,18 +49,24 @@ def strip_timing(result: Any) -> Any:
 
 
 def print_table(results: Sequence[dict[str, Any]], title: str = "results") -> None:
-    """A terminal table: one row per result (planner on environment), scores with spread and time per decision."""
+    """A terminal table: one row per result (planner on environment), scores with spread and time per decision;
+    Maze2D results add the share of plans that cross a wall, locomotion results the decisions and ms per step."""
     from rich.console import Console
     from rich.table import Table
 
     table = Table(title=title)
     walls = all("plans_crossing_walls" in result["overall"] for result in results)
+    per_step = all("seconds_per_step" in result["timing"] for result in results)
     columns = ("env", "planner", "seeds x episodes", "normalized score", "std (seeds)", "success", "ms / decision")
-    for column in columns + (("plans in walls",) if walls else ()):
+    columns += ("plans in walls",) if walls else ()
+    columns += ("decisions / step", "ms / step") if per_step else ()
+    for column in columns:
         table.add_column(column, justify="right" if column not in ("env", "planner") else "left")
     for result in results:
-        overall = result["overall"]
-        wall_cell = (f"{100 * overall['plans_crossing_walls']:.0f}%",) if walls else ()
+        overall, timing = result["overall"], result["timing"]
+        extra = (f"{100 * overall['plans_crossing_walls']:.0f}%",) if walls else ()
+        if per_step:
+            extra += (f"{timing['decisions_per_step']:.2f}", f"{1000 * timing['seconds_per_step']:.0f}")
         table.add_row(
             result["env"] + (" (multi)" if result.get("multi_task") else ""),
             result["planner"]["planner"],
@@ -68,7 +74,7 @@ def print_table(results: Sequence[dict[str, Any]], title: str = "results") -> No
             f"{overall['mean']:.1f} ± {overall['sem']:.1f}",
             f"{overall['std_across_seeds']:.2f}",
             f"{100 * overall['success_rate']:.0f}%",
-            f"{1000 * result['timing']['seconds_per_decision']:.0f}",
-            *wall_cell,
+            f"{1000 * timing['seconds_per_decision']:.0f}",
+            *extra,
         )
     Console(width=None if sys.stdout.isatty() else 160).print(table)
