@@ -411,6 +411,10 @@ def _quickstart_duplicate_seeds(ws, fx):
     return ["quickstart", "--out", str(ws / "q"), "--seeds", "1", "1"]
 
 
+def _warm_start_from_nothing(ws, fx):
+    return train_args(fx.dataset, ws, "--init-from", str(ws / "no-such-run"))
+
+
 def _quickstart_unknown_maze(ws, fx):
     return ["quickstart", "--out", str(ws / "q"), "--maze", "huge"]
 
@@ -578,6 +582,7 @@ CASES: dict[str, Builder] = {
         _quickstart_duplicate_seeds,
         _quickstart_ddpm_with_steps,
         _quickstart_unknown_maze,
+        _warm_start_from_nothing,
         _quickstart_maze_without_shipped_models,
         _experiment_into_a_user_folder,
         _locomotion_experiment_on_a_maze,

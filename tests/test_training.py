@@ -153,7 +153,7 @@ def test_ema_copies_then_averages():
 def test_another_config_in_the_same_folder_is_refused(tmp_path):
     _run(tmp_path, "a", _config(steps=20)).trainer.fit()
     with pytest.raises(CheckpointError, match="another config"):
-        _run(tmp_path, "a", apply_overrides(_config(steps=20), ["model.dim=8"]))
+        _run(tmp_path, "a", apply_overrides(_config(steps=20), ["model.dim=24"]))
     with pytest.raises(CheckpointError, match="another dataset"):
         _run(tmp_path, "a", _config(steps=20), data=locomotion_like(seed=5))
     # the same data under another name (a cached file given by its path) resumes
@@ -378,3 +378,35 @@ def test_a_run_made_before_a_field_existed_matches_only_that_fields_former_behav
     assert not same_run_setting(stored, {**current, "diffusion": {"n_timesteps": 64, "loss": "l1"}})
     assert not same_run_setting(stored, {**current, "train": {"learning_rate": 2e-4, "compile": True}})
     assert not same_run_setting(stored, {**current, "train": {"learning_rate": 1e-4}})
+
+
+def test_warm_start_begins_from_the_sources_ema_and_refuses_other_models(tmp_path):
+    source = _run(tmp_path, "source", _config(steps=40))
+    source.trainer.fit()
+    exported = tmp_path / "planning-copy"
+    from rediffuser.training.checkpoint import export_checkpoint
+
+    export_checkpoint(tmp_path / "source", exported)
+    warm = _run(tmp_path, "warm", _config(steps=20))
+    assert warm.trainer.warm_start(exported)
+    for a, b in zip(warm.model.state_dict().values(), source.trainer.ema.module.state_dict().values(), strict=True):
+        assert torch.equal(a, b)  # the model and its EMA both start at the source's EMA weights
+    fresh = _run(tmp_path, "fresh", _config(steps=20))
+    warm_loss, fresh_loss = warm.trainer.fit()["loss"], fresh.trainer.fit()["loss"]
+    assert warm_loss < fresh_loss  # 40 steps ahead
+    meta = load_checkpoint(tmp_path / "warm").meta
+    assert meta["initialized_from"]["step"] == 40 and meta["step"] == 20
+    resumed = _run(tmp_path, "warm", _config(steps=30))
+    assert not resumed.trainer.warm_start(exported) and resumed.trainer.step == 20  # a resume keeps its own state
+    wider = _run(tmp_path, "wider", apply_overrides(_config(steps=20), ["model.dim=24"]))
+    with pytest.raises(CheckpointError, match="another model configuration"):
+        wider.trainer.warm_start(exported)
+    other_data = _run(tmp_path, "other", _config(steps=20), data=locomotion_like(seed=5))
+    with pytest.raises(CheckpointError, match="other data"):
+        other_data.trainer.warm_start(exported)
+    value = prepare_value_run(
+        locomotion_like(), "toy", "hopper", apply_overrides(value_preset("hopper", "tiny"), ["train.steps=2"]),
+        tmp_path / "value", torch.device("cpu"), progress=False,
+    )  # fmt: skip
+    with pytest.raises(CheckpointError, match="holds a diffuser model"):
+        value.trainer.warm_start(exported)

@@ -111,6 +111,15 @@ TaskOption = Annotated[
     ),
 ]
 PrecisionOption = Annotated[str, typer.Option("--precision", help=PRECISION_HELP)]
+InitFromOption = Annotated[
+    str | None,
+    typer.Option(
+        "--init-from",
+        help="Warm start: begin from this checkpoint's (EMA) weights, a run or a planning copy such as "
+        "shipped:NAME of the same preset and dataset; fresh optimizer, --steps counted from here. Ignored when "
+        "--out resumes.",
+    ),
+]
 ConvOption = Annotated[
     str,
     typer.Option(

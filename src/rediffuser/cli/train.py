@@ -12,6 +12,7 @@ from rediffuser.cli._app import train_app
 from rediffuser.cli._common import (
     CompileOption,
     DeviceOption,
+    InitFromOption,
     PrecisionOption,
     ProgressOption,
     TaskOption,
@@ -66,17 +67,16 @@ def train_diffuser(
     tensorboard: TensorboardOption = False,
     precision: PrecisionOption = "fp32",
     compile_: CompileOption = False,
+    init_from: InitFromOption = None,
 ) -> None:
     """Train the Diffuser trajectory model (temporal U-Net, cosine-schedule Gaussian diffusion, EMA)."""
     task = task or task_of(dataset)
     config = _configure(diffuser_preset(task, preset), steps, seed, overrides or [], precision, compile_, device)
     out = claim_output(out or Path("runs") / f"{task}-{preset}-diffuser", TRAINING_RUN)
     data, name = open_dataset(dataset, progress)
-    _fit(
-        prepare_diffuser_run(
-            data, name, task, config, out, setup_device(device), task_goal(task), progress, tensorboard
-        )
-    )
+    goal = task_goal(task)
+    run = prepare_diffuser_run(data, name, task, config, out, setup_device(device), goal, progress, tensorboard)
+    _fit(run, init_from)
 
 
 @train_app.command("value")
@@ -99,6 +99,7 @@ def train_value(
     tensorboard: TensorboardOption = False,
     precision: PrecisionOption = "fp32",
     compile_: CompileOption = False,
+    init_from: InitFromOption = None,
 ) -> None:
     """Train the value function J(x_t, t) on noisy trajectories (for value-guided sampling)."""
     task = task or task_of(dataset)
@@ -106,7 +107,8 @@ def train_value(
     out = claim_output(out or Path("runs") / f"{task}-{preset}-value", TRAINING_RUN)
     data, name = open_dataset(dataset, progress)
     goal = task_goal(task)
-    _fit(prepare_value_run(data, name, task, config, out, setup_device(device), goal, diffuser, progress, tensorboard))
+    run = prepare_value_run(data, name, task, config, out, setup_device(device), goal, diffuser, progress, tensorboard)
+    _fit(run, init_from)
 
 
 @train_app.command("bc")
@@ -133,8 +135,11 @@ def train_bc(
     _report(trainer, trainer.fit())
 
 
-def _fit(run: TrainingRun) -> None:
-    """Train to the end (resuming when the folder holds an interrupted run) and say where the checkpoint is."""
+def _fit(run: TrainingRun, init_from: str | None = None) -> None:
+    """Train to the end (resuming when the folder holds an interrupted run, else warm-started from ``init_from``
+    when given) and say where the checkpoint is."""
+    if init_from is not None and not run.trainer.warm_start(init_from) and run.trainer.rank == 0:
+        typer.echo(f"note: {run.trainer.out_dir} resumes at step {run.trainer.step}; --init-from is not applied again")
     _report(run.trainer, run.trainer.fit())
 
 

@@ -337,6 +337,43 @@ class Trainer:
         if self.rank == 0:
             self._truncate_metrics()
 
+    def warm_start(self, source: str | os.PathLike[str]) -> bool:
+        """Start this fresh run from the weights of the checkpoint at ``source`` (a run or a planning copy of the
+        same kind, architecture, dataset and normalizer): the model and its EMA both take the source's EMA weights;
+        the optimizer, the step count and the random streams start afresh. Recorded as ``initialized_from`` in
+        the run's meta. A run that resumes keeps its own state: returns False and changes nothing."""
+        if self.step > 0:
+            return False
+        checkpoint = load_checkpoint(source)
+        mine = json.loads(json.dumps(self.meta))
+        for key in ("kind", "task"):
+            if checkpoint.meta.get(key) != mine.get(key):
+                raise CheckpointError(
+                    f"--init-from {source} holds a {checkpoint.meta.get('kind')} model of task "
+                    f"'{checkpoint.meta.get('task')}'; this run trains a {mine.get('kind')} of '{mine.get('task')}'"
+                )
+        for section in ("model", "diffusion"):
+            if checkpoint.meta["config"].get(section) != mine["config"].get(section):
+                raise CheckpointError(
+                    f"--init-from {source} has another {section} configuration than this run; train with its "
+                    f"preset and --set options, or start without --init-from"
+                )
+        fingerprints = [(m.get("dataset") or {}).get("fingerprint") for m in (checkpoint.meta, mine)]
+        if fingerprints[0] != fingerprints[1] or checkpoint.meta.get("normalizer") != mine.get("normalizer"):
+            raise CheckpointError(
+                f"--init-from {source} was trained on other data or with another normalizer than this run; warm "
+                "start only on the dataset and data settings it was trained with"
+            )
+        weights = checkpoint.state_dict("ema")
+        unwrap(self.model).load_state_dict(weights)
+        self.ema.module.load_state_dict(weights)
+        self.meta["initialized_from"] = {
+            "checkpoint": str(checkpoint.path),
+            "step": int(checkpoint.meta.get("step", 0)),
+            "git_commit": checkpoint.meta.get("git_commit"),
+        }
+        return True
+
     def _truncate_metrics(self) -> None:
         """Keep the metrics rows up to the resumed step; a row cut short by a kill (a partial line) is dropped."""
         path = self.out_dir / "metrics.jsonl"
