@@ -395,7 +395,10 @@ def test_warm_start_begins_from_the_sources_ema_and_refuses_other_models(tmp_pat
     warm_loss, fresh_loss = warm.trainer.fit()["loss"], fresh.trainer.fit()["loss"]
     assert warm_loss < fresh_loss  # 40 steps ahead
     meta = load_checkpoint(tmp_path / "warm").meta
-    assert meta["initialized_from"]["step"] == 40 and meta["step"] == 20
+    assert meta["initialized_from"]["total_steps"] == 40 and meta["step"] == 20
+    again = _run(tmp_path, "again", _config(steps=20))
+    assert again.trainer.warm_start(tmp_path / "warm")  # a chain of warm starts adds up
+    assert again.trainer.meta["initialized_from"]["total_steps"] == 60
     resumed = _run(tmp_path, "warm", _config(steps=30))
     assert not resumed.trainer.warm_start(exported) and resumed.trainer.step == 20  # a resume keeps its own state
     wider = _run(tmp_path, "wider", apply_overrides(_config(steps=20), ["model.dim=24"]))

@@ -367,9 +367,11 @@ class Trainer:
         weights = checkpoint.state_dict("ema")
         unwrap(self.model).load_state_dict(weights)
         self.ema.module.load_state_dict(weights)
-        self.meta["initialized_from"] = {
+        step = int(checkpoint.meta.get("step", 0))
+        self.meta["initialized_from"] = {  # this run's cumulative training: its step + total_steps
             "checkpoint": str(checkpoint.path),
-            "step": int(checkpoint.meta.get("step", 0)),
+            "step": step,
+            "total_steps": step + int(checkpoint.meta.get("initialized_from", {}).get("total_steps", 0)),
             "git_commit": checkpoint.meta.get("git_commit"),
         }
         return True
