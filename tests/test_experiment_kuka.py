@@ -23,6 +23,14 @@ def test_tiny_kuka_experiment_pairs_betas_and_resumes(tmp_path, monkeypatch, cap
         assert all(score in (0.0, 100 / 3, 200 / 3, 100.0) for score in variant["normalized_scores"])
         assert variant["timing"]["planner_calls"] == 3  # three plan-and-execute stages
         assert all(c is not None and c <= 0 for c in variant["confidences"])  # every first plan is scored
+    assert summary["beta=0"]["gain"] == 0.0 and summary["beta=0"]["gain_sem"] == 0.0
+    seeds = [json.loads((out / f"seed{s}.json").read_text())["variants"] for s in (0, 1)]
+    differences = [
+        a - b
+        for v in seeds
+        for a, b in zip(v["beta=20"]["normalized_scores"], v["beta=0"]["normalized_scores"], strict=True)
+    ]
+    assert summary["beta=20"]["gain"] == pytest.approx(sum(differences) / len(differences))  # paired per episode
     assert (out / "final-scenes.png").stat().st_size > 0  # renders of the first seed's final scenes
     decisions = (out / "decisions.safetensors").stat().st_size
     assert decisions > 0 and "| 20 | ReDiffuser (paper's beta) |" in (out / "tables.md").read_text()

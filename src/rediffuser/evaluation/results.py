@@ -39,6 +39,16 @@ def summarize_seeds(per_seed_scores: Sequence[Sequence[float]]) -> dict[str, flo
     }
 
 
+def paired_gain(scores: Sequence[Sequence[float]], base: Sequence[Sequence[float]]) -> dict[str, float]:
+    """The paired gain of ``scores`` over ``base`` (both grouped by seed, episode k of a seed paired with episode k
+    of the same seed): ``gain`` = the mean per-episode difference, ``gain_sem`` its standard error."""
+    gains = np.concatenate(
+        [np.asarray(s, dtype=np.float64) - np.asarray(b, dtype=np.float64) for s, b in zip(scores, base, strict=True)]
+    )
+    sem = float(gains.std(ddof=1) / math.sqrt(gains.size)) if gains.size > 1 else 0.0
+    return {"gain": float(gains.mean()), "gain_sem": sem}
+
+
 def strip_timing(result: Any) -> Any:
     """A copy of a result payload without wall-clock fields (``timing`` keys), for comparing runs."""
     if isinstance(result, dict):

@@ -38,7 +38,7 @@ from rediffuser.errors import ConfigError
 from rediffuser.evaluation.calibration import auroc
 from rediffuser.evaluation.harness import rollout_shard
 from rediffuser.evaluation.loading import build_planner
-from rediffuser.evaluation.results import summarize_seeds
+from rediffuser.evaluation.results import paired_gain, summarize_seeds
 from rediffuser.experiments._ranks import is_writer, log
 from rediffuser.experiments._resume import (
     ensure_confidence,
@@ -216,9 +216,11 @@ def summarize(results: list[dict[str, Any]], config: KukaExperimentConfig) -> di
     """Per beta: the score over seeds (partial credit), full towers, ms per decision, and whether a low confidence
     of the first plan flags an episode that ends below a full tower."""
     summary: dict[str, Any] = {"published": dict(get_task("kuka").published["stacking"])}
+    base = [r["variants"][beta_label(0.0)]["normalized_scores"] for r in results]
     for beta in config.betas:
         seeds = [r["variants"][beta_label(beta)] for r in results]
         stats = summarize_seeds([s["normalized_scores"] for s in seeds])
+        stats |= paired_gain([s["normalized_scores"] for s in seeds], base)  # over Diffuser (beta 0), per episode
         stats["full_towers"] = float(np.mean([s["success_rate"] for s in seeds]))
         stats["reference_rule"] = summarize_seeds([s["reference_rule_scores"] for s in seeds])["mean"]
         stats["ms_per_decision"] = 1000 * float(np.mean([s["timing"]["seconds_per_decision"] for s in seeds]))
@@ -240,15 +242,17 @@ def table_markdown(summary: dict[str, Any], preset: str, config: KukaExperimentC
         + (f" ({config.sampling_steps} steps)" if config.sampling_steps else "")
         + f"; paper: Diffuser {published['diffuser']:.1f}, ReDiffuser {published['rediffuser']:.1f}",
         "",
-        "| beta | planner | score (mean ± spread across seeds) | full towers | reference reward rule | ms / decision |",
-        "|---|---|---|---|---|---|",
+        "| beta | planner | score (mean ± spread across seeds) | paired gain over Diffuser (± s.e.) | full towers | "
+        "reference reward rule | ms / decision |",
+        "|---|---|---|---|---|---|---|",
     ]
     for beta in config.betas:
         stats = summary[beta_label(beta)]
         planner = "Diffuser" if beta == 0 else ("ReDiffuser (paper's beta)" if beta == 20 else "ReDiffuser")
         lines.append(
             f"| {beta:g} | {planner} | {stats['mean']:.1f} ± {stats['std_across_seeds']:.1f} | "
-            f"{100 * stats['full_towers']:.0f}% | {stats['reference_rule']:.1f} | {stats['ms_per_decision']:.0f} |"
+            f"{stats['gain']:+.1f} ± {stats['gain_sem']:.1f} | {100 * stats['full_towers']:.0f}% | "
+            f"{stats['reference_rule']:.1f} | {stats['ms_per_decision']:.0f} |"
         )
     return "\n".join(lines) + "\n"
 

@@ -43,7 +43,7 @@ from rediffuser.evaluation.calibration import calibration_report, plot_reliabili
 from rediffuser.evaluation.harness import episode_shard, gather_shards
 from rediffuser.evaluation.loading import build_planner
 from rediffuser.evaluation.maze2d import execute_plans, goal_states, make_episodes
-from rediffuser.evaluation.results import summarize_seeds
+from rediffuser.evaluation.results import paired_gain, summarize_seeds
 from rediffuser.experiments._ranks import is_writer, log, sync
 from rediffuser.experiments._resume import ensure_decisions, open_experiment, store_result, stored_result, write_summary
 from rediffuser.planning.base import Plan
@@ -396,9 +396,8 @@ def summarize(results: list[dict[str, Any]], history: dict[str, np.ndarray] | No
         for name in names:
             scores = [np.array(r["variants"][name]["normalized_scores"]) for r in seeds]
             stats = summarize_seeds(scores)
-            gains = np.concatenate([s - b for s, b in zip(scores, base, strict=True)])
-            stats["gain_over_diffuser"] = float(gains.mean())
-            stats["gain_sem"] = float(gains.std(ddof=1) / np.sqrt(gains.size)) if gains.size > 1 else 0.0
+            gain = paired_gain(scores, base)
+            stats["gain_over_diffuser"], stats["gain_sem"] = gain["gain"], gain["gain_sem"]
             stats["success_rate"] = float(np.mean([np.mean(r["variants"][name]["success"]) for r in seeds]))
             stats["seconds_per_decision"] = float(np.mean([r["variants"][name]["seconds_per_decision"] for r in seeds]))
             if all("plan_crosses_wall" in r["variants"][name] for r in seeds):
