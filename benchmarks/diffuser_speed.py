@@ -36,6 +36,7 @@ from rediffuser.diffusion.factory import build_diffusion, build_value
 from rediffuser.diffusion.gaussian import Guide
 from rediffuser.diffusion.networks import parameter_count, set_conv_algorithm, use_reference_kernels
 from rediffuser.hardware import compile_module, cpu_model, native_bf16
+from rediffuser.training.trainer import make_adam
 
 SETTINGS = {
     "maze2d-umaze": dict(obs=4, act=2, horizon=128, steps=64, mults=(1, 4, 8), candidates=16, fast=(16, 8, 4)),
@@ -211,7 +212,8 @@ def measure(name: str, repeats: int, gemm: float, all_bf16: bool, compile_paths:
         row["speedup_vs_baseline"] = baseline / row["ms"]
         row["fraction_of_gemm_peak"] = row["gflops_per_s"] / gemm
 
-    optimizer = torch.optim.Adam(diffusion.parameters(), lr=2e-4)
+    reference_optimizer = torch.optim.Adam(diffusion.parameters(), lr=2e-4, foreach=False)  # the per-tensor loop
+    trainer_optimizer = make_adam(diffusion.parameters(), 2e-4, DEVICE)  # the Trainer's (fused)
     x0 = torch.randn(32, s["horizon"], s["obs"] + s["act"], device=DEVICE)
     train_conditions = {0: x0[:, 0, s["act"] :]}
     noise = generator(0)
@@ -219,6 +221,7 @@ def measure(name: str, repeats: int, gemm: float, all_bf16: bool, compile_paths:
     def train_step(bf16: bool = False, reference: bool = False) -> Callable[[], None]:
         def run() -> None:
             set_reference(reference)
+            optimizer = reference_optimizer if reference else trainer_optimizer
             with torch.autocast(DEVICE.type, dtype=torch.bfloat16, enabled=bf16):
                 loss = diffusion.loss(x0, train_conditions, noise)
             optimizer.zero_grad()
