@@ -17,14 +17,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 from pathlib import Path
 
 import torch
 
 from diffuser_speed import SETTINGS, build, generator, round_robin
 from rediffuser.diffusion.networks import use_reference_kernels
-from rediffuser.hardware import cpu_model
+from rediffuser.hardware import machine
 from rediffuser.training.trainer import make_adam
 
 
@@ -83,13 +82,7 @@ def main() -> None:
     payload = {
         "command": f"python benchmarks/training_speed.py --repeats {args.repeats} --threads {args.threads} "
         f"--settings {' '.join(args.settings)}",
-        "machine": {
-            "cpu": cpu_model(),
-            "capability": torch.backends.cpu.get_cpu_capability(),
-            "platform": platform.platform(),
-            "threads": args.threads,
-            "torch": torch.__version__,
-        },
+        "machine": machine(),
         "results": results,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
