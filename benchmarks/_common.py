@@ -1,4 +1,4 @@
-"""Shared bits of the benchmark scripts: provenance of a result file and single-core pinning."""
+"""Shared bits of the benchmark scripts: provenance of a result file, writing it, and single-core pinning."""
 
 from __future__ import annotations
 
@@ -10,6 +10,15 @@ from pathlib import Path
 from typing import Any
 
 RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def write_result(out: Path, payload: dict[str, Any]) -> None:
+    """Write a benchmark's result JSON (creating its folder) and say where."""
+    import json
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(payload, indent=2) + "\n")
+    print(f"wrote {out}")
 
 
 def pin_to_one_core(core: int | None) -> str:

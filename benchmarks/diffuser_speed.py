@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import cProfile
 import io
-import json
 import platform
 import pstats
 import time
@@ -31,6 +30,7 @@ from pathlib import Path
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
+from _common import write_result
 from rediffuser.config import DiffuserConfig, DiffusionConfig, ModelConfig, ValueConfig
 from rediffuser.diffusion.factory import build_diffusion, build_value
 from rediffuser.diffusion.gaussian import Guide
@@ -331,9 +331,7 @@ def main() -> None:
         "results": results,
         f"profile_{results[0]['setting']}_{fastest}": profile.splitlines()[:30],
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(payload, indent=2) + "\n")
-    print(f"wrote {args.out}")
+    write_result(args.out, payload)
 
 
 if __name__ == "__main__":

@@ -16,11 +16,11 @@ setting, timed round-robin (every path once per round, best of ``--repeats`` rou
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import torch
 
+from _common import write_result
 from diffuser_speed import SETTINGS, build, generator, round_robin
 from rediffuser.diffusion.networks import use_reference_kernels
 from rediffuser.hardware import machine
@@ -85,9 +85,7 @@ def main() -> None:
         "machine": machine(),
         "results": results,
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(payload, indent=2) + "\n")
-    print(f"wrote {args.out}")
+    write_result(args.out, payload)
 
 
 if __name__ == "__main__":

@@ -13,13 +13,13 @@ convolution backward. Its gradients are checked against the direct ones in float
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
 import torch
 from torch.nn import functional as F
 
+from _common import write_result
 from rediffuser.diffusion.networks import TemporalConv, TemporalUnet, winograd_conv1d
 from rediffuser.hardware import machine
 
@@ -122,9 +122,7 @@ def main() -> None:
         "float64_gradient_difference": error,
         "results": results,
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(payload, indent=2) + "\n")
-    print(f"wrote {args.out}")
+    write_result(args.out, payload)
 
 
 if __name__ == "__main__":
