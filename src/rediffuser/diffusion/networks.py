@@ -46,9 +46,8 @@ def _fast_mish(x: torch.Tensor, overwrite: bool = False) -> torch.Tensor:
 
 class _MishFunction(torch.autograd.Function):
     """Mish: the one-exponential forward of :func:`_fast_mish`, and ATen's fused ``mish_backward`` for the
-    derivative ``tanh(sp) + x sech^2(sp) sigmoid(x)`` (``sp = softplus(x)``). The fused kernel was measured 1.7x
-    faster than the same formula written as tensor passes, and the whole forward + backward 1.3x faster than
-    ``aten::mish``'s, on [640, 64, 32] activations on one AMD EPYC core."""
+    derivative ``tanh(sp) + x sech^2(sp) sigmoid(x)`` (``sp = softplus(x)``): one kernel instead of the formula as
+    separate tensor passes (``benchmarks/training_speed.py`` times the training step against PyTorch's own Mish)."""
 
     @staticmethod
     def forward(ctx, x: torch.Tensor) -> torch.Tensor:

@@ -213,9 +213,9 @@ class ExponentialMovingAverage:
 
 
 def make_adam(parameters: Iterator[nn.Parameter], learning_rate: float, device: torch.device) -> torch.optim.Adam:
-    """Adam with PyTorch's fused kernel on CPU and CUDA (one pass over all parameters: 2.1 ms instead of the
-    per-tensor loop's 8.8 ms for the 1M-parameter hopper U-Net on one AMD EPYC core); the same update rule and
-    state, so runs resume across the two."""
+    """Adam with PyTorch's fused kernel on CPU and CUDA (one pass over all parameters instead of a loop over
+    tensors; ``benchmarks/training_speed.py``: the step 1.07x faster on hopper, 0.99x on umaze, one AMD EPYC core);
+    the same update rule and state, so runs resume across the two."""
     return torch.optim.Adam(parameters, lr=learning_rate, fused=device.type in ("cpu", "cuda"))
 
 
