@@ -13,11 +13,11 @@ RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def write_result(out: Path, payload: dict[str, Any]) -> None:
-    """Write a benchmark's result JSON (creating its folder) and say where."""
-    import json
+    """Write a benchmark's result JSON (creating its folder; temporary name, then rename) and say where."""
+    from rediffuser._io import write_json_atomic
 
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(payload, indent=2) + "\n")
+    write_json_atomic(out, payload)
     print(f"wrote {out}")
 
 

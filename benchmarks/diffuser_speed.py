@@ -1,17 +1,18 @@
 """Diffuser speed: per-decision latency and training steps, every precision / compile / solver path against the
 reference-numerics baseline (eager fp32 DDPM, the reference's settings) measured in the same run.
 
-Settings (the published ones, 2-thread CPU): Maze2D umaze (H 128, T 64, (1, 4, 8), 16 candidates), Maze2D large
-(H 384, T 256, 16 candidates) and hopper (H 32, T 20, (1, 2, 4, 8), 64 candidates, value-guided with 2 guide
-steps). Paths: ``ddpm`` (the baseline: the reference numerics, ``use_reference_kernels``), ``ddpm-fast`` (the
-same DDPM with the fast kernels, the default), ``ddpm-bf16`` (autocast; measured only where the CPU computes bf16
-natively, or with ``--all-bf16``), ``ddpm-compiled`` (torch.compile, inductor; compile time reported apart),
-``ddim-k`` and ``dpm++2m-k`` on the same DDPM-trained weights; a ``-winograd`` suffix runs the same path with
-the denoiser's kernel-5 convolutions as Winograd F(4, 5) (``--conv winograd``). Each path reports its latency, its
-speed-up over the baseline, its achieved GFLOP/s (FLOPs counted by ``torch.utils.flop_counter``; Winograd paths are
-rated by the direct convolution's FLOPs, their executed count kept apart) and the fraction of a
-2048 x 2048 fp32 matrix product's GFLOP/s measured in the same run. Paths are timed round-robin (every path once
-per round, the best of ``--repeats`` rounds), so that a slow spell of a shared machine hits all of them alike.
+Settings (the published ones, 2-thread CPU): Maze2D umaze (H 128, T 64, (1, 4, 8), 16 candidates), Maze2D large (H
+384, T 256, 16 candidates) and hopper (H 32, T 20, (1, 2, 4, 8), 64 candidates, value-guided with 2 guide steps).
+Paths: ``ddpm`` (the baseline: the reference numerics, ``use_reference_kernels``), ``ddpm-fast`` (the same DDPM
+with the fast kernels, the default), ``ddpm-bf16`` (autocast; measured only where the CPU computes bf16 natively,
+or with ``--all-bf16``), ``ddpm-compiled`` (torch.compile, inductor; compile time reported apart;
+``ddpm-bf16-compiled`` under autocast), ``ddim-k`` and ``dpm++2m-k`` (``-bf16`` as ``ddpm-bf16``) on the same
+DDPM-trained weights; a ``-winograd`` suffix runs the same path with the denoiser's kernel-5 convolutions as
+Winograd F(4, 5) (``--conv winograd``). Each path reports its latency, its speed-up over the baseline, its achieved
+GFLOP/s (FLOPs counted by ``torch.utils.flop_counter``; Winograd paths are rated by the direct convolution's FLOPs,
+their executed count kept apart) and the fraction of a 2048 x 2048 fp32 matrix product's GFLOP/s measured in the
+same run (bf16 paths also of the bf16 product's). Paths are timed round-robin (every path once per round, the best
+of ``--repeats`` rounds), so that a slow spell of a shared machine hits all of them alike.
 
     python benchmarks/diffuser_speed.py --out benchmarks/results/diffuser_speed.json
 """
@@ -130,7 +131,7 @@ def build(name: str):
     return diffusion, guide, conditions
 
 
-def measure(name: str, repeats: int, gemm: float, all_bf16: bool, compile_paths: bool) -> dict:
+def measure(name: str, repeats: int, gemm: dict[str, float], all_bf16: bool, compile_paths: bool) -> dict:
     s = SETTINGS[name]
     diffusion, guide, conditions = build(name)
     repeats = 1 if s["steps"] >= 256 else repeats
@@ -167,12 +168,15 @@ def measure(name: str, repeats: int, gemm: float, all_bf16: bool, compile_paths:
         "ddpm-fast": decision("ddpm", None),
         "ddpm-winograd": decision("ddpm", None, conv="winograd"),
     }
-    if all_bf16 or native_bf16(DEVICE):
+    time_bf16 = all_bf16 or native_bf16(DEVICE)
+    if time_bf16:
         paths["ddpm-bf16"] = decision("ddpm", None, bf16=True)
     for steps in s["fast"]:
         paths[f"ddim-{steps}"] = decision("ddim", steps)
         paths[f"dpm++2m-{steps}"] = decision("dpm++2m", steps)
         paths[f"dpm++2m-{steps}-winograd"] = decision("dpm++2m", steps, conv="winograd")
+        if time_bf16:
+            paths[f"dpm++2m-{steps}-bf16"] = decision("dpm++2m", steps, bf16=True)
 
     def guide_flops(path: str) -> float:
         """FLOPs of the value gradients of a guided call (counted apart: the counter cannot see autograd.grad)."""
@@ -206,11 +210,25 @@ def measure(name: str, repeats: int, gemm: float, all_bf16: bool, compile_paths:
         seconds = best_of(eager, repeats)
         flops = rows["ddpm"]["gflop"] * 1e9
         rows["ddpm-compiled"] = {"ms": 1000 * seconds, "gflop": flops / 1e9, "gflops_per_s": flops / seconds / 1e9}
+        if time_bf16:  # the compiled forward again under autocast (inductor compiles a bf16 graph)
+            began = time.perf_counter()
+            compiled_bf16 = decision("ddpm", None, bf16=True)
+            compiled_bf16()
+            compile_seconds_bf16 = time.perf_counter() - began
+            seconds = best_of(compiled_bf16, repeats)
+            rows["ddpm-bf16-compiled"] = {
+                "ms": 1000 * seconds,
+                "gflop": flops / 1e9,
+                "gflops_per_s": flops / seconds / 1e9,
+                "compile_seconds": compile_seconds_bf16,
+            }
         diffusion, guide, conditions = build(name)  # eager again for the training step
     baseline = rows["ddpm"]["ms"]
-    for row in rows.values():
+    for path, row in rows.items():
         row["speedup_vs_baseline"] = baseline / row["ms"]
-        row["fraction_of_gemm_peak"] = row["gflops_per_s"] / gemm
+        row["fraction_of_gemm_peak"] = row["gflops_per_s"] / gemm["fp32"]
+        if "bf16" in gemm and "-bf16" in path:
+            row["fraction_of_bf16_gemm_peak"] = row["gflops_per_s"] / gemm["bf16"]
 
     reference_optimizer = torch.optim.Adam(diffusion.parameters(), lr=2e-4, foreach=False)  # the per-tensor loop
     trainer_optimizer = make_adam(diffusion.parameters(), 2e-4, DEVICE)  # the Trainer's (fused)
@@ -270,7 +288,8 @@ def profile_fastest(name: str, path: str) -> str:
     set_conv_algorithm(diffusion.model, _conv(path))
     profiler = cProfile.Profile()
     profiler.enable()
-    diffusion.sample(conditions, generator(0), sampler=kind, steps=steps, guide=guide)
+    with torch.autocast(DEVICE.type, dtype=torch.bfloat16, enabled="-bf16" in path):
+        diffusion.sample(conditions, generator(0), sampler=kind, steps=steps, guide=guide)
     profiler.disable()
     stream = io.StringIO()
     pstats.Stats(profiler, stream=stream).sort_stats("tottime").print_stats(8)
@@ -298,7 +317,7 @@ def main() -> None:
           + ", ".join(f"{k} {v:.0f} GFLOP/s" for k, v in gemm.items()))  # fmt: skip
     results = []
     for name in args.settings:
-        result = measure(name, args.repeats, gemm["fp32"], args.all_bf16, not args.no_compile)
+        result = measure(name, args.repeats, gemm, args.all_bf16, not args.no_compile)
         results.append(result)
         print(f"\n{name} ({result['parameters']:,} parameters, {result['candidates']} candidates)")
         print(f"  {'path':20s} {'ms':>9s} {'speed-up':>9s} {'GFLOP/s':>8s} {'of GEMM':>8s}")

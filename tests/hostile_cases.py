@@ -427,6 +427,20 @@ def _quickstart_ddpm_with_steps(ws, fx):
     return ["quickstart", "--out", str(ws / "q"), "--sampler", "ddpm", "--sampling-steps", "8"]
 
 
+def _quickstart_unknown_precision(ws, fx):
+    return ["quickstart", "--out", str(ws / "q"), "--precision", "fp16"]
+
+
+def _experiment_unknown_precision(ws, fx):
+    return ["experiment", "maze2d", "--preset", "tiny", "--precision", "fp16", "--out", str(ws / "x")]
+
+
+def _collect_unknown_precision(ws, fx):
+    run = copy_run(ws, fx)
+    return ["decisions", "collect", "--checkpoint", str(run), "--n", "8", "--out", str(ws / "d.safetensors"),
+            "--precision", "half"]  # fmt: skip
+
+
 def _experiment_into_a_user_folder(ws, fx):
     return ["experiment", "maze2d", "--preset", "tiny", "--out", str(victim(ws)), "--runs", str(ws / "runs")]
 
@@ -582,6 +596,9 @@ CASES: dict[str, Builder] = {
         _quickstart_duplicate_seeds,
         _quickstart_ddpm_with_steps,
         _quickstart_unknown_maze,
+        _quickstart_unknown_precision,
+        _experiment_unknown_precision,
+        _collect_unknown_precision,
         _warm_start_from_nothing,
         _quickstart_maze_without_shipped_models,
         _experiment_into_a_user_folder,

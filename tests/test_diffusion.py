@@ -190,12 +190,28 @@ def test_precision_auto_follows_the_hardware(monkeypatch):
 
     cpu = torch.device("cpu")
     monkeypatch.setattr(hardware, "cpu_flags", lambda: frozenset({"avx2", "fma"}))
-    assert hardware.resolve_precision("auto", cpu) == "fp32"  # AVX2 only: bf16 is emulated there, 16x slower
+    assert hardware.resolve_precision("auto", cpu, quality_checked=True) == "fp32"  # AVX2: bf16 emulated, 16x slower
     monkeypatch.setattr(hardware, "cpu_flags", lambda: frozenset({"avx512f", "amx_bf16"}))
-    assert hardware.resolve_precision("auto", cpu) == "bf16"
-    assert hardware.resolve_precision("fp32", cpu) == "fp32" and hardware.resolve_precision("bf16", cpu) == "bf16"
+    assert hardware.resolve_precision("auto", cpu, quality_checked=True) == "bf16"
+    assert hardware.resolve_precision("auto", cpu, quality_checked=False) == "fp32"  # no quality check: fp32
+    for explicit in ("fp32", "bf16"):  # an explicit choice is kept, checked or not
+        assert hardware.resolve_precision(explicit, cpu, quality_checked=False) == explicit
     with pytest.raises(ConfigError, match="unknown precision 'fp16'"):
-        hardware.resolve_precision("fp16", cpu)
+        hardware.resolve_precision("fp16", cpu, quality_checked=True)
+
+
+def test_precision_auto_needs_the_tasks_bf16_check(monkeypatch):
+    import dataclasses
+
+    import rediffuser.hardware as hardware
+    from rediffuser.tasks import get_task
+
+    monkeypatch.setattr(hardware, "cpu_flags", lambda: frozenset({"avx512f", "amx_bf16"}))
+    task = dataclasses.replace(get_task("hopper"), bf16_checks={"planning": "results/some-check.json"})
+    assert task.precision("auto", "cpu", use="planning") == "bf16"
+    assert task.precision("auto", "cpu", use="training") == "fp32"  # checked for planning only
+    unchecked = dataclasses.replace(task, bf16_checks={})
+    assert unchecked.precision("auto", "cpu", use="planning") == "fp32"
 
 
 def test_bf16_planning_keeps_conditions_exact_and_stays_close_to_fp32():

@@ -189,3 +189,26 @@ def test_fall_warning_ranks_the_steps_before_a_fall():
     assert fall_warning(confidences, [4, 4], [False, False])["auroc"] is None  # no fall: nothing to predict
     with pytest.raises(ConfigError, match="has 4 confidences"):
         fall_warning(confidences, [5, 4], [True, False])
+
+
+def test_build_planner_resolves_auto_precision_with_the_tasks_bf16_check(umaze_run, monkeypatch):
+    import dataclasses
+
+    import rediffuser.evaluation.loading as loading
+    import rediffuser.hardware as hardware
+    from rediffuser.planning.options import PlannerOptions
+    from rediffuser.tasks import get_task
+
+    monkeypatch.setattr(hardware, "cpu_flags", lambda: frozenset({"avx512f", "amx_bf16"}))  # bf16 hardware
+    task = get_task("maze2d-umaze")
+    auto = PlannerOptions(precision="auto")
+    for checks, expected in (({}, "fp32"), ({"planning": "a-check.json"}, "bf16"), ({"training": "t.json"}, "fp32")):
+        checked = dataclasses.replace(task, bf16_checks=checks)
+        monkeypatch.setattr(loading, "task_of_env", lambda env, checked=checked: checked)
+        planner = build_planner("diffuser", umaze_run / "run", "maze2d-umaze-v1", torch.device("cpu"), auto)
+        assert planner.describe()["precision"] == expected, checks
+    checked = dataclasses.replace(task, bf16_checks={"planning": "a-check.json"})
+    monkeypatch.setattr(loading, "task_of_env", lambda env: checked)
+    monkeypatch.setattr(hardware, "cpu_flags", lambda: frozenset({"avx2"}))  # emulated bf16: auto stays fp32
+    planner = build_planner("diffuser", umaze_run / "run", "maze2d-umaze-v1", torch.device("cpu"), auto)
+    assert planner.describe()["precision"] == "fp32"

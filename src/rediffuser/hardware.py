@@ -2,8 +2,9 @@
 
 bf16 autocast pays only where the hardware computes in bf16 (CPUs with AMX or AVX-512-BF16, CUDA GPUs with bf16
 support); elsewhere PyTorch emulates it and it is many times *slower* than fp32 (16x on an AVX2-only AMD EPYC).
-``auto`` therefore picks bf16 only on such hardware. Model weights, optimizer state and the values returned to
-the caller stay fp32 in every case.
+``auto`` therefore picks bf16 only on such hardware, and only for a task whose bf16 quality was measured against
+fp32 and passed (``Task.bf16_checks``: the committed comparison files). Model weights, optimizer state and the
+values returned to the caller stay fp32 in every case.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from rediffuser.errors import ConfigError
 PRECISIONS = ("auto", "fp32", "bf16")
 PRECISION_HELP = (
     "fp32, bf16 (autocast; fp32 weights and results) or auto: bf16 only where the hardware computes it natively "
-    "(AMX / AVX-512-BF16 CPUs, bf16-capable GPUs), else fp32."
+    "(AMX / AVX-512-BF16 CPUs, bf16-capable GPUs) and the task's bf16 quality check passed, else fp32."
 )
 
 
@@ -57,12 +58,19 @@ def native_bf16(device: torch.device) -> bool:
     return bool({"amx_bf16", "avx512_bf16"} & cpu_flags())
 
 
-def resolve_precision(precision: str, device: torch.device | str) -> str:
-    """``fp32`` or ``bf16`` for ``precision`` (``auto`` decided by :func:`native_bf16`)."""
+def check_precision(precision: str) -> str:
+    """``precision`` if it is one of :data:`PRECISIONS`, else a :class:`ConfigError` naming the choices."""
     if precision not in PRECISIONS:
-        raise ConfigError(f"unknown precision '{precision}'; choose one of {', '.join(PRECISIONS)}")
+        raise ConfigError(f"unknown --precision '{precision}'; choose one of {', '.join(PRECISIONS)}")
+    return precision
+
+
+def resolve_precision(precision: str, device: torch.device | str, quality_checked: bool) -> str:
+    """``fp32`` or ``bf16`` for ``precision``: ``auto`` is bf16 only where :func:`native_bf16` holds and
+    ``quality_checked`` (the task's bf16 result matched fp32's; see ``Task.bf16_checks``)."""
+    check_precision(precision)
     if precision == "auto":
-        return "bf16" if native_bf16(torch.device(device)) else "fp32"
+        return "bf16" if quality_checked and native_bf16(torch.device(device)) else "fp32"
     return precision
 
 

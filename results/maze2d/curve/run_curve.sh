@@ -5,6 +5,7 @@
 # results/maze2d/curve/MAZE/checkpoint-latest (a few MB, committed), so that a later session whose runs/ is gone
 # warm-starts from it (--init-from; fresh optimizer, recorded in the checkpoint's meta as initialized_from).
 # Needs the dataset (rediffuser data generate maze2d-MAZE, about 15 s per 1M transitions).
+# PRECISION=bf16 trains with bf16 autocast (fp32 weights; pays on AMX / AVX-512-BF16 CPUs); evaluation stays fp32.
 # Usage: bash results/maze2d/curve/run_curve.sh medium 30000 40000 ...   (commit MAZE/ after each point)
 set -euo pipefail
 MAZE=$1; shift
@@ -21,7 +22,7 @@ if [ "$BASE" -gt 0 ]; then INIT=(--init-from "$LATEST"); fi
 for total in "$@"; do
     if [ "$total" -le "$BASE" ]; then echo "skip $total (the run starts at $BASE)"; continue; fi
     rediffuser train diffuser --dataset "maze2d-$MAZE-v1" --preset quick --steps $((total - BASE)) --out "$RUN" \
-        --no-progress "${INIT[@]}"
+        --precision "${PRECISION:-fp32}" --no-progress "${INIT[@]}"
     copy=runs/maze2d-curve/$MAZE-step$total
     rediffuser export --checkpoint "$RUN" --out "$copy"
     rediffuser eval --checkpoint "$copy" --env "maze2d-$MAZE-v1" --seeds 0 --episodes "${EPISODES:-100}" --sampler ddim \

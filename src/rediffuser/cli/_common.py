@@ -111,6 +111,9 @@ TaskOption = Annotated[
     ),
 ]
 PrecisionOption = Annotated[str, typer.Option("--precision", help=PRECISION_HELP)]
+PresetPrecisionOption = Annotated[
+    str | None, typer.Option("--precision", help=f"{PRECISION_HELP} Default: the preset's (fp32).")
+]
 InitFromOption = Annotated[
     str | None,
     typer.Option(

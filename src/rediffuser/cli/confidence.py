@@ -20,6 +20,7 @@ from rediffuser.cli._common import (
     DeviceOption,
     HorizonGapOption,
     POption,
+    PrecisionOption,
     ProgressOption,
     SamplerOption,
     SamplesPerHorizonOption,
@@ -50,15 +51,26 @@ SeedOption = Annotated[int, typer.Option("--seed", help="Seed of the random task
 
 
 def _diffuser(
-    checkpoint: Path, device: str, sampler: str, steps: int | None, value: Path | None = None
+    checkpoint: Path, device: str, sampler: str, steps: int | None, value: Path | None = None, precision: str = "fp32"
 ) -> tuple[DiffuserPlanner, dict[str, Any]]:
     """The Diffuser planner of a checkpoint (value-guided with ``value``), and the checkpoint's metadata."""
+    from rediffuser.tasks import get_task
+
+    options = PlannerOptions(sampler=sampler, steps=steps, value=value, precision=precision)  # checked first
     torch_device = pick_device(device)
     diffusion, meta = load_diffusion_model(checkpoint, torch_device)
     normalizer = normalizer_from_dict(meta["normalizer"])
-    options = PlannerOptions(sampler=sampler, steps=steps, value=value)
     guide = None if value is None else value_guide(value, meta, options, torch_device)
-    return DiffuserPlanner(diffusion, normalizer, sampler=sampler, steps=steps, guide=guide), meta  # type: ignore[arg-type]
+    resolved = get_task(meta["task"]).precision(precision, torch_device, use="planning")
+    planner = DiffuserPlanner(
+        diffusion,
+        normalizer,
+        sampler=sampler,  # type: ignore[arg-type]
+        steps=steps,
+        guide=guide,
+        precision=resolved,
+    )
+    return planner, meta
 
 
 @decisions_app.command("collect")
@@ -85,6 +97,7 @@ def collect(
     seed: SeedOption = 0,
     sampler: SamplerOption = "ddpm",
     sampling_steps: StepsOption = None,
+    precision: PrecisionOption = "fp32",
     device: DeviceOption = "auto",
     progress: ProgressOption = True,
 ) -> None:
@@ -94,7 +107,7 @@ def collect(
     from rediffuser.tasks import get_task
 
     out = claim_output(out, DECISIONS)
-    planner, meta = _diffuser(checkpoint, device, sampler, sampling_steps, value)
+    planner, meta = _diffuser(checkpoint, device, sampler, sampling_steps, value, precision)
     if samples_per_condition is None:
         samples_per_condition = get_task(meta["task"]).confidence.collect_samples
     generator = torch.Generator().manual_seed(seed)

@@ -9,11 +9,12 @@ from typing import Annotated, Any
 import typer
 
 from rediffuser.cli._app import experiment_app
-from rediffuser.cli._common import DeviceOption, ProgressOption, unique_seeds
+from rediffuser.cli._common import DeviceOption, PresetPrecisionOption, ProgressOption, unique_seeds
 from rediffuser.experiments import kuka as kuka_experiment
 from rediffuser.experiments import locomotion as locomotion_experiment
 from rediffuser.experiments import maze2d as maze2d_experiment
 from rediffuser.experiments._ranks import is_writer
+from rediffuser.hardware import check_precision
 from rediffuser.outputs import EXPERIMENT, claim_output
 from rediffuser.training.trainer import setup_device
 
@@ -42,6 +43,7 @@ def maze2d(
             help="Results folder (per-seed JSON, tables, figures). Default: results/maze2d/experiment-<preset>.",
         ),
     ] = None,
+    precision: PresetPrecisionOption = None,
     runs: RunsOption = Path("runs"),
     device: DeviceOption = "auto",
     progress: ProgressOption = True,
@@ -55,6 +57,7 @@ def maze2d(
         "sampler": sampler,
         "sampling_steps": sampling_steps,
         "decisions": decisions,
+        "precision": precision,
     }
     run_experiment_command(maze2d_experiment, "maze2d", preset, out, runs, device, progress, changes)
 
@@ -74,13 +77,14 @@ def locomotion(
         Path | None,
         typer.Option("--out", help="Results folder. Default: results/locomotion/experiment-<preset>."),
     ] = None,
+    precision: PresetPrecisionOption = None,
     runs: RunsOption = Path("runs"),
     device: DeviceOption = "auto",
     progress: ProgressOption = True,
 ) -> None:
     """Diffuser vs ReDiffuser (value-embedded planning) on paired episodes: Table 3 beside the published columns."""
     changes = {"datasets": datasets, "episodes": episodes, "candidates": candidates}
-    changes |= {"seeds": seeds, "sampler": sampler, "sampling_steps": sampling_steps}
+    changes |= {"seeds": seeds, "sampler": sampler, "sampling_steps": sampling_steps, "precision": precision}
     run_experiment_command(locomotion_experiment, "locomotion", preset, out, runs, device, progress, changes)
 
 
@@ -98,6 +102,7 @@ def kuka(
     out: Annotated[
         Path | None, typer.Option("--out", help="Results folder. Default: results/kuka/experiment-<preset>.")
     ] = None,
+    precision: PresetPrecisionOption = None,
     runs: RunsOption = Path("runs"),
     device: DeviceOption = "auto",
     progress: ProgressOption = True,
@@ -105,7 +110,7 @@ def kuka(
     """Diffuser vs ReDiffuser with naive confidence on paired stacking episodes: Table 1's KUKA row and Table 4's
     beta ablation beside the published numbers."""
     changes = {"episodes": episodes, "betas": betas, "decisions": decisions}
-    changes |= {"seeds": seeds, "sampler": sampler, "sampling_steps": sampling_steps}
+    changes |= {"seeds": seeds, "sampler": sampler, "sampling_steps": sampling_steps, "precision": precision}
     run_experiment_command(kuka_experiment, "kuka", preset, out, runs, device, progress, changes)
 
 
@@ -118,6 +123,8 @@ def run_experiment_command(
     out = claim_output(out or Path("results") / family / f"experiment-{preset}", EXPERIMENT)
     if changes.get("seeds"):
         unique_seeds(changes["seeds"])
+    if changes.get("precision"):
+        check_precision(changes["precision"])
     config = with_changes(module.experiment_preset(preset), changes)
     torch_device = setup_device(device)  # under torchrun: the process group (models train data-parallel)
     module.run_experiment(preset, out, runs, torch_device, config, progress and is_writer())

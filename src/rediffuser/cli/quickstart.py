@@ -16,7 +16,7 @@ import typer
 from rediffuser._io import write_json_atomic
 from rediffuser.assets import SHIPPED, shipped_checkpoint
 from rediffuser.cli._app import app
-from rediffuser.cli._common import ConvOption, DeviceOption, ProgressOption, unique_seeds
+from rediffuser.cli._common import ConvOption, DeviceOption, PrecisionOption, ProgressOption, unique_seeds
 from rediffuser.confidence import collect_decisions, confidence_preset, train_confidence
 from rediffuser.data.hdf5 import load_d4rl
 from rediffuser.data.registry import resolve_dataset
@@ -115,6 +115,7 @@ def quickstart(
     ] = None,
     diffuser_only: Annotated[bool, typer.Option("--diffuser-only", help="Skip the ReDiffuser evaluation.")] = False,
     conv: ConvOption = "auto",
+    precision: PrecisionOption = "auto",
     device: DeviceOption = "auto",
     progress: ProgressOption = True,
 ) -> None:
@@ -135,7 +136,7 @@ def quickstart(
     if sampler == "ddpm" and sampling_steps is not None:
         raise ConfigError("--sampling-steps applies to the ddim and dpm++2m samplers; drop it or pass --sampler ddim")
     steps = sampling_steps or QUICKSTART_STEPS.get(sampler)
-    PlannerOptions(sampler=sampler, steps=steps, conv=conv)  # every option checked before any work
+    PlannerOptions(sampler=sampler, steps=steps, conv=conv, precision=precision)  # every option checked before any work
     dataset_path = resolve_dataset(env, progress=progress)
     torch_device = pick_device(device)
     if shipped is None:
@@ -144,7 +145,7 @@ def quickstart(
         diffuser_dir, confidence_dir = shipped
     typer.echo(f"dataset: {dataset_path}\ndiffuser: {diffuser_dir}\nconfidence: {confidence_dir}")
     results = []
-    options = PlannerOptions(sampler=sampler, steps=steps, confidence=confidence_dir, conv=conv)
+    options = PlannerOptions(sampler=sampler, steps=steps, confidence=confidence_dir, conv=conv, precision=precision)
     for name in names:
         planner = build_planner(name, diffuser_dir, env, torch_device, options)
         result = evaluate_maze2d(planner, env, episodes, seeds, progress=progress, plot_path=out / f"{name}.png")

@@ -21,9 +21,9 @@ from rediffuser.cli._common import (
     task_goal,
 )
 from rediffuser.config import DiffuserConfig, ValueConfig, apply_overrides
-from rediffuser.hardware import resolve_precision
 from rediffuser.outputs import TRAINING_RUN, claim_output
 from rediffuser.presets import PRESETS, diffuser_preset, task_of, value_preset
+from rediffuser.tasks import get_task
 from rediffuser.training.runs import TrainingRun, prepare_diffuser_run, prepare_value_run
 from rediffuser.training.trainer import Trainer, pick_device, setup_device
 
@@ -43,13 +43,20 @@ TensorboardOption = Annotated[bool, typer.Option("--tensorboard", help="Also log
 
 
 def _configure(
-    config, steps: int | None, seed: int | None, overrides: list[str], precision: str, compile_: bool, device: str
+    config,
+    task: str,
+    steps: int | None,
+    seed: int | None,
+    overrides: list[str],
+    precision: str,
+    compile_: bool,
+    device: str,
 ):
     extra = [f"train.steps={steps}"] if steps is not None else []
     extra += [f"train.seed={seed}"] if seed is not None else []
     if precision != "fp32" or compile_:  # fp32 eager leaves the preset (and any --set) as it is
-        extra += [f"train.bf16={resolve_precision(precision, pick_device(device)) == 'bf16'}"]
-        extra += [f"train.compile={compile_}"]
+        resolved = get_task(task).precision(precision, pick_device(device), use="training")
+        extra += [f"train.bf16={resolved == 'bf16'}", f"train.compile={compile_}"]
     return apply_overrides(config, list(overrides) + extra)
 
 
@@ -71,7 +78,7 @@ def train_diffuser(
 ) -> None:
     """Train the Diffuser trajectory model (temporal U-Net, cosine-schedule Gaussian diffusion, EMA)."""
     task = task or task_of(dataset)
-    config = _configure(diffuser_preset(task, preset), steps, seed, overrides or [], precision, compile_, device)
+    config = _configure(diffuser_preset(task, preset), task, steps, seed, overrides or [], precision, compile_, device)
     out = claim_output(out or Path("runs") / f"{task}-{preset}-diffuser", TRAINING_RUN)
     data, name = open_dataset(dataset, progress)
     goal = task_goal(task)
@@ -103,7 +110,7 @@ def train_value(
 ) -> None:
     """Train the value function J(x_t, t) on noisy trajectories (for value-guided sampling)."""
     task = task or task_of(dataset)
-    config = _configure(value_preset(task, preset), steps, seed, overrides or [], precision, compile_, device)
+    config = _configure(value_preset(task, preset), task, steps, seed, overrides or [], precision, compile_, device)
     out = claim_output(out or Path("runs") / f"{task}-{preset}-value", TRAINING_RUN)
     data, name = open_dataset(dataset, progress)
     goal = task_goal(task)
@@ -128,7 +135,7 @@ def train_bc(
 ) -> None:
     """Train the behaviour-cloning baseline (MLP, tanh actions, MSE to the dataset's actions)."""
     task = task or task_of(dataset)
-    config = _configure(bc_preset(preset), steps, seed, overrides or [], precision, compile_, device)
+    config = _configure(bc_preset(preset), task, steps, seed, overrides or [], precision, compile_, device)
     out = claim_output(out or Path("runs") / f"{task}-{preset}-bc", TRAINING_RUN)
     data, name = open_dataset(dataset, progress)
     trainer = prepare_bc_run(data, name, task, config, out, setup_device(device), progress, tensorboard)

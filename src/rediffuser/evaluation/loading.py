@@ -88,7 +88,7 @@ def build_planner(
         sampler=options.sampler,  # type: ignore[arg-type]
         steps=options.steps,
         guide=guide,
-        precision=options.precision,
+        precision=task.precision(options.precision, device, use="planning"),
         conv=options.conv,
     )
     if planner == "diffuser":

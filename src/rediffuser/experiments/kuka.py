@@ -68,6 +68,11 @@ class KukaExperimentConfig:
     episodes: int = doc(20, "paired episodes per seed and beta (the paper: 100 for Diffuser, 500 for ReDiffuser)")
     sampler: str = doc("ddim", "sampler of every plan: ddpm (the reference), ddim or dpm++2m")
     sampling_steps: int | None = doc(10, "model calls of ddim / dpm++2m")
+    precision: str = doc(
+        "fp32",
+        "precision of the planners' sampling and scoring: fp32, bf16 or auto (bf16 where the hardware computes it "
+        "and the task's bf16 check passed); the models the experiment trains stay fp32",
+    )
     decisions: int = doc(3072, "historical decisions, a multiple of 3 (the paper's 49,152)")
     samples_per_horizon: int = doc(8, "ReDiffuser's plans per horizon (the paper's 8)")
     betas: tuple[float, ...] = doc((0.0, 4.0, 20.0), "the ablation's betas; 0 = Diffuser, 20 = the paper's ReDiffuser")
@@ -133,7 +138,9 @@ def ensure_models(
         data = load_d4rl(training_data(config, progress))
         run = prepare_diffuser_run(data, DATASET, task.name, diffuser_config, diffuser_dir, device, progress=progress)
         run.trainer.fit()
-    options = PlannerOptions(sampler=config.sampler, steps=config.sampling_steps, candidates=1)
+    options = PlannerOptions(
+        sampler=config.sampler, steps=config.sampling_steps, candidates=1, precision=config.precision
+    )
     diffuser = build_planner("diffuser", diffuser_dir, ENV, device, options)
     assert isinstance(diffuser, DiffuserPlanner)
     decisions = _ensure_decisions(config, diffuser, diffuser_dir, out / "decisions.safetensors", progress)
@@ -167,6 +174,8 @@ def seed_settings(config: KukaExperimentConfig, models: KukaModels) -> dict[str,
     """Everything a seed's results depend on besides the seed; stored results are reused only when it matches."""
     keys = ("episodes", "sampler", "sampling_steps", "samples_per_horizon", "betas")
     settings: dict[str, Any] = {key: getattr(config, key) for key in keys}
+    if models.diffuser.precision != "fp32":  # fp32 runs keep the settings that earlier results were stored with
+        settings["precision"] = models.diffuser.precision
     settings["decisions"] = models.decisions.fingerprint()
     for role, folder in (("diffuser", models.diffuser_dir / CHECKPOINT_DIR), ("confidence", models.confidence_dir)):
         settings[role] = hashlib.sha256((folder / "weights.safetensors").read_bytes()).hexdigest()[:16]

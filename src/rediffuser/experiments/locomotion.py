@@ -71,6 +71,11 @@ class LocomotionExperimentConfig:
     candidates: int = doc(64, "value-guided samples per decision, for both planners and the decisions")
     sampler: str = doc("ddpm", "sampler of both planners: ddpm (the reference), ddim or dpm++2m")
     sampling_steps: int | None = doc(None, "model calls of ddim / dpm++2m")
+    precision: str = doc(
+        "fp32",
+        "precision of the planners' sampling and scoring: fp32, bf16 or auto (bf16 where the hardware computes it "
+        "and the task's bf16 check passed); the models the experiment trains stay fp32",
+    )
     decisions: int = doc(4096, "historical decisions for the confidence model (the paper's 4,096)")
     keep: int = doc(4, "decisions kept per reset state, the top ones by value (the reference code 4; paper 1)")
     confidence_preset: str = doc("quick", "preset of the confidence model")
@@ -172,7 +177,11 @@ def _diffuser_planner(
     diffuser_dir: Path, value_dir: Path, task: Task, config: LocomotionExperimentConfig, device: torch.device
 ) -> DiffuserPlanner:
     options = PlannerOptions(
-        sampler=config.sampler, steps=config.sampling_steps, candidates=config.candidates, value=value_dir
+        sampler=config.sampler,
+        steps=config.sampling_steps,
+        candidates=config.candidates,
+        value=value_dir,
+        precision=config.precision,
     )
     planner = build_planner("diffuser", diffuser_dir, task.env_ids[0], device, options)
     assert isinstance(planner, DiffuserPlanner)
@@ -208,6 +217,8 @@ def seed_settings(config: LocomotionExperimentConfig, models: DatasetModels) -> 
     """Everything a seed's results depend on besides the seed; stored results are reused only when it matches."""
     keys = ("episodes", "max_episode_steps", "candidates", "sampler", "sampling_steps")
     settings: dict[str, Any] = {key: getattr(config, key) for key in keys}
+    if models.diffuser.precision != "fp32":  # fp32 runs keep the settings that earlier results were stored with
+        settings["precision"] = models.diffuser.precision
     settings["rediffuser"] = {k: models.rediffuser.describe()[k] for k in ("beta", "top_k", "selection")}
     settings["decisions"] = models.decisions.fingerprint()
     folders = {

@@ -82,6 +82,11 @@ class Maze2DExperimentConfig:
     diffuser_overrides: tuple[str, ...] = field(default=(), metadata={"help": "overrides of the Diffuser preset"})
     sampler: str = doc("ddpm", "sampler of every planner and of the decision collection: ddpm or ddim")
     sampling_steps: int | None = doc(None, "steps of the ddim sampler")
+    precision: str = doc(
+        "fp32",
+        "precision of the planners' sampling and scoring: fp32, bf16 or auto (bf16 where the hardware computes it "
+        "and the task's bf16 check passed); the models the experiment trains stay fp32",
+    )
     dataset_size: int | None = doc(None, "transitions of the training dataset (default: D4RL's size, cached)")
 
 
@@ -123,7 +128,7 @@ class MazeModels:
 def _diffuser_planner(
     diffuser_dir: Path, maze: str, config: Maze2DExperimentConfig, device: torch.device
 ) -> DiffuserPlanner:
-    options = PlannerOptions(sampler=config.sampler, steps=config.sampling_steps)
+    options = PlannerOptions(sampler=config.sampler, steps=config.sampling_steps, precision=config.precision)
     planner = build_planner("diffuser", diffuser_dir, env_name_for(maze), device, options)
     assert isinstance(planner, DiffuserPlanner)
     return planner
@@ -237,6 +242,9 @@ def seed_settings(config: Maze2DExperimentConfig, models: MazeModels) -> dict[st
         "sampling_steps",
     )
     settings: dict[str, Any] = {key: getattr(config, key) for key in keys}
+    precision = models.rediffuser.diffuser.precision
+    if precision != "fp32":  # fp32 runs keep the settings that earlier results were stored with
+        settings["precision"] = precision
     settings["decisions"] = models.decisions.fingerprint()
     weights = (models.confidence_dir / "weights.safetensors").read_bytes()
     settings["confidence"] = hashlib.sha256(weights).hexdigest()[:16]

@@ -27,7 +27,8 @@ class DiffuserPlanner:
         sampler: ``"ddpm"`` or ``"ddim"``; ``steps`` for DDIM.
         horizon: planning horizon (default: the training horizon).
         guide: value guidance settings (locomotion).
-        precision: ``fp32`` or ``bf16`` (autocast while sampling; results are fp32).
+        precision: ``fp32`` or ``bf16`` (autocast while sampling; results are fp32); ``auto`` is fp32 here, where no
+            task's bf16 check is known (:func:`rediffuser.evaluation.loading.build_planner` resolves it per task).
         conv: the denoiser's convolution algorithm, ``direct``, ``winograd`` or ``auto``
             (:func:`~rediffuser.diffusion.networks.resolve_conv_algorithm`); the resolved one is recorded.
     """
@@ -56,7 +57,7 @@ class DiffuserPlanner:
         self.steps = steps
         self.horizon = diffusion.horizon if horizon is None else horizon
         self.guide = guide
-        self.precision = resolve_precision(precision, self.device)
+        self.precision = resolve_precision(precision, self.device, quality_checked=False)  # no task known here
         self.conv = resolve_conv_algorithm(conv, self.device)  # set on the (possibly shared) model at every call
         diffusion.timesteps(sampler, steps)  # validate the sampler settings up front
 

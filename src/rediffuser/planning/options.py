@@ -10,7 +10,7 @@ from typing import Any
 from rediffuser.diffusion.gaussian import SAMPLERS
 from rediffuser.diffusion.networks import CONV_ALGORITHMS
 from rediffuser.errors import ConfigError
-from rediffuser.hardware import PRECISIONS
+from rediffuser.hardware import check_precision
 from rediffuser.planning.selection import SELECTIONS, check_beta
 from rediffuser.tasks import Task
 
@@ -89,8 +89,7 @@ class PlannerOptions:
             raise ConfigError(f"unknown sampler '{self.sampler}'; choose one of {', '.join(SAMPLERS)}")
         if self.steps is not None and self.steps < 1:
             raise ConfigError(f"--sampling-steps must be at least 1, got {self.steps}")
-        if self.precision not in PRECISIONS:
-            raise ConfigError(f"unknown --precision '{self.precision}'; choose one of {', '.join(PRECISIONS)}")
+        check_precision(self.precision)
         if self.conv not in CONV_ALGORITHMS:
             raise ConfigError(f"unknown --conv '{self.conv}'; choose one of {', '.join(CONV_ALGORITHMS)}")
         if self.candidates < 1:

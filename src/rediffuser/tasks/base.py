@@ -17,10 +17,13 @@ import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from rediffuser.config import DiffuserConfig, TrainConfig, ValueConfig
 from rediffuser.errors import ConfigError
+
+if TYPE_CHECKING:
+    import torch
 
 PRESETS = ("paper", "quick", "tiny")
 Conditioning = Literal["goal", "first_state"]
@@ -164,6 +167,8 @@ class Task:
         fixed_goal: entry point ``module:callable`` of the task's fixed goal ``(x, y)`` (``(task) -> array``),
             where its datasets are re-segmented at the goal (Maze2D); ``None`` elsewhere.
         planning: per dataset level (``"*"``: every level) the published planning settings.
+        bf16_checks: per use (``"planning"``, ``"training"``) the committed file whose fp32 / bf16 comparison on
+            this task passed its bound; ``--precision auto`` picks bf16 for that use only where one is named.
     """
 
     name: str
@@ -183,6 +188,14 @@ class Task:
     value_steps: Mapping[str, int] = field(default_factory=lambda: {"paper": 200_000, "quick": 10_000, "tiny": 200})
     fixed_goal: str | None = None
     planning: Mapping[str, PlanningDefaults] = field(default_factory=dict)
+    bf16_checks: Mapping[str, str] = field(default_factory=dict)
+
+    def precision(self, precision: str, device: torch.device | str, use: str) -> str:
+        """``fp32`` or ``bf16`` for ``precision`` when this task is planned (``use="planning"``) or trained
+        (``"training"``): ``auto`` picks bf16 only on bf16 hardware and where :attr:`bf16_checks` names a check."""
+        from rediffuser.hardware import resolve_precision
+
+        return resolve_precision(precision, device, quality_checked=use in self.bf16_checks)
 
     def planning_defaults(self, dataset_name: str) -> PlanningDefaults:
         """The published planning settings for the dataset ``dataset_name`` (by its level; else the task's)."""
