@@ -3,8 +3,9 @@ ran the same checkpoints on the same seeds and episodes, one file per path.
 
 Each pair is ``BASE=OTHER`` (two ``rediffuser eval`` result files). For every pair it reports both means, the
 paired difference with its standard error (:func:`rediffuser.evaluation.results.paired_gain`), how many episodes
-scored exactly the same, the largest per-episode difference, and the time per decision of each file, and says
-whether the difference is within ``--tolerance`` normalized points (the issue's bound: 1 point).
+scored exactly the same, the largest per-episode difference, and each file's time per decision and CPU (speed is
+compared by ``diffuser_speed.py`` in one run, not here), and says whether the difference is within ``--tolerance``
+normalized points (the issue's bound: 1 point).
 
     python benchmarks/paired_quality.py results/maze2d/diffuser-quick-umaze-single.json=\\
         results/maze2d/diffuser-quick-umaze-single-bf16.json --out benchmarks/results/bf16_quality_umaze.json
@@ -47,8 +48,11 @@ def compare(base_path: Path, other_path: Path, tolerance: float) -> dict:
         "episodes": int(differences.size),
         "episodes_scoring_the_same": int(np.sum(np.abs(differences) < 1e-9)),
         "largest_episode_difference": float(np.max(np.abs(differences))),
+        # wall times are each file's own machine's (compare speed with diffuser_speed.py, in one run)
         "base_seconds_per_decision": base["timing"]["seconds_per_decision"],
         "other_seconds_per_decision": other["timing"]["seconds_per_decision"],
+        "base_cpu": base.get("machine", {}).get("cpu"),
+        "other_cpu": other.get("machine", {}).get("cpu"),
         "tolerance_points": tolerance,
         "within_tolerance": abs(gain["gain"]) <= tolerance,
     }
@@ -71,8 +75,7 @@ def main() -> None:
             f"{Path(other).name}: {row['base_mean']:.1f} -> {row['other_mean']:.1f}, paired "
             f"{row['paired_difference']:+.2f} ± {row['paired_difference_sem']:.2f}, "
             f"{row['episodes_scoring_the_same']} / {row['episodes']} episodes the same, "
-            f"{row['base_seconds_per_decision'] * 1000:.0f} -> {row['other_seconds_per_decision'] * 1000:.0f} ms "
-            f"per decision, within {args.tolerance} point: {row['within_tolerance']}"
+            f"within {args.tolerance} point: {row['within_tolerance']}"
         )
     command = "python benchmarks/paired_quality.py " + " ".join(args.pairs) + f" --tolerance {args.tolerance}"
     write_result(args.out, {"command": command + f" --out {args.out}", "comparisons": rows})

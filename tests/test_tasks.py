@@ -383,3 +383,21 @@ def test_the_shipped_hopper_models_load_by_name_and_pair():
     assert plans[0].actions.shape == (32, 3) and plans[0].values.shape == (4,)
     with pytest.raises(CheckpointError, match="no shipped checkpoint 'nothing'"):
         resolve_checkpoint_dir("shipped:nothing")
+
+
+def test_every_bf16_check_names_a_committed_comparison_that_passed():
+    import json
+    from pathlib import Path
+
+    from rediffuser.tasks import get_task, task_names
+
+    root = Path(__file__).resolve().parents[1]
+    named = 0
+    for task in map(get_task, task_names()):
+        for use, file in task.bf16_checks.items():
+            assert use in ("planning", "training"), (task.name, use)
+            payload = json.loads((root / file).read_text())
+            rows = payload.get("comparisons") or [payload["comparison"]]
+            assert all(row["within_tolerance"] for row in rows), (task.name, file)
+            named += 1
+    assert named >= 1

@@ -6,6 +6,7 @@
 # dataset's published guide settings, the shipped quick value model) and value-ranked without guidance
 # (--guide-scale 0), DPM-Solver++(2M) 5 steps, 64 candidates, replanning at every step.
 # Needs the dataset (rediffuser data generate hopper-medium-v2, ~10 minutes on one core).
+# PRECISION=bf16 trains with bf16 autocast (fp32 weights; pays on AMX / AVX-512-BF16 CPUs); evaluation stays fp32.
 # Usage: bash results/locomotion/curve/run_curve.sh 20000 40000 ...   (one core: OMP_NUM_THREADS=1 taskset -c 0 ...)
 set -euo pipefail
 RUN=runs/hopper-medium-v2-quick-diffuser-warm
@@ -13,7 +14,7 @@ VALUE=src/rediffuser/assets/checkpoints/hopper-medium-quick-value
 OUT=results/locomotion/curve
 for steps in "$@"; do
     rediffuser train diffuser --dataset hopper-medium-v2 --preset quick --steps "$steps" --out "$RUN" --no-progress \
-        --init-from shipped:hopper-medium-quick-diffuser
+        --precision "${PRECISION:-fp32}" --init-from shipped:hopper-medium-quick-diffuser
     total=$((steps + 20000))
     rediffuser export --checkpoint "$RUN" --out "runs/hopper-curve/step$total"
     E="rediffuser eval --checkpoint runs/hopper-curve/step$total --value $VALUE --planner diffuser --env hopper-medium-v2

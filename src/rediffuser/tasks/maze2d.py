@@ -20,6 +20,9 @@ BOXES = {"umaze": ((0.5, 3.5), (0.5, 3.5)), "medium": ((0.5, 6.5), (0.5, 6.5)), 
 OUTPUT_DIMS = {"umaze": 240, "medium": 336, "large": 384}
 PAPER_DECISIONS = {"umaze": 262_144, "medium": 524_288, "large": 1_048_576}
 PAPER_P = {"umaze": 0.2, "medium": 0.4, "large": 0.6}
+# bf16 checks that passed (Task.bf16_checks): the committed fp32 / bf16 comparison of each use. Planning on umaze:
+# the shipped models, DDPM, DPM-Solver++(2M) 4 and ReDiffuser, 3 x 300 paired episodes, all within 0.2 points.
+BF16_CHECKS = {"umaze": {"planning": "benchmarks/results/bf16_quality_umaze.json"}}
 # (ref_min, ref_max) of D4RL's normalised score, raw return = sum of rewards over a full episode.
 REF_SCORES: dict[str, tuple[float, float]] = {
     "maze2d-umaze-v1": (23.85, 161.86),
@@ -101,6 +104,7 @@ def _maze_task(maze: str) -> Task:
         presets="rediffuser.tasks.maze2d:maze2d_preset",
         published=PUBLISHED[maze],
         fixed_goal="rediffuser.envs.maze2d:maze_goal",
+        bf16_checks=BF16_CHECKS.get(maze, {}),
     )
 
 
