@@ -21,8 +21,14 @@ OUTPUT_DIMS = {"umaze": 240, "medium": 336, "large": 384}
 PAPER_DECISIONS = {"umaze": 262_144, "medium": 524_288, "large": 1_048_576}
 PAPER_P = {"umaze": 0.2, "medium": 0.4, "large": 0.6}
 # bf16 checks that passed (Task.bf16_checks): the committed fp32 / bf16 comparison of each use. Planning on umaze:
-# the shipped models, DDPM, DPM-Solver++(2M) 4 and ReDiffuser, 3 x 300 paired episodes, all within 0.2 points.
-BF16_CHECKS = {"umaze": {"planning": "benchmarks/results/bf16_quality_umaze.json"}}
+# the shipped models, DDPM, DPM-Solver++(2M) 4 and ReDiffuser, 3 x 300 paired episodes, all within 0.2 points;
+# training on umaze: the quick preset's first 2,000 steps, logged losses within 0.05% of fp32's.
+BF16_CHECKS = {
+    "umaze": {
+        "planning": "benchmarks/results/bf16_quality_umaze.json",
+        "training": "benchmarks/results/bf16_training.json",
+    }
+}
 # (ref_min, ref_max) of D4RL's normalised score, raw return = sum of rewards over a full episode.
 REF_SCORES: dict[str, tuple[float, float]] = {
     "maze2d-umaze-v1": (23.85, 161.86),
