@@ -30,4 +30,5 @@ for total in "$@"; do
     rm -rf "$LATEST.new" && cp -r "$copy" "$LATEST.new" && echo "$total" > "$LATEST.new/STEP"
     rm -rf "$LATEST" && mv "$LATEST.new" "$LATEST"
     cp "$RUN/metrics.jsonl" "$DIR/train-metrics-from-$BASE.jsonl"
+    python results/maze2d/curve/summarize.py "$MAZE"  # curve.json and curve.png
 done
