@@ -196,7 +196,7 @@ def test_precision_auto_follows_the_hardware(monkeypatch):
     assert hardware.resolve_precision("auto", cpu, quality_checked=False) == "fp32"  # no quality check: fp32
     for explicit in ("fp32", "bf16"):  # an explicit choice is kept, checked or not
         assert hardware.resolve_precision(explicit, cpu, quality_checked=False) == explicit
-    with pytest.raises(ConfigError, match="unknown precision 'fp16'"):
+    with pytest.raises(ConfigError, match="unknown --precision 'fp16'"):
         hardware.resolve_precision("fp16", cpu, quality_checked=True)
 
 

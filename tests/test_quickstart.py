@@ -40,13 +40,14 @@ def test_shipped_checkpoint_describes_itself_and_loads():
 
 
 def test_quickstart_with_the_shipped_checkpoint_is_eval_on_the_same_episodes(tmp_path, monkeypatch, capsys):
-    """The quickstart's two results are what ``rediffuser eval`` gives for the shipped models on the same seeds."""
+    """The quickstart's two results are what ``rediffuser eval`` gives for the shipped models on the same seeds
+    with the quickstart's defaults (DPM-Solver++(2M) 4, ``--conv auto``, ``--precision auto``)."""
     monkeypatch.setattr(quickstart, "resolve_dataset", lambda name, progress=True: "x.hdf5")  # planning needs no data
     out = tmp_path / "qs"
     main(["quickstart", "--episodes", "2", "--seeds", "0", "--out", str(out), "--no-progress"])
     printed = capsys.readouterr().out
     common = ["--env", "maze2d-umaze-v1", "--episodes", "2", "--seeds", "0", "--sampler", "dpm++2m"]
-    common += ["--sampling-steps", "4", "--no-progress", "--no-plot"]
+    common += ["--sampling-steps", "4", "--conv", "auto", "--precision", "auto", "--no-progress", "--no-plot"]
     diffuser = shipped_checkpoint("maze2d-umaze-quick-diffuser")
     confidence = shipped_checkpoint("maze2d-umaze-quick-confidence")
     main(["eval", "--checkpoint", str(diffuser), *common, "--out", str(tmp_path / "d.json")])

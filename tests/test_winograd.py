@@ -46,10 +46,13 @@ def test_winograd_equals_the_direct_convolution(batch, channels, out_channels, l
     exact = F.conv1d(x, weight, bias, padding=2)
     torch.testing.assert_close(winograd_conv1d(x, weight, bias), exact, rtol=0, atol=1e-12)
     torch.testing.assert_close(winograd_conv1d(x, weight, None), exact - bias[:, None], rtol=0, atol=1e-12)
-    # in float32 its rounding error is of the direct convolution's order
+    # in float32 its rounding error stays within a small multiple of the dot products' error bound,
+    # eps * sum |x| |w| (the direct kernel's own error depends on the CPU's summation order: AVX2 vs AVX-512)
     winograd = winograd_conv1d(x.float(), weight.float(), bias.float()).double()
     direct = F.conv1d(x.float(), weight.float(), bias.float(), padding=2).double()
-    assert (winograd - exact).abs().max() <= 4 * (direct - exact).abs().max() + 1e-6
+    bound = torch.finfo(torch.float32).eps * (F.conv1d(x.abs(), weight.abs(), bias.abs(), padding=2).max())
+    assert (direct - exact).abs().max() <= 4 * bound
+    assert (winograd - exact).abs().max() <= 16 * bound
 
 
 def test_the_module_keeps_the_conv1d_state_dict_and_falls_back_where_winograd_does_not_apply():
