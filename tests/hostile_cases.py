@@ -401,6 +401,12 @@ def _confidence_from_corrupt_decisions(ws, fx):
     return ["train", "confidence", "--decisions", str(ws / "decisions.safetensors"), "--out", str(ws / "c")]
 
 
+def _confidence_in_an_unknown_precision(ws, fx):
+    shutil.copy(fx.decisions, ws / "decisions.safetensors")
+    decisions = str(ws / "decisions.safetensors")
+    return ["train", "confidence", "--decisions", decisions, "--precision", "fp8", "--out", str(ws / "c")]
+
+
 def _confidence_for_another_task(ws, fx):
     shutil.copy(fx.decisions, ws / "decisions.safetensors")
     args = ["train", "confidence", "--decisions", str(ws / "decisions.safetensors"), "--out", str(ws / "c")]
@@ -593,6 +599,7 @@ CASES: dict[str, Builder] = {
         _collect_over_a_user_file,
         _confidence_from_corrupt_decisions,
         _confidence_for_another_task,
+        _confidence_in_an_unknown_precision,
         _quickstart_duplicate_seeds,
         _quickstart_ddpm_with_steps,
         _quickstart_unknown_maze,

@@ -393,3 +393,20 @@ def test_cli_bad_input_is_one_line_and_exit_2(cli_models, tiny_run, tmp_path, ca
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1
     assert not (tmp_path / "out").exists()
+
+
+def test_train_confidence_in_bf16_records_it_and_learns_as_fp32_does(tmp_path):
+    """``train confidence --precision bf16``: the run's config says bf16 and its losses track the fp32 run's."""
+    from rediffuser.cli import main
+
+    straight_decisions(16, 16, 4).save(tmp_path / "d.safetensors")
+    histories = {}
+    for precision in ("fp32", "bf16"):
+        out = tmp_path / precision
+        main(["train", "confidence", "--decisions", str(tmp_path / "d.safetensors"), "--preset", "tiny",
+              "--precision", precision, "--out", str(out), "--no-progress"])  # fmt: skip
+        meta = json.loads((out / "checkpoint" / "meta.json").read_text())
+        assert meta["config"]["train"]["bf16"] is (precision == "bf16")
+        histories[precision] = np.asarray(meta["training"]["epoch_loss"])
+    assert histories["bf16"][-1] < histories["bf16"][0]  # it learns
+    np.testing.assert_allclose(histories["bf16"], histories["fp32"], rtol=0.05)

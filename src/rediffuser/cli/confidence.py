@@ -141,6 +141,7 @@ def train_confidence_command(
         Path | None, typer.Option("--diffuser", help="Require the decisions to come from this Diffuser checkpoint.")
     ] = None,
     overrides: Annotated[list[str] | None, typer.Option("--set", help=overrides_help(ConfidenceConfig))] = None,
+    precision: PrecisionOption = "fp32",
     device: DeviceOption = "auto",
     progress: ProgressOption = True,
 ) -> None:
@@ -151,7 +152,13 @@ def train_confidence_command(
     if diffuser is not None:
         model, meta = load_diffusion_model(diffuser)
         require_same_diffuser(data.source, diffuser_identity(model, meta), f"the decisions file {decisions}")
-    config = apply_overrides(confidence_preset(preset), overrides or [])
+    extra = []
+    if precision != "fp32":  # fp32 leaves the preset (and any --set) as it is
+        from rediffuser.tasks import get_task
+
+        resolved = get_task(data.task).precision(precision, pick_device(device), use="training")
+        extra = [f"train.bf16={resolved == 'bf16'}"]
+    config = apply_overrides(confidence_preset(preset), list(overrides or []) + extra)
     out = claim_output(out or Path("runs") / f"{data.task}-{preset}-confidence", TRAINING_RUN)
     _, history = train_confidence(data, config, out, setup_device(device), progress)
     typer.echo(f"trained for {len(history)} epochs, last loss {history[-1]:.4g}; checkpoint: {out / 'checkpoint'}")

@@ -58,6 +58,7 @@ class RNDTrainConfig:
     seed: int = doc(0, "seed of the network initialisation, the truncation horizons and the batch order")
     ema_decay: float = doc(0.0, "EMA decay of the predictor's weights (0: none, the paper's)")
     save_every_epochs: int = doc(10, "write a resumable checkpoint every this many epochs")
+    bf16: bool = doc(False, "compute the loss under bfloat16 autocast (fp32 weights; pays on AMX CPUs and GPUs)")
 
 
 @dataclass

@@ -107,6 +107,7 @@ def confidence_train_config(config: ConfidenceConfig, batches_per_epoch: int) ->
         save_every=max(1, config.train.save_every_epochs * batches_per_epoch),
         log_every=batches_per_epoch,
         seed=config.train.seed,
+        bf16=config.train.bf16,
     )
 
 

@@ -76,8 +76,8 @@ def ensure_confidence(
     stored = json.loads(meta_path.read_text()) if meta_path.exists() else {}
     trained_on = stored.get("info", {}).get("decisions", {})
     wanted = confidence_preset(preset)
-    same = trained_on.get("fingerprint") == decisions.fingerprint() and stored.get("config") == json.loads(
-        json.dumps(to_dict(wanted))
+    same = trained_on.get("fingerprint") == decisions.fingerprint() and same_run_setting(
+        stored.get("config"), json.loads(json.dumps(to_dict(wanted)))
     )
     if same and stored.get("step") in (None, stored.get("train_steps")):
         return

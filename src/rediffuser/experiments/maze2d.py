@@ -199,7 +199,8 @@ def ensure_confidence(
     trained_on = stored.get("info", {}).get("decisions", {})
     wanted_config = json.loads(json.dumps(to_dict(confidence_preset(config.confidence_preset))))
     finished = stored.get("step") is None or stored.get("step") == stored.get("train_steps")
-    if trained_on.get("fingerprint") != decisions.fingerprint() or stored.get("config") != wanted_config:
+    same_settings = same_run_setting(stored.get("config"), wanted_config)
+    if trained_on.get("fingerprint") != decisions.fingerprint() or not same_settings:
         if is_writer() and confidence_dir.exists():  # the experiment's own run of other settings: start afresh
             shutil.rmtree(confidence_dir)
         sync(f"removing {confidence_dir}")
