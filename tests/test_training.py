@@ -249,6 +249,28 @@ def test_bf16_autocast_training_runs_and_old_checkpoints_without_the_field_resum
     assert _run(tmp_path, "plain", _config(steps=20)).trainer.step == 10
 
 
+def test_a_run_resumes_in_another_precision_and_records_each_switch(tmp_path):
+    """bf16 is how steps are computed, not what is trained: a bf16 run goes on in fp32 (a CPU without bf16) and
+    back, the meta keeps every switch, and the resumed run's steps and logs continue where they stopped."""
+    _run(tmp_path, "mixed", _config(steps=10, bf16=True)).trainer.fit()
+    meta_path = tmp_path / "mixed" / "checkpoint" / "meta.json"
+    assert "precision_history" not in json.loads(meta_path.read_text())  # one precision: nothing to record
+    resumed = _run(tmp_path, "mixed", _config(steps=20)).trainer
+    assert resumed.step == 10
+    resumed.fit()
+    again = _run(tmp_path, "mixed", _config(steps=30, bf16=True)).trainer
+    again.fit()
+    meta = json.loads(meta_path.read_text())
+    assert meta["step"] == 30 and meta["config"]["train"]["bf16"] is True
+    assert meta["precision_history"] == [
+        {"from_step": 0, "bf16": True},
+        {"from_step": 10, "bf16": False},
+        {"from_step": 20, "bf16": True},
+    ]
+    steps = [json.loads(line)["step"] for line in (tmp_path / "mixed" / "metrics.jsonl").read_text().splitlines()]
+    assert steps == [10, 20, 30]
+
+
 def test_hooks_see_every_log_row_and_add_metrics(tmp_path):
     seen = []
 
@@ -376,7 +398,9 @@ def test_a_run_made_before_a_field_existed_matches_only_that_fields_former_behav
     assert same_run_setting(stored, current)  # more steps, an added field left off
     assert same_run_setting(stored, {**current, "diffusion": {"n_timesteps": 64, "loss": "l2"}})  # the old loss
     assert not same_run_setting(stored, {**current, "diffusion": {"n_timesteps": 64, "loss": "l1"}})
-    assert not same_run_setting(stored, {**current, "train": {"learning_rate": 2e-4, "compile": True}})
+    assert not same_run_setting(stored, {**current, "train": {"learning_rate": 2e-4, "ema_every": 5}})
+    # how the steps are computed may change on resume (a bf16 run going on where bf16 is emulated)
+    assert same_run_setting(stored, {**current, "train": {"learning_rate": 2e-4, "compile": True, "bf16": True}})
     assert not same_run_setting(stored, {**current, "train": {"learning_rate": 1e-4}})
 
 

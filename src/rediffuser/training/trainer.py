@@ -338,11 +338,23 @@ class Trainer:
         self.generator.set_state(tensors["rng.torch"])
         self.rng.bit_generator.state = state["numpy_rng"]
         self.step = int(state["step"])
+        self._record_precision(checkpoint.meta)
         self._pending_losses = [float(x) for x in state.get("pending_losses", [])]
         if hasattr(self.dataset, "load_state_dict") and "source" in state:
             self.dataset.load_state_dict(state["source"])
         if self.rank == 0:
             self._truncate_metrics()
+
+    def _record_precision(self, stored: dict[str, Any]) -> None:
+        """Carry the stored run's ``precision_history`` (``[{"from_step", "bf16"}]``; a run without one trained
+        from step 0 in its config's precision) and add a row when this resume switches precision."""
+        history = list(stored.get("precision_history") or [])
+        if not history:
+            history = [{"from_step": 0, "bf16": bool(stored.get("config", {}).get("train", {}).get("bf16", False))}]
+        if history[-1]["bf16"] != self.config.bf16:
+            history.append({"from_step": self.step, "bf16": self.config.bf16})
+        if len(history) > 1:
+            self.meta["precision_history"] = history
 
     def warm_start(self, source: str | os.PathLike[str]) -> bool:
         """Start this fresh run from the weights of the checkpoint at ``source`` (a run or a planning copy of the
@@ -521,7 +533,9 @@ class Trainer:
 
 
 # Settings that may change between an interrupted run and its resumption without changing the weights.
-_RESUMABLE_CHANGES = ("steps", "save_every", "log_every")
+# How a run's steps are computed, not what it trains: a run may resume with other values (a bf16 run resumed on a
+# CPU without bf16 goes on in fp32; every switch is kept in the meta's ``precision_history``).
+_RESUMABLE_CHANGES = ("steps", "save_every", "log_every", "bf16", "compile")
 # Fields added after runs were made, with the value that means what those runs did (besides False / None / 0).
 _ADDED_FIELDS = {"loss": "l2"}
 
