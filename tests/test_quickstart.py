@@ -17,11 +17,16 @@ def test_shipped_confidence_model_belongs_to_the_shipped_diffuser():
     from rediffuser.confidence import load_confidence_model
     from rediffuser.confidence.identity import diffuser_identity
 
-    model, _ = load_diffusion_model(shipped_checkpoint("maze2d-umaze-quick-diffuser"))
-    confidence = load_confidence_model(
-        shipped_checkpoint("maze2d-umaze-quick-confidence"), task="maze2d-umaze", source=diffuser_identity(model)
-    )
-    assert confidence.length == 128
+    horizons = {"umaze": 128, "medium": 256, "large": 384}
+    shipped = [maze for maze in quickstart.MAZES if quickstart.shipped_maze_models(maze) is not None]
+    assert "umaze" in shipped
+    for maze in shipped:
+        diffuser, confidence_dir = quickstart.shipped_maze_models(maze)
+        model, meta = load_diffusion_model(diffuser)
+        assert meta["task"] == f"maze2d-{maze}" and model.horizon == horizons[maze]
+        confidence = load_confidence_model(confidence_dir, task=f"maze2d-{maze}", source=diffuser_identity(model))
+        assert confidence.length == horizons[maze]
+        assert (diffuser / "README.md").exists() and (confidence_dir / "README.md").exists()
 
 
 def test_shipped_checkpoint_describes_itself_and_loads():

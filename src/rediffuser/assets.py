@@ -10,6 +10,8 @@ from rediffuser.errors import CheckpointError
 SHIPPED = {
     "maze2d-umaze-quick-diffuser": "checkpoints/maze2d-umaze-quick-diffuser",
     "maze2d-umaze-quick-confidence": "checkpoints/maze2d-umaze-quick-confidence",
+    "maze2d-medium-quick-diffuser": "checkpoints/maze2d-medium-quick-diffuser",
+    "maze2d-medium-quick-confidence": "checkpoints/maze2d-medium-quick-confidence",
     "hopper-medium-quick-diffuser": "checkpoints/hopper-medium-quick-diffuser",
     "hopper-medium-quick-value": "checkpoints/hopper-medium-quick-value",
     "hopper-medium-quick-confidence": "checkpoints/hopper-medium-quick-confidence",

@@ -36,7 +36,7 @@ from rediffuser.training.trainer import pick_device
 MAZES = ("umaze", "medium", "large")
 # Hours of 2 idle AMD EPYC cores to train a maze's quick Diffuser + confidence model here (umaze measured; medium
 # and large from their measured step cost, 2x and 3x umaze's, at their presets' steps).
-FROM_SCRATCH_HOURS = {"umaze": "about 1 hour", "medium": "about 2 hours", "large": "about 4 hours"}
+FROM_SCRATCH_HOURS = {"umaze": "about 1 hour", "medium": "about 2.5 hours", "large": "about 4 hours"}
 
 
 # Model calls per decision by sampler: the measured fastest settings within a point of DDPM on umaze
@@ -89,7 +89,7 @@ def quickstart(
         typer.Option(
             "--maze",
             help="Maze2D maze: umaze, medium or large. Without --from-scratch it needs the maze's shipped quick "
-            "models (this version ships umaze's).",
+            "models (this version ships umaze's and medium's).",
         ),
     ] = "umaze",
     from_scratch: Annotated[
@@ -97,7 +97,7 @@ def quickstart(
         typer.Option(
             "--from-scratch",
             help="Train the Diffuser and confidence model here instead of the shipped ones (umaze about 1 hour, "
-            "medium about 2, large about 4 on 2 cores; resumes when run again).",
+            "medium about 2.5, large about 4 on 2 cores; resumes when run again).",
         ),
     ] = False,
     episodes: Annotated[int, typer.Option("--episodes", help="Episodes per seed.")] = 100,

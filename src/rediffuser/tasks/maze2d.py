@@ -13,8 +13,9 @@ from rediffuser.tasks.base import ConfidenceSpec, ControlScheme, Task, register_
 MAZES = ("umaze", "medium", "large")
 # Published settings per maze: (horizon, diffusion steps).
 PAPER_SETTINGS = {"umaze": (128, 64), "medium": (256, 256), "large": (384, 256)}
-# Quick-preset training steps per maze: a step costs about 2x (medium) and 3x (large) an umaze step.
-QUICK_STEPS = {"umaze": 25_000, "medium": 20_000, "large": 15_000}
+# Quick-preset training steps per maze: a step costs about 2x (medium) and 3x (large) an umaze step. Medium from
+# its curve (results/maze2d/curve/medium/curve.json, DDIM 16, 1 x 100): 34.4 at 20k, 101.4 at 30k, 108.1 at 40k.
+QUICK_STEPS = {"umaze": 25_000, "medium": 40_000, "large": 15_000}
 # Boxes (x range, y range) that random starts and targets of historical decisions are drawn from (reference).
 BOXES = {"umaze": ((0.5, 3.5), (0.5, 3.5)), "medium": ((0.5, 6.5), (0.5, 6.5)), "large": ((0.5, 7.5), (0.5, 10.5))}
 OUTPUT_DIMS = {"umaze": 240, "medium": 336, "large": 384}
@@ -49,8 +50,9 @@ PUBLISHED = {
 def maze2d_preset(task: Task, preset: str) -> DiffuserConfig:
     """``paper``: width 32, 2M steps of batch 2 x 32. ``quick``: the paper's horizon, steps, windows and
     normalizer with a width-16 U-Net (0.92M instead of 3.68M parameters, about 2.5x faster per step), batch 32,
-    no accumulation, 25k / 20k / 15k steps (about 40 minutes to an hour and a quarter on 2 CPU cores).
-    ``tiny``: tests."""
+    no accumulation, 25k / 40k / 15k steps (umaze about 40 minutes on 2 CPU cores; medium about 2 hours, 1.5 on
+    one core with AMX in bf16; large about 1.5 hours; medium's and large's step counts come from their curves,
+    ``results/maze2d/curve/``). ``tiny``: tests."""
     maze = task.name.removeprefix("maze2d-")
     data = DataConfig(normalizer="limits", windows="goal", max_path_length=40_000, maze2d_resegment=True)
     horizon, steps = PAPER_SETTINGS[maze]
