@@ -5,6 +5,7 @@ Every user error (:class:`rediffuser.errors.RediffuserError`) is printed as one 
 
 from __future__ import annotations
 
+import os
 import sys
 
 import typer
@@ -53,6 +54,17 @@ def _refuse_torchrun_outside_training(argv: list[str]) -> None:
         refuse_torchrun(f"rediffuser {command}")
 
 
+def _exit_now_if_a_process_group_broke(code: int) -> None:
+    """Under torchrun, leave at once after the one-line error: a gloo group whose peer died can abort the
+    interpreter in its destructor at exit (SIGABRT instead of ``code``). Files are written atomically, so
+    skipping the interpreter's clean-up loses nothing."""
+    dist = sys.modules.get("torch.distributed")
+    if dist is not None and dist.is_available() and dist.is_initialized():
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+
+
 def _say_interrupted() -> None:
     print(INTERRUPTED, file=sys.stderr)
 
@@ -66,6 +78,7 @@ def main(argv: list[str] | None = None) -> None:
         code = app(args=argv, standalone_mode=False)
     except RediffuserError as error:
         print(f"error: {error}", file=sys.stderr)
+        _exit_now_if_a_process_group_broke(2)
         raise SystemExit(2) from None
     except typer.Exit as done:
         if done.exit_code == 130:  # Typer's translation of Ctrl-C (SIGINT)
