@@ -198,30 +198,30 @@ def measure(name: str, repeats: int, gemm: dict[str, float], all_bf16: bool, com
         seconds = timings[path]
         rows[path] = {"ms": 1000 * seconds, "gflop": flops / 1e9, "gflops_per_s": flops / seconds / 1e9}
     count_winograd_as_direct(rows)
+
+    def compiled_row(call: Callable[[], object], began: float) -> dict:
+        """Time ``call`` through the compiled forward; its first call, timed from ``began``, compiles."""
+        call()
+        compile_seconds = time.perf_counter() - began
+        seconds = best_of(call, repeats)
+        flops = rows["ddpm"]["gflop"] * 1e9
+        return {
+            "ms": 1000 * seconds,
+            "gflop": flops / 1e9,
+            "gflops_per_s": flops / seconds / 1e9,
+            "compile_seconds": compile_seconds,
+        }
+
     compile_seconds = None
     if compile_paths:
         began = time.perf_counter()
         compile_module(diffusion.model)
         if guide is not None:
             compile_module(guide.value.model)
-        eager = decision("ddpm", None)  # the same call, now through the compiled forward
-        eager()
-        compile_seconds = time.perf_counter() - began
-        seconds = best_of(eager, repeats)
-        flops = rows["ddpm"]["gflop"] * 1e9
-        rows["ddpm-compiled"] = {"ms": 1000 * seconds, "gflop": flops / 1e9, "gflops_per_s": flops / seconds / 1e9}
+        rows["ddpm-compiled"] = compiled_row(decision("ddpm", None), began)  # the same call, compiled
+        compile_seconds = rows["ddpm-compiled"]["compile_seconds"]
         if time_bf16:  # the compiled forward again under autocast (inductor compiles a bf16 graph)
-            began = time.perf_counter()
-            compiled_bf16 = decision("ddpm", None, bf16=True)
-            compiled_bf16()
-            compile_seconds_bf16 = time.perf_counter() - began
-            seconds = best_of(compiled_bf16, repeats)
-            rows["ddpm-bf16-compiled"] = {
-                "ms": 1000 * seconds,
-                "gflop": flops / 1e9,
-                "gflops_per_s": flops / seconds / 1e9,
-                "compile_seconds": compile_seconds_bf16,
-            }
+            rows["ddpm-bf16-compiled"] = compiled_row(decision("ddpm", None, bf16=True), time.perf_counter())
         diffusion, guide, conditions = build(name)  # eager again for the training step
     baseline = rows["ddpm"]["ms"]
     for path, row in rows.items():

@@ -111,6 +111,17 @@ TaskOption = Annotated[
     ),
 ]
 PrecisionOption = Annotated[str, typer.Option("--precision", help=PRECISION_HELP)]
+
+
+def bf16_override(task: str, precision: str, device: str) -> str:
+    """The ``train.bf16=...`` override that ``--precision`` means for training ``task`` on ``device`` (``auto``:
+    bf16 only on bf16 hardware and where the task's training check passed, ``Task.bf16_checks``)."""
+    from rediffuser.training.trainer import pick_device
+
+    resolved = get_task(task).precision(precision, pick_device(device), use="training")
+    return f"train.bf16={resolved == 'bf16'}"
+
+
 PresetPrecisionOption = Annotated[
     str | None, typer.Option("--precision", help=f"{PRECISION_HELP} Default: the preset's (fp32).")
 ]

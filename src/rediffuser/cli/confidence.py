@@ -27,6 +27,7 @@ from rediffuser.cli._common import (
     SelectionOption,
     TaskOption,
     ValueOption,
+    bf16_override,
     overrides_help,
 )
 from rediffuser.cli._common import SamplingStepsOption as StepsOption
@@ -152,12 +153,7 @@ def train_confidence_command(
     if diffuser is not None:
         model, meta = load_diffusion_model(diffuser)
         require_same_diffuser(data.source, diffuser_identity(model, meta), f"the decisions file {decisions}")
-    extra = []
-    if precision != "fp32":  # fp32 leaves the preset (and any --set) as it is
-        from rediffuser.tasks import get_task
-
-        resolved = get_task(data.task).precision(precision, pick_device(device), use="training")
-        extra = [f"train.bf16={resolved == 'bf16'}"]
+    extra = [] if precision == "fp32" else [bf16_override(data.task, precision, device)]  # fp32: the preset's
     config = apply_overrides(confidence_preset(preset), list(overrides or []) + extra)
     out = claim_output(out or Path("runs") / f"{data.task}-{preset}-confidence", TRAINING_RUN)
     _, history = train_confidence(data, config, out, setup_device(device), progress)

@@ -16,6 +16,7 @@ from rediffuser.cli._common import (
     PrecisionOption,
     ProgressOption,
     TaskOption,
+    bf16_override,
     open_dataset,
     overrides_help,
     task_goal,
@@ -23,9 +24,8 @@ from rediffuser.cli._common import (
 from rediffuser.config import DiffuserConfig, ValueConfig, apply_overrides
 from rediffuser.outputs import TRAINING_RUN, claim_output
 from rediffuser.presets import PRESETS, diffuser_preset, task_of, value_preset
-from rediffuser.tasks import get_task
 from rediffuser.training.runs import TrainingRun, prepare_diffuser_run, prepare_value_run
-from rediffuser.training.trainer import Trainer, pick_device, setup_device
+from rediffuser.training.trainer import Trainer, setup_device
 
 DatasetOption = Annotated[
     str, typer.Option("--dataset", help="A D4RL-layout HDF5 file, or a known dataset name (e.g. maze2d-umaze-v1).")
@@ -55,8 +55,7 @@ def _configure(
     extra = [f"train.steps={steps}"] if steps is not None else []
     extra += [f"train.seed={seed}"] if seed is not None else []
     if precision != "fp32" or compile_:  # fp32 eager leaves the preset (and any --set) as it is
-        resolved = get_task(task).precision(precision, pick_device(device), use="training")
-        extra += [f"train.bf16={resolved == 'bf16'}", f"train.compile={compile_}"]
+        extra += [bf16_override(task, precision, device), f"train.compile={compile_}"]
     return apply_overrides(config, list(overrides) + extra)
 
 

@@ -53,6 +53,18 @@ def store_result(path: Path, result: dict[str, Any], settings: dict[str, Any]) -
     return result
 
 
+PRECISION_DOC = (
+    "precision of the planners' sampling and scoring: fp32, bf16 or auto (bf16 where the hardware computes it and "
+    "the task's bf16 check passed); the models the experiment trains stay fp32"
+)
+
+
+def with_precision(settings: dict[str, Any], precision: str) -> dict[str, Any]:
+    """A seed's stored settings with the planners' resolved ``precision`` added when it is not fp32 (fp32 runs keep
+    the settings that earlier results were stored with, so they are still reused)."""
+    return settings if precision == "fp32" else {**settings, "precision": precision}
+
+
 def finished_run(folder: Path, wanted: dict[str, Any]) -> bool:
     """Whether ``folder`` holds a run of exactly these settings that reached its last step (else: train it)."""
     meta_path = folder / CHECKPOINT_DIR / "meta.json"

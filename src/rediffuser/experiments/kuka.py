@@ -41,12 +41,14 @@ from rediffuser.evaluation.loading import build_planner
 from rediffuser.evaluation.results import paired_gain, summarize_seeds
 from rediffuser.experiments._ranks import is_writer, log
 from rediffuser.experiments._resume import (
+    PRECISION_DOC,
     ensure_confidence,
     ensure_decisions,
     finished_run,
     open_experiment,
     store_result,
     stored_result,
+    with_precision,
     write_summary,
 )
 from rediffuser.planning.diffuser import DiffuserPlanner
@@ -68,11 +70,7 @@ class KukaExperimentConfig:
     episodes: int = doc(20, "paired episodes per seed and beta (the paper: 100 for Diffuser, 500 for ReDiffuser)")
     sampler: str = doc("ddim", "sampler of every plan: ddpm (the reference), ddim or dpm++2m")
     sampling_steps: int | None = doc(10, "model calls of ddim / dpm++2m")
-    precision: str = doc(
-        "fp32",
-        "precision of the planners' sampling and scoring: fp32, bf16 or auto (bf16 where the hardware computes it "
-        "and the task's bf16 check passed); the models the experiment trains stay fp32",
-    )
+    precision: str = doc("fp32", PRECISION_DOC)
     decisions: int = doc(3072, "historical decisions, a multiple of 3 (the paper's 49,152)")
     samples_per_horizon: int = doc(8, "ReDiffuser's plans per horizon (the paper's 8)")
     betas: tuple[float, ...] = doc((0.0, 4.0, 20.0), "the ablation's betas; 0 = Diffuser, 20 = the paper's ReDiffuser")
@@ -174,8 +172,7 @@ def seed_settings(config: KukaExperimentConfig, models: KukaModels) -> dict[str,
     """Everything a seed's results depend on besides the seed; stored results are reused only when it matches."""
     keys = ("episodes", "sampler", "sampling_steps", "samples_per_horizon", "betas")
     settings: dict[str, Any] = {key: getattr(config, key) for key in keys}
-    if models.diffuser.precision != "fp32":  # fp32 runs keep the settings that earlier results were stored with
-        settings["precision"] = models.diffuser.precision
+    settings = with_precision(settings, models.diffuser.precision)
     settings["decisions"] = models.decisions.fingerprint()
     for role, folder in (("diffuser", models.diffuser_dir / CHECKPOINT_DIR), ("confidence", models.confidence_dir)):
         settings[role] = hashlib.sha256((folder / "weights.safetensors").read_bytes()).hexdigest()[:16]

@@ -41,12 +41,14 @@ from rediffuser.evaluation.loading import build_planner
 from rediffuser.evaluation.results import summarize_seeds
 from rediffuser.experiments._ranks import is_writer, log
 from rediffuser.experiments._resume import (
+    PRECISION_DOC,
     ensure_confidence,
     ensure_decisions,
     finished_run,
     open_experiment,
     store_result,
     stored_result,
+    with_precision,
     write_summary,
 )
 from rediffuser.planning.diffuser import DiffuserPlanner
@@ -71,11 +73,7 @@ class LocomotionExperimentConfig:
     candidates: int = doc(64, "value-guided samples per decision, for both planners and the decisions")
     sampler: str = doc("ddpm", "sampler of both planners: ddpm (the reference), ddim or dpm++2m")
     sampling_steps: int | None = doc(None, "model calls of ddim / dpm++2m")
-    precision: str = doc(
-        "fp32",
-        "precision of the planners' sampling and scoring: fp32, bf16 or auto (bf16 where the hardware computes it "
-        "and the task's bf16 check passed); the models the experiment trains stay fp32",
-    )
+    precision: str = doc("fp32", PRECISION_DOC)
     decisions: int = doc(4096, "historical decisions for the confidence model (the paper's 4,096)")
     keep: int = doc(4, "decisions kept per reset state, the top ones by value (the reference code 4; paper 1)")
     confidence_preset: str = doc("quick", "preset of the confidence model")
@@ -217,8 +215,7 @@ def seed_settings(config: LocomotionExperimentConfig, models: DatasetModels) -> 
     """Everything a seed's results depend on besides the seed; stored results are reused only when it matches."""
     keys = ("episodes", "max_episode_steps", "candidates", "sampler", "sampling_steps")
     settings: dict[str, Any] = {key: getattr(config, key) for key in keys}
-    if models.diffuser.precision != "fp32":  # fp32 runs keep the settings that earlier results were stored with
-        settings["precision"] = models.diffuser.precision
+    settings = with_precision(settings, models.diffuser.precision)
     settings["rediffuser"] = {k: models.rediffuser.describe()[k] for k in ("beta", "top_k", "selection")}
     settings["decisions"] = models.decisions.fingerprint()
     folders = {

@@ -45,7 +45,15 @@ from rediffuser.evaluation.loading import build_planner
 from rediffuser.evaluation.maze2d import execute_plans, goal_states, make_episodes
 from rediffuser.evaluation.results import paired_gain, summarize_seeds
 from rediffuser.experiments._ranks import is_writer, log, sync
-from rediffuser.experiments._resume import ensure_decisions, open_experiment, store_result, stored_result, write_summary
+from rediffuser.experiments._resume import (
+    PRECISION_DOC,
+    ensure_decisions,
+    open_experiment,
+    store_result,
+    stored_result,
+    with_precision,
+    write_summary,
+)
 from rediffuser.planning.base import Plan
 from rediffuser.planning.diffuser import DiffuserPlanner
 from rediffuser.planning.fallback import ConfidenceFallback
@@ -82,11 +90,7 @@ class Maze2DExperimentConfig:
     diffuser_overrides: tuple[str, ...] = field(default=(), metadata={"help": "overrides of the Diffuser preset"})
     sampler: str = doc("ddpm", "sampler of every planner and of the decision collection: ddpm or ddim")
     sampling_steps: int | None = doc(None, "steps of the ddim sampler")
-    precision: str = doc(
-        "fp32",
-        "precision of the planners' sampling and scoring: fp32, bf16 or auto (bf16 where the hardware computes it "
-        "and the task's bf16 check passed); the models the experiment trains stay fp32",
-    )
+    precision: str = doc("fp32", PRECISION_DOC)
     dataset_size: int | None = doc(None, "transitions of the training dataset (default: D4RL's size, cached)")
 
 
@@ -243,9 +247,7 @@ def seed_settings(config: Maze2DExperimentConfig, models: MazeModels) -> dict[st
         "sampling_steps",
     )
     settings: dict[str, Any] = {key: getattr(config, key) for key in keys}
-    precision = models.rediffuser.diffuser.precision
-    if precision != "fp32":  # fp32 runs keep the settings that earlier results were stored with
-        settings["precision"] = precision
+    settings = with_precision(settings, models.rediffuser.diffuser.precision)
     settings["decisions"] = models.decisions.fingerprint()
     weights = (models.confidence_dir / "weights.safetensors").read_bytes()
     settings["confidence"] = hashlib.sha256(weights).hexdigest()[:16]
