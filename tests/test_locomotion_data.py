@@ -5,18 +5,22 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from rediffuser._fresh_interpreter import call_in_fresh_interpreter
 from rediffuser.behaviour.actor import TanhGaussianActor, save_actor
 from rediffuser.cli import main
 from rediffuser.data import registry
 from rediffuser.data.hdf5 import load_d4rl, save_d4rl
 from rediffuser.data.locomotion_generator import (
+    ROLLOUT_BLAS_CORE,
     concatenate_medium_expert,
     generate_policy_dataset,
     rollout_episodes,
     tanh_gaussian_log_prob,
+    with_rollout_numerics,
 )
 from rediffuser.envs.locomotion import locomotion_spec
 from rediffuser.errors import ConfigError, DatasetError
+from rediffuser.hardware import cpu_flags, numpy_blas_core
 
 from synthetic import locomotion_like
 
@@ -74,6 +78,28 @@ def test_rollouts_are_deterministic_for_a_seed():
     other = generate_policy_dataset(actor, "halfcheetah", "x", 2100, seed=2, progress=False)[0]
     assert first.fingerprint() == again.fingerprint() != other.fingerprint()
     assert first.timeouts.sum() == 2 and first.terminals.sum() == 0  # halfcheetah never falls: cut at 1000
+
+
+PINNABLE = numpy_blas_core() is not None and {"avx2", "fma"} <= cpu_flags()
+
+
+@pytest.mark.skipif(not PINNABLE, reason="needs NumPy's OpenBLAS on an x86 CPU with AVX2 and FMA")
+def test_rollouts_make_the_shipped_datasets_file_on_every_x86_cpu(tmp_path):
+    """The first 400 steps of hopper-medium-v2 from the shipped actor: the fingerprint that the AVX2 machines (which
+    made the shipped models' data) give, whichever kernels OpenBLAS chose here. Without the pin, an AVX-512 CPU's
+    SkylakeX kernels round the actor's products differently and the episodes (and the fingerprint) diverge."""
+    assert with_rollout_numerics(numpy_blas_core) == ROLLOUT_BLAS_CORE  # in a child if not already so here
+    path = tmp_path / "hopper.hdf5"
+    registry.write_locomotion(path, registry.recipe("hopper-medium-v2"), size=400, progress=False)
+    data = load_d4rl(path)
+    assert data.attrs["rollout_blas_core"] == ROLLOUT_BLAS_CORE
+    assert data.fingerprint() == "2163443fd597138c", "the rollout no longer reproduces the shipped datasets"
+
+
+def test_a_call_in_a_fresh_interpreter_returns_its_value_or_raises_its_error():
+    assert call_in_fresh_interpreter(divmod, (7, 2)) == (3, 1)
+    with pytest.raises(ValueError, match="invalid literal"):
+        call_in_fresh_interpreter(int, ("seven",))
 
 
 def test_log_probs_are_the_tanh_gaussian_density():

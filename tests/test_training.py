@@ -425,6 +425,12 @@ def test_warm_start_begins_from_the_sources_ema_and_refuses_other_models(tmp_pat
     assert again.trainer.meta["initialized_from"]["total_steps"] == 60
     resumed = _run(tmp_path, "warm", _config(steps=30))
     assert not resumed.trainer.warm_start(exported) and resumed.trainer.step == 20  # a resume keeps its own state
+    meta_path = exported / "meta.json"  # a copy made before the diffusion config gained its `loss` field
+    meta = json.loads(meta_path.read_text())
+    del meta["config"]["diffusion"]["loss"]
+    meta_path.write_text(json.dumps(meta))
+    older = _run(tmp_path, "from-older", _config(steps=20))
+    assert older.trainer.warm_start(exported)  # the added field's default is the former behaviour
     wider = _run(tmp_path, "wider", apply_overrides(_config(steps=20), ["model.dim=24"]))
     with pytest.raises(CheckpointError, match="another model configuration"):
         wider.trainer.warm_start(exported)

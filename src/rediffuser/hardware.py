@@ -38,6 +38,28 @@ def cpu_flags() -> frozenset[str]:
     return frozenset()
 
 
+def numpy_blas_core() -> str | None:
+    """The kernel family that NumPy's bundled OpenBLAS chose for this CPU at load time (``Haswell``, ``SkylakeX``,
+    ``Zen``, ...; ``OPENBLAS_CORETYPE`` in the environment at start-up overrides the choice); None where NumPy
+    uses another BLAS or the library cannot be asked."""
+    import ctypes
+
+    import numpy as np
+
+    libraries = Path(np.__file__).resolve().parent.parent / "numpy.libs"
+    for path in sorted(libraries.glob("libscipy_openblas*")):
+        try:
+            library = ctypes.CDLL(str(path))  # the copy NumPy already loaded: its choice, not a fresh one
+        except OSError:
+            return None
+        for symbol in ("scipy_openblas_get_corename64_", "scipy_openblas_get_corename", "openblas_get_corename"):
+            function = getattr(library, symbol, None)
+            if function is not None:
+                function.restype = ctypes.c_char_p
+                return function().decode()
+    return None
+
+
 def cpu_model() -> str:
     """The CPU's model name (``lscpu``'s "Model name"); timings are only comparable on the same one."""
     try:

@@ -7,27 +7,40 @@ flag (loaders drop it), and D4RL's keys: ``observations``, ``actions``, ``next_o
 environment, the actor's metadata, the seed and the generator version.
 
 Episodes run in lockstep over ``n_envs`` environments (one batched actor call per step) and are written in the
-order they finish; everything is seeded from one ``SeedSequence``, so a seed gives the same file.
+order they finish; everything is seeded from one ``SeedSequence``, so a seed gives the same file on every x86 CPU
+when the rollout runs under :func:`with_rollout_numerics` (the actor's float32 products on one fixed set of
+OpenBLAS kernels).
 """
 
 from __future__ import annotations
 
 import itertools
 import json
+import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any, TypeVar
 
 import numpy as np
 from tqdm.auto import tqdm
 
 import rediffuser
+from rediffuser._fresh_interpreter import call_in_fresh_interpreter
 from rediffuser.behaviour.actor import TanhGaussianActor
 from rediffuser.data.hdf5 import OfflineDataset
 from rediffuser.envs.locomotion import MAX_EPISODE_STEPS, locomotion_spec, make_locomotion_env, normalized_score
 from rediffuser.errors import ConfigError
+from rediffuser.hardware import cpu_flags, numpy_blas_core
 
 GENERATOR_NAME = "rediffuser.locomotion_rollout"
 GENERATOR_VERSION = "1"
+ROLLOUT_BLAS_CORE = "Haswell"
+"""The OpenBLAS kernels every shipped locomotion dataset was rolled out with (AVX2 + FMA). Under other kernels
+(AVX-512's ``SkylakeX``, say) the actor's float32 matrix products round differently in the last bit, the chaotic
+dynamics turn that into other episodes, and the file gets another fingerprint, which the shipped models refuse."""
+
+Result = TypeVar("Result")
 COMPLETE_ATTR = "complete"
 
 
@@ -47,6 +60,27 @@ class Episode:
 
     def __len__(self) -> int:
         return len(self.rewards)
+
+
+def with_rollout_numerics(function: Callable[..., Result], *args: Any, **kwargs: Any) -> Result:
+    """``function(*args, **kwargs)`` with NumPy's OpenBLAS on :data:`ROLLOUT_BLAS_CORE`'s kernels, so that a
+    rollout gives the same file on every x86 CPU: in this process when they are already in use, otherwise in a
+    fresh interpreter started with ``OPENBLAS_CORETYPE`` set (OpenBLAS picks its kernels once, at load time);
+    ``function`` must then be a module-level function.
+    Where they cannot run (no AVX2 / FMA, or NumPy on another BLAS) it runs here and says that the file will
+    differ from the shipped models' data."""
+    core = numpy_blas_core()
+    if core == ROLLOUT_BLAS_CORE:
+        return function(*args, **kwargs)
+    if core is None or not {"avx2", "fma"} <= cpu_flags():
+        print(
+            f"note: NumPy's BLAS here ({core or 'not OpenBLAS'}) cannot use the {ROLLOUT_BLAS_CORE} kernels the "
+            "shipped locomotion datasets were rolled out with; this file will differ from theirs (another "
+            "fingerprint), so the shipped locomotion models will not pair with it",
+            file=sys.stderr,
+        )
+        return function(*args, **kwargs)
+    return call_in_fresh_interpreter(function, args, kwargs, env={"OPENBLAS_CORETYPE": ROLLOUT_BLAS_CORE})
 
 
 def _new_episode() -> Episode:
@@ -174,6 +208,7 @@ def generate_policy_dataset(
         "rediffuser_version": rediffuser.__version__,
         "policy": json.dumps(actor.metadata, sort_keys=True),
         "max_episode_steps": MAX_EPISODE_STEPS,
+        "rollout_blas_core": numpy_blas_core() or "unknown",
         COMPLETE_ATTR: True,
     }
     return episodes_to_dataset(episodes, attrs), stats
@@ -273,6 +308,7 @@ def generate_replay_dataset(
         "env_name": dataset_name, "env_id": spec.env_id, "size": total, "seed": int(seed),
         "generator": GENERATOR_NAME + ".replay", "generator_version": GENERATOR_VERSION,
         "rediffuser_version": rediffuser.__version__, "snapshot_steps": json.dumps(steps),
-        "random_steps": random_steps, "max_episode_steps": MAX_EPISODE_STEPS, COMPLETE_ATTR: True,
+        "random_steps": random_steps, "max_episode_steps": MAX_EPISODE_STEPS,
+        "rollout_blas_core": numpy_blas_core() or "unknown", COMPLETE_ATTR: True,
     }  # fmt: skip
     return episodes_to_dataset(episodes, attrs), stats

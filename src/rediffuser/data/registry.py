@@ -351,34 +351,46 @@ def write_locomotion(
     target: Path, expected: DatasetRecipe, actor_path: Path | None = None, size: int | None = None,
     seed: int | None = None, progress: bool = True,
 ) -> dict[str, Any]:  # fmt: skip
-    """Roll a behaviour actor out into ``target`` (medium-expert: the cached medium and expert files joined)."""
-    from rediffuser.assets import shipped_actor
-    from rediffuser.behaviour.actor import load_actor
+    """Roll a behaviour actor out into ``target`` (medium-expert: the cached medium and expert files joined).
+    Rollouts run on the shipped datasets' BLAS kernels (:func:`~rediffuser.data.locomotion_generator.
+    with_rollout_numerics`), so that a seed gives the same file on every x86 CPU."""
+    from rediffuser.assets import shipped_actor, shipped_replay
     from rediffuser.data.hdf5 import save_d4rl
-    from rediffuser.data.locomotion_generator import concatenate_medium_expert, generate_policy_dataset
+    from rediffuser.data.locomotion_generator import concatenate_medium_expert, with_rollout_numerics
 
     assert expected.env is not None and expected.level is not None
     seed = expected.seed if seed is None else seed
-    if expected.level == "medium-replay":
-        from rediffuser.assets import shipped_replay
-        from rediffuser.data.locomotion_generator import generate_replay_dataset
-
-        paths, manifest = shipped_replay(expected.env)
-        snapshots = [load_actor(path) for path in paths]
-        data, stats = generate_replay_dataset(
-            snapshots, expected.env, expected.name, int(manifest["random_steps"]), int(manifest["until_step"]),
-            seed, progress,
-        )  # fmt: skip
-        save_d4rl(target, data)
-        return stats
     if expected.level == "medium-expert":
         medium = load_d4rl(resolve_dataset(f"{expected.env}-medium-v2", progress=progress))
         expert = load_d4rl(resolve_dataset(f"{expected.env}-expert-v2", progress=progress))
         joined = concatenate_medium_expert(medium, expert, expected.name, size or expected.size)
         save_d4rl(target, joined)
         return {"rows": len(joined)}
-    actor = load_actor(actor_path or shipped_actor(expected.env, expected.level))
-    data, stats = generate_policy_dataset(actor, expected.env, expected.name, size or expected.size, seed, progress)
+    if expected.level == "medium-replay":  # the shipped files are found here, the rollout may run in a child
+        paths, manifest = shipped_replay(expected.env)
+        replay = (int(manifest["random_steps"]), int(manifest["until_step"]))
+    else:
+        paths, replay = [actor_path or shipped_actor(expected.env, expected.level)], None
+    return with_rollout_numerics(
+        _roll_out, target, expected.env, expected.name, list(paths), replay, size or expected.size, seed, progress
+    )
+
+
+def _roll_out(
+    target: Path, env: str, name: str, actor_paths: list[Path], replay: tuple[int, int] | None, size: int,
+    seed: int, progress: bool,
+) -> dict[str, Any]:  # fmt: skip
+    """:func:`write_locomotion`'s rollout: one actor's policy dataset, or (``replay`` = (random steps, until
+    step)) the medium-replay stream of the run's snapshots."""
+    from rediffuser.behaviour.actor import load_actor
+    from rediffuser.data.hdf5 import save_d4rl
+    from rediffuser.data.locomotion_generator import generate_policy_dataset, generate_replay_dataset
+
+    actors = [load_actor(path) for path in actor_paths]
+    if replay is not None:
+        data, stats = generate_replay_dataset(actors, env, name, *replay, seed, progress)
+    else:
+        data, stats = generate_policy_dataset(actors[0], env, name, size, seed, progress)
     save_d4rl(target, data)
     return stats
 

@@ -372,7 +372,7 @@ class Trainer:
                     f"'{checkpoint.meta.get('task')}'; this run trains a {mine.get('kind')} of '{mine.get('task')}'"
                 )
         for section in ("model", "diffusion"):
-            if checkpoint.meta["config"].get(section) != mine["config"].get(section):
+            if not same_run_setting(checkpoint.meta["config"].get(section), mine["config"].get(section)):
                 raise CheckpointError(
                     f"--init-from {source} has another {section} configuration than this run; train with its "
                     f"preset and --set options, or start without --init-from"
