@@ -1,29 +1,45 @@
 #!/usr/bin/env bash
-# Score against training steps for the quick hopper-medium Diffuser (issue 13). The shipped quick Diffuser
-# (20k steps) is the starting point: the first call warm-starts a run from it (`--init-from`, fresh optimizer)
-# and later calls extend that run (it resumes); each argument is the run's own step count, so the model has seen
-# 20k + N steps. Each checkpoint gets a planning copy and is evaluated on 1 seed x 10 episodes: value-guided (the
-# dataset's published guide settings, the shipped quick value model) and value-ranked without guidance
-# (--guide-scale 0), DPM-Solver++(2M) 5 steps, 64 candidates, replanning at every step.
-# Needs the dataset (rediffuser data generate hopper-medium-v2, ~10 minutes on one core).
+# Score against training steps for the quick hopper-medium Diffuser (issue 13), across sessions. The first run
+# warm-starts from the shipped quick Diffuser (20k steps; `--init-from`, fresh optimizer), or from the committed
+# results/locomotion/curve/checkpoint-latest$TAG when a later session has lost runs/; each argument is a TOTAL step
+# count (the shipped model's 20k included). After each point the planning copy is kept as checkpoint-latest$TAG
+# (4 MB, committed) and evaluated on 1 seed x 10 episodes, replanning at every step with DPM-Solver++(2M) 5 steps and
+# 64 candidates ranked by the shipped quick value model: EVAL=guided (the dataset's published guide settings),
+# scale0 (no guidance, --guide-scale 0), both (default) or none. A guided seed costs up to 40 minutes of one core
+# (2.4 s per step for 10 episodes x 64 candidates) when the hopper survives.
+# Needs the dataset (rediffuser data generate hopper-medium-v2, ~2 minutes on one core).
 # PRECISION=bf16 trains with bf16 autocast (fp32 weights; pays on AMX / AVX-512-BF16 CPUs); evaluation stays fp32.
-# BATCH=N trains the continuation with N windows per step instead of the preset's 32 (a separate run and files
-# named -bN: at width 16 and H 32 a step of 128 windows costs about 2x one of 32 on one core, so 2x the windows/s).
-# Usage: bash results/locomotion/curve/run_curve.sh 20000 40000 ...   (one core: OMP_NUM_THREADS=1 taskset -c 0 ...)
+# BATCH=N trains with N windows per step instead of the preset's 32 (files named -bN: at width 16 and H 32 a step
+# of 128 windows costs about 2x one of 32 on one core, so 2x the windows per second).
+# Usage: BATCH=128 bash results/locomotion/curve/run_curve.sh 30000 40000 ...   (one core: OMP_NUM_THREADS=1 taskset -c 1)
 set -euo pipefail
 BATCH=${BATCH:-32}
 TAG=$([ "$BATCH" = 32 ] && echo "" || echo "-b$BATCH")
 RUN=runs/hopper-medium-v2-quick-diffuser-warm$TAG
 VALUE=src/rediffuser/assets/checkpoints/hopper-medium-quick-value
 OUT=results/locomotion/curve
-for steps in "$@"; do
-    rediffuser train diffuser --dataset hopper-medium-v2 --preset quick --steps "$steps" --out "$RUN" --no-progress \
-        --precision "${PRECISION:-fp32}" --init-from shipped:hopper-medium-quick-diffuser --set "train.batch_size=$BATCH"
-    total=$((steps + 20000))
-    rediffuser export --checkpoint "$RUN" --out "runs/hopper-curve/step$total$TAG"
-    E="rediffuser eval --checkpoint runs/hopper-curve/step$total$TAG --value $VALUE --planner diffuser --env hopper-medium-v2
+LATEST=$OUT/checkpoint-latest$TAG
+if [ ! -d "$RUN" ]; then  # a new run: warm from the committed copy if there is one, else from the shipped model
+    if [ -f "$LATEST/STEP" ]; then cat "$LATEST/STEP" > "$RUN.base"; else echo 20000 > "$RUN.base"; fi
+fi
+BASE=$(cat "$RUN.base" 2>/dev/null || echo 20000)
+SOURCE=shipped:hopper-medium-quick-diffuser
+if [ "$BASE" -gt 20000 ]; then SOURCE=$LATEST; fi
+for total in "$@"; do
+    if [ "$total" -le "$BASE" ]; then echo "skip $total (the run starts at $BASE)"; continue; fi
+    rediffuser train diffuser --dataset hopper-medium-v2 --preset quick --steps $((total - BASE)) --out "$RUN" \
+        --no-progress --precision "${PRECISION:-fp32}" --init-from "$SOURCE" --set "train.batch_size=$BATCH"
+    copy=runs/hopper-curve/step$total$TAG
+    rediffuser export --checkpoint "$RUN" --out "$copy"
+    rm -rf "$LATEST.new" && cp -r "$copy" "$LATEST.new" && echo "$total" > "$LATEST.new/STEP"
+    rm -rf "$LATEST" && mv "$LATEST.new" "$LATEST"
+    cp "$RUN/metrics.jsonl" "$OUT/train-metrics-warm$TAG-from-$BASE.jsonl"
+    E="rediffuser eval --checkpoint $copy --value $VALUE --planner diffuser --env hopper-medium-v2
        --seeds 0 --episodes 10 --sampler dpm++2m --sampling-steps 5 --candidates 64 --no-progress --no-plot"
-    $E --out "$OUT/diffuser-quick-step$total$TAG-dpm5-guided.json"
-    $E --guide-scale 0 --out "$OUT/diffuser-quick-step$total$TAG-dpm5-scale0.json"
-    cp "$RUN/metrics.jsonl" "$OUT/train-metrics-warm$TAG.jsonl"
+    case "${EVAL:-both}" in
+        both|guided) $E --out "$OUT/diffuser-quick-step$total$TAG-dpm5-guided.json" ;;
+    esac
+    case "${EVAL:-both}" in
+        both|scale0) $E --guide-scale 0 --out "$OUT/diffuser-quick-step$total$TAG-dpm5-scale0.json" ;;
+    esac
 done
