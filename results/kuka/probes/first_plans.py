@@ -1,8 +1,17 @@
-import numpy as np, torch
+import numpy as np
+import torch
+
+from rediffuser.envs.kuka import FLAG_INDICES, KukaEpisodes, block_columns
 from rediffuser.evaluation.loading import build_planner
 from rediffuser.planning.options import PlannerOptions
-from rediffuser.envs.kuka import KukaEpisodes, FLAG_INDICES, block_columns
-p = build_planner("diffuser", "runs/kuka-stacking-4000-quick-diffuser", "kuka-stacking-v0", torch.device("cpu"), PlannerOptions(sampler="ddim", steps=10))
+
+p = build_planner(
+    "diffuser",
+    "runs/kuka-stacking-4000-quick-diffuser",
+    "kuka-stacking-v0",
+    torch.device("cpu"),
+    PlannerOptions(sampler="ddim", steps=10),
+)
 b = KukaEpisodes("kuka", 4, seed=0)
 plans = p.plan(b.observations, None, torch.Generator().manual_seed(0))
 for plan in plans:
