@@ -38,6 +38,7 @@ def cpu_flags() -> frozenset[str]:
     return frozenset()
 
 
+@cache
 def numpy_blas_core() -> str | None:
     """The kernel family that NumPy's bundled OpenBLAS chose for this CPU at load time (``Haswell``, ``SkylakeX``,
     ``Zen``, ...; ``OPENBLAS_CORETYPE`` in the environment at start-up overrides the choice); None where NumPy
