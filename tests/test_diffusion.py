@@ -159,6 +159,25 @@ def test_value_guidance_raises_the_value_of_samples():
     assert torch.allclose(guided.values, value(guided.trajectories, None).reshape(-1))
 
 
+def test_a_zero_guide_scale_skips_the_gradients_and_equals_unguided_sampling():
+    diffusion = GaussianDiffusion(_ShrinkDenoiser(), horizon=16, observation_dim=4, action_dim=2, n_diffusion_steps=20)
+    calls = []
+
+    def value(x, t):
+        calls.append(torch.is_grad_enabled())
+        return x[:, :, 2].mean(dim=1, keepdim=True)
+
+    conditions = {0: torch.zeros(8, 4)}
+    for sampler, steps in (("ddpm", None), ("dpm++2m", 5)):
+        calls.clear()
+        plain = diffusion.sample(conditions, torch.Generator().manual_seed(3), sampler=sampler, steps=steps)
+        guide = Guide(value=value, scale=0.0, n_guide_steps=2, t_stopgrad=0)
+        flat = diffusion.sample(conditions, torch.Generator().manual_seed(3), sampler=sampler, steps=steps, guide=guide)
+        assert calls == [False]  # only the final ranking: no gradient step was computed
+        assert torch.equal(flat.trajectories, plain.trajectories)
+        assert torch.equal(flat.values, value(plain.trajectories, None).reshape(-1))
+
+
 def test_training_loss_falls_and_a_tiny_model_learns_straight_paths():
     data = straight_paths(n_paths=256, length=24, seed=0)
     windows = WindowDataset(data, horizon=16, kind="goal", normalizer="limits")

@@ -10,7 +10,7 @@ Samplers: ``ddpm`` (ancestral, every step), ``ddim`` (Song et al., 2021, Eq. 12)
 Lu et al., 2022, Algorithm 2: the multistep second-order solver of the diffusion ODE in data prediction) on any
 subsequence of the training steps; both reuse a DDPM-trained model unchanged. Value guidance (Diffuser Sec. 3.2):
 before each reverse step, ``n_guide_steps`` times ``x_t += scale * beta~_t * grad_x J(x_t, t)`` (zero when
-``t < t_stopgrad``), re-applying the conditions each time.
+``t < t_stopgrad``, and not computed when ``scale`` is 0), re-applying the conditions each time.
 
 Every sampling call takes an explicit ``torch.Generator``: the same generator state gives the same plan.
 """
@@ -283,7 +283,7 @@ class GaussianDiffusion(nn.Module):
         return sorted(grid, reverse=True)
 
     def _guide(self, x: torch.Tensor, t: torch.Tensor, conditions: Conditions, guide: Guide) -> torch.Tensor:
-        if int(t[0]) < guide.t_stopgrad:
+        if int(t[0]) < guide.t_stopgrad or guide.scale == 0.0:  # a zero step moves nothing: skip its gradients
             return x
         factor = _at(self.posterior_variance, t)
         if not guide.scale_by_variance:

@@ -1,0 +1,119 @@
+"""One locomotion decision step: the planning cost of every episode of a seed (lockstep) by guidance setting.
+
+The locomotion evaluation replans at every environment step for all episodes of a seed at once (10 episodes x 64
+candidates = 640 rows per model call), so this cost is the evaluation's. Measured in one process, round-robin, on
+the shipped quick hopper-medium Diffuser and value (the weights do not change the cost), DPM-Solver++(2M) 5 steps:
+
+* ``guided``: the published guide (scale 0.1, 2 gradient steps per solver step, t_stopgrad 2);
+* ``scale0-with-gradients``: a guide step of 1e-30, i.e. what ``--guide-scale 0`` cost before a zero step skipped
+  its gradients (the samples are the same as unguided to float32 precision);
+* ``scale0``: ``--guide-scale 0`` now (no gradients; the candidates are still ranked by value);
+* ``unguided``: no value model at all (the first candidate is executed).
+
+Each row also reports its speed-up over ``guided`` and, for ``scale0``, that its plans equal ``unguided``'s.
+
+    OMP_NUM_THREADS=1 taskset -c 0 python benchmarks/locomotion_step.py --threads 1 \
+        --out benchmarks/results/locomotion_step.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from _common import write_result
+from rediffuser.assets import shipped_checkpoint
+from rediffuser.evaluation.loading import build_planner
+from rediffuser.hardware import machine
+from rediffuser.planning.options import GuideOptions, PlannerOptions
+
+ENV = "hopper-medium-v2"
+
+
+def observations(episodes: int, seed: int = 0) -> np.ndarray:
+    """Reset states of the hopper (the first decision of each episode; later ones cost the same)."""
+    import gymnasium as gym
+
+    env = gym.make("Hopper-v4")
+    states = [env.reset(seed=seed + i)[0] for i in range(episodes)]
+    env.close()
+    return np.stack(states).astype(np.float32)
+
+
+def planners(sampler: str, steps: int, candidates: int) -> dict[str, object]:
+    diffuser = shipped_checkpoint("hopper-medium-quick-diffuser")
+    value = shipped_checkpoint("hopper-medium-quick-value")
+    base = PlannerOptions(sampler=sampler, steps=steps, candidates=candidates)
+    settings = {
+        "guided": base.with_(value=value),
+        "scale0-with-gradients": base.with_(value=value, guide=GuideOptions(scale=1e-30)),
+        "scale0": base.with_(value=value, guide=GuideOptions(scale=0.0)),
+        "unguided": base,
+    }
+    return {name: build_planner("diffuser", diffuser, ENV, torch.device("cpu"), o) for name, o in settings.items()}
+
+
+def round_robin(calls: dict[str, Callable[[], object]], repeats: int) -> dict[str, float]:
+    best = dict.fromkeys(calls, float("inf"))
+    for _ in range(repeats):
+        for name, call in calls.items():
+            start = time.perf_counter()
+            call()
+            best[name] = min(best[name], time.perf_counter() - start)
+    return best
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--episodes", type=int, default=10, help="episodes planned together (one lockstep call)")
+    parser.add_argument("--candidates", type=int, default=64)
+    parser.add_argument("--sampler", default="dpm++2m")
+    parser.add_argument("--sampling-steps", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/locomotion_step.json"))
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    obs = observations(args.episodes)
+    built = planners(args.sampler, args.sampling_steps, args.candidates)
+
+    def call(name: str) -> Callable[[], object]:
+        return lambda: built[name].plan(obs, None, torch.Generator().manual_seed(0))
+
+    for name in built:  # warm-up
+        call(name)()
+    seconds = round_robin({name: call(name) for name in built}, args.repeats)
+    scale0, unguided = call("scale0")(), call("unguided")()
+    same = all(np.array_equal(a.candidates, b.candidates) for a, b in zip(scale0, unguided, strict=True))
+    rows = {
+        name: {"ms_per_step": 1000 * s, "speedup_over_guided": seconds["guided"] / s} for name, s in seconds.items()
+    }
+    rows["scale0"]["candidates_equal_unguided"] = same
+    for name, row in rows.items():
+        print(f"{name:24s} {row['ms_per_step']:9.1f} ms   x{row['speedup_over_guided']:.2f} of guided")
+    payload = {
+        "setting": {
+            "env": ENV,
+            "episodes": args.episodes,
+            "candidates": args.candidates,
+            "sampler": args.sampler,
+            "sampling_steps": args.sampling_steps,
+            "rows_per_call": args.episodes * args.candidates,
+            "repeats": args.repeats,
+            "threads": args.threads,
+        },
+        "rows": rows,
+        "machine": machine(),
+        "command": "python benchmarks/locomotion_step.py "
+        + f"--threads {args.threads} --episodes {args.episodes} --out {args.out}",
+    }
+    write_result(args.out, payload)
+
+
+if __name__ == "__main__":
+    main()
