@@ -6,6 +6,7 @@ import json
 
 import pytest
 
+from rediffuser.cli.experiment import with_changes
 from rediffuser.errors import ConfigError
 from rediffuser.experiments.locomotion import experiment_preset, run_experiment
 
@@ -33,11 +34,25 @@ def test_tiny_locomotion_experiment_pairs_planners_and_resumes(tmp_path, monkeyp
     assert "training" not in capsys.readouterr().out  # every model and seed reused
     assert again == summary
 
+    flat = with_changes(experiment_preset("tiny"), {"guide_scale": 0.0, "seeds": None})  # --guide-scale 0 is kept
+    assert flat.guide_scale == 0.0 and flat.seeds == (0, 1)
+    run_experiment("tiny", out, runs, "cpu", flat, progress=False, bc_dir=None)
+    printed = capsys.readouterr().out
+    assert "training the tiny" not in printed  # the same Diffuser and value function
+    assert "decisions" in printed and "training the confidence model" in printed  # of the unguided planner
+    seed = json.loads((out / "hopper-medium-v2" / "seed0.json").read_text())
+    assert seed["settings"]["guide_scale"] == 0.0  # recomputed, not the guided seed's result
+    assert "no guidance (the candidates ranked by value)" in (out / "tables.md").read_text()
+
 
 def test_locomotion_experiment_refuses_unknown_datasets_and_presets(tmp_path):
     config = experiment_preset("tiny")
     config.datasets = ("maze2d-umaze-v1",)
     with pytest.raises(ConfigError, match="not one of the locomotion datasets"):
         run_experiment("tiny", tmp_path / "out", tmp_path / "runs", "cpu", config, progress=False)
+    config = with_changes(experiment_preset("tiny"), {"guide_scale": -1.0})
+    with pytest.raises(ConfigError, match="--guide-scale must be a number >= 0"):
+        run_experiment("tiny", tmp_path / "out", tmp_path / "runs", "cpu", config, progress=False)
+    assert not (tmp_path / "runs").exists()  # refused before anything trained
     with pytest.raises(ConfigError, match="unknown experiment preset 'fast'"):
         experiment_preset("fast")

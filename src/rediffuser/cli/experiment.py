@@ -23,7 +23,8 @@ RunsOption = Annotated[Path, typer.Option("--runs", help="Folder of the model ru
 
 def with_changes(config: Any, changes: dict[str, Any]) -> Any:
     """The preset's config with the options the user gave (lists as tuples); options left unset keep the preset's."""
-    return dataclasses.replace(config, **{k: (tuple(v) if isinstance(v, list) else v) for k, v in changes.items() if v})
+    chosen = {k: (tuple(v) if isinstance(v, list) else v) for k, v in changes.items() if v is not None}
+    return dataclasses.replace(config, **chosen)
 
 
 @experiment_app.command("maze2d")
@@ -73,6 +74,14 @@ def locomotion(
     candidates: Annotated[int | None, typer.Option("--candidates", help="Value-guided samples per decision.")] = None,
     sampler: Annotated[str | None, typer.Option("--sampler", help="ddpm, ddim or dpm++2m.")] = None,
     sampling_steps: Annotated[int | None, typer.Option("--sampling-steps", help="Model calls of ddim / dpm.")] = None,
+    guide_scale: Annotated[
+        float | None,
+        typer.Option(
+            "--guide-scale",
+            help="Value-guidance step of both planners and the decisions (default: the dataset's published one; "
+            "0: no guidance, candidates ranked by value).",
+        ),
+    ] = None,
     out: Annotated[
         Path | None,
         typer.Option("--out", help="Results folder. Default: results/locomotion/experiment-<preset>."),
@@ -85,6 +94,7 @@ def locomotion(
     """Diffuser vs ReDiffuser (value-embedded planning) on paired episodes: Table 3 beside the published columns."""
     changes = {"datasets": datasets, "episodes": episodes, "candidates": candidates}
     changes |= {"seeds": seeds, "sampler": sampler, "sampling_steps": sampling_steps, "precision": precision}
+    changes["guide_scale"] = guide_scale
     run_experiment_command(locomotion_experiment, "locomotion", preset, out, runs, device, progress, changes)
 
 

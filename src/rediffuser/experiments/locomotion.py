@@ -52,7 +52,7 @@ from rediffuser.experiments._resume import (
     write_summary,
 )
 from rediffuser.planning.diffuser import DiffuserPlanner
-from rediffuser.planning.options import PlannerOptions
+from rediffuser.planning.options import GuideOptions, PlannerOptions
 from rediffuser.planning.rediffuser import ReDiffuserPlanner, load_rediffuser_planner
 from rediffuser.tasks import Task, dataset_level, task_of_dataset
 from rediffuser.tasks.locomotion import ENVIRONMENTS, LEVELS
@@ -74,6 +74,11 @@ class LocomotionExperimentConfig:
     sampler: str = doc("ddpm", "sampler of both planners: ddpm (the reference), ddim or dpm++2m")
     sampling_steps: int | None = doc(None, "model calls of ddim / dpm++2m")
     precision: str = doc("fp32", PRECISION_DOC)
+    guide_scale: float | None = doc(
+        None,
+        "value-guidance step of both planners and of the decisions (None: the dataset's published one; 0: no "
+        "guidance, the candidates still ranked by value)",
+    )
     decisions: int = doc(4096, "historical decisions for the confidence model (the paper's 4,096)")
     keep: int = doc(4, "decisions kept per reset state, the top ones by value (the reference code 4; paper 1)")
     confidence_preset: str = doc("quick", "preset of the confidence model")
@@ -179,6 +184,7 @@ def _diffuser_planner(
         steps=config.sampling_steps,
         candidates=config.candidates,
         value=value_dir,
+        guide=GuideOptions(scale=config.guide_scale),
         precision=config.precision,
     )
     planner = build_planner("diffuser", diffuser_dir, task.env_ids[0], device, options)
@@ -199,6 +205,7 @@ def _ensure_decisions(
             len(decisions) == config.decisions
             and decisions.samples_per_condition == config.keep
             and decisions.source.get("weights_sha256") == identity["weights_sha256"]
+            and decisions.info.get("planner", {}).get("guide") == planner.describe()["guide"]
         )
 
     def collect() -> DecisionSet:
@@ -216,6 +223,8 @@ def seed_settings(config: LocomotionExperimentConfig, models: DatasetModels) -> 
     keys = ("episodes", "max_episode_steps", "candidates", "sampler", "sampling_steps")
     settings: dict[str, Any] = {key: getattr(config, key) for key in keys}
     settings = with_precision(settings, models.diffuser.precision)
+    if config.guide_scale is not None:  # the published scale keeps the settings earlier results were stored with
+        settings["guide_scale"] = config.guide_scale
     settings["rediffuser"] = {k: models.rediffuser.describe()[k] for k in ("beta", "top_k", "selection")}
     settings["decisions"] = models.decisions.fingerprint()
     folders = {
@@ -278,7 +287,10 @@ def table_markdown(summary: dict[str, Any], preset: str, config: LocomotionExper
     lines = [
         f"Locomotion, preset {preset}: {len(config.seeds)} seeds x {config.episodes} paired episodes, "
         f"{config.candidates} candidates, sampler {config.sampler}"
-        + (f" ({config.sampling_steps} steps)" if config.sampling_steps else ""),
+        + (f" ({config.sampling_steps} steps)" if config.sampling_steps else "")
+        + (", value guidance at the published scales" if config.guide_scale is None else "")
+        + (f", guide scale {config.guide_scale:g}" if config.guide_scale else "")
+        + (", no guidance (the candidates ranked by value)" if config.guide_scale == 0 else ""),
         "",
         "| dataset | BC (ours) | Diffuser (ours) | ReDiffuser (ours) | BC / Diffuser / ReDiffuser (paper) | "
         "ms per decision, batched (Diffuser / ReDiffuser) |",
@@ -311,6 +323,7 @@ def run_experiment(
 ) -> dict[str, Any]:
     """Run (or resume) the experiment and write per-seed JSON, ``summary.json`` and ``tables.md``."""
     config = config or experiment_preset(preset)
+    GuideOptions(scale=config.guide_scale)  # a bad scale is refused before anything trains
     for name in config.datasets:
         if name not in DATASETS:
             raise ConfigError(f"'{name}' is not one of the locomotion datasets; choose from {', '.join(DATASETS)}")
