@@ -7,7 +7,7 @@ import json
 import pytest
 
 from rediffuser.cli.experiment import with_changes
-from rediffuser.errors import ConfigError
+from rediffuser.errors import CheckpointError, ConfigError
 from rediffuser.experiments.locomotion import experiment_preset, run_experiment
 
 
@@ -44,6 +44,13 @@ def test_tiny_locomotion_experiment_pairs_planners_and_resumes(tmp_path, monkeyp
     assert seed["settings"]["guide_scale"] == 0.0  # recomputed, not the guided seed's result
     assert "no guidance (the candidates ranked by value)" in (out / "tables.md").read_text()
 
+    given = with_changes(flat, {"diffuser": str(runs / "hopper-medium-v2-3000-tiny-diffuser")})
+    given.value = str(runs / "hopper-medium-v2-3000-tiny-value" / "checkpoint")  # a run or a checkpoint folder
+    assert run_experiment("tiny", out, runs, "cpu", given, progress=False, bc_dir=None)["hopper-medium-v2"]
+    printed = capsys.readouterr().out
+    assert "training the tiny" not in printed and "training the confidence model" in printed
+    assert len(list(runs.glob("hopper-medium-v2-3000-tiny-confidence-*"))) == 1  # its own, beside the preset's
+
 
 def test_locomotion_experiment_refuses_unknown_datasets_and_presets(tmp_path):
     config = experiment_preset("tiny")
@@ -54,5 +61,15 @@ def test_locomotion_experiment_refuses_unknown_datasets_and_presets(tmp_path):
     with pytest.raises(ConfigError, match="--guide-scale must be a number >= 0"):
         run_experiment("tiny", tmp_path / "out", tmp_path / "runs", "cpu", config, progress=False)
     assert not (tmp_path / "runs").exists()  # refused before anything trained
+    config = with_changes(experiment_preset("tiny"), {"diffuser": "shipped:hopper-medium-quick-diffuser"})
+    config.datasets = ("hopper-medium-v2", "hopper-medium-replay-v2")
+    with pytest.raises(ConfigError, match="pass exactly one --datasets"):
+        run_experiment("tiny", tmp_path / "out", tmp_path / "runs", "cpu", config, progress=False)
+    config.datasets = ("hopper-medium-replay-v2",)
+    with pytest.raises(ConfigError, match="trained on hopper-medium-v2, not hopper-medium-replay-v2"):
+        run_experiment("tiny", tmp_path / "out", tmp_path / "runs", "cpu", config, progress=False)
+    config.diffuser = str(tmp_path / "nowhere")
+    with pytest.raises(CheckpointError, match="no checkpoint at"):
+        run_experiment("tiny", tmp_path / "out", tmp_path / "runs", "cpu", config, progress=False)
     with pytest.raises(ConfigError, match="unknown experiment preset 'fast'"):
         experiment_preset("fast")

@@ -82,6 +82,16 @@ def locomotion(
             "0: no guidance, candidates ranked by value).",
         ),
     ] = None,
+    diffuser: Annotated[
+        str | None,
+        typer.Option(
+            "--diffuser",
+            help="A trained Diffuser (run, checkpoint or shipped:NAME) instead of the preset's; one dataset.",
+        ),
+    ] = None,
+    value: Annotated[
+        str | None, typer.Option("--value", help="A trained value model instead of the preset's; one dataset.")
+    ] = None,
     out: Annotated[
         Path | None,
         typer.Option("--out", help="Results folder. Default: results/locomotion/experiment-<preset>."),
@@ -94,7 +104,7 @@ def locomotion(
     """Diffuser vs ReDiffuser (value-embedded planning) on paired episodes: Table 3 beside the published columns."""
     changes = {"datasets": datasets, "episodes": episodes, "candidates": candidates}
     changes |= {"seeds": seeds, "sampler": sampler, "sampling_steps": sampling_steps, "precision": precision}
-    changes["guide_scale"] = guide_scale
+    changes |= {"guide_scale": guide_scale, "diffuser": diffuser, "value": value}
     run_experiment_command(locomotion_experiment, "locomotion", preset, out, runs, device, progress, changes)
 
 

@@ -56,7 +56,7 @@ from rediffuser.planning.options import GuideOptions, PlannerOptions
 from rediffuser.planning.rediffuser import ReDiffuserPlanner, load_rediffuser_planner
 from rediffuser.tasks import Task, dataset_level, task_of_dataset
 from rediffuser.tasks.locomotion import ENVIRONMENTS, LEVELS
-from rediffuser.training.checkpoint import CHECKPOINT_DIR, load_checkpoint
+from rediffuser.training.checkpoint import CHECKPOINT_DIR, load_checkpoint, resolve_checkpoint_dir
 from rediffuser.training.runs import prepare_diffuser_run, prepare_value_run
 
 DATASETS = tuple(f"{env}-{level}-v2" for level in LEVELS for env in ENVIRONMENTS)
@@ -84,6 +84,10 @@ class LocomotionExperimentConfig:
     confidence_preset: str = doc("quick", "preset of the confidence model")
     top_k: int | None = doc(None, "value-embedded planning's k (None: the dataset's published one)")
     scaling: float | None = doc(None, "value-embedded planning's scaling (None: the dataset's published one)")
+    diffuser: str | None = doc(
+        None, "a trained Diffuser (run, checkpoint or shipped:NAME) instead of the preset's; one dataset only"
+    )
+    value: str | None = doc(None, "a trained value model instead of the preset's; one dataset only")
     diffuser_overrides: tuple[str, ...] = field(default=(), metadata={"help": "overrides of the Diffuser preset"})
     value_overrides: tuple[str, ...] = field(default=(), metadata={"help": "overrides of the value preset"})
     dataset_size: int | None = doc(None, "transitions of a smaller training dataset (None: the full named one)")
@@ -141,20 +145,27 @@ def ensure_models(
     name: str, preset: str, config: LocomotionExperimentConfig, out: Path, runs: Path, device: torch.device,
     progress: bool,
 ) -> DatasetModels:  # fmt: skip
-    """Train (or reuse, or finish) the dataset's Diffuser, value function and confidence model."""
+    """Train (or reuse, or finish) the dataset's Diffuser, value function and confidence model (a Diffuser or value
+    model given in ``config`` is used as it is)."""
     task = task_of_dataset(name)
     diffuser_config = apply_overrides(task.diffuser_preset(preset), list(config.diffuser_overrides))
     value_config = apply_overrides(task.value_preset(preset), list(config.value_overrides))
     stem = name if config.dataset_size is None else f"{name}-{config.dataset_size}"
     diffuser_dir, value_dir = runs / f"{stem}-{preset}-diffuser", runs / f"{stem}-{preset}-value"
+    confidence_dir = runs / f"{stem}-{preset}-confidence"
+    if config.diffuser is not None:  # its own confidence model, beside the preset's
+        diffuser_dir = _given_model(config.diffuser, name, "--diffuser")
+        confidence_dir = confidence_dir.with_name(f"{confidence_dir.name}-{weights_digest(diffuser_dir)[:8]}")
+    if config.value is not None:
+        value_dir = _given_model(config.value, name, "--value")
     data = None
-    if not finished_run(diffuser_dir, to_dict(diffuser_config)):
+    if config.diffuser is None and not finished_run(diffuser_dir, to_dict(diffuser_config)):
         log(f"[{name}] training the {preset} Diffuser in {diffuser_dir}")
         data = load_d4rl(training_data(name, config, runs, progress))
         prepare_diffuser_run(
             data, name, task.name, diffuser_config, diffuser_dir, device, progress=progress
         ).trainer.fit()
-    if not finished_run(value_dir, to_dict(value_config)):
+    if config.value is None and not finished_run(value_dir, to_dict(value_config)):
         log(f"[{name}] training the {preset} value function in {value_dir}")
         data = data or load_d4rl(training_data(name, config, runs, progress))
         run = prepare_value_run(
@@ -164,7 +175,6 @@ def ensure_models(
     diffuser = _diffuser_planner(diffuser_dir, value_dir, task, config, device)
     decisions_path = out / name / "decisions.safetensors"
     decisions = _ensure_decisions(name, task, config, diffuser, diffuser_dir, decisions_path, progress)
-    confidence_dir = runs / f"{stem}-{preset}-confidence"
     ensure_confidence(name, decisions, config.confidence_preset, confidence_dir, device, progress)
     options = PlannerOptions(
         value=value_dir,
@@ -174,6 +184,15 @@ def ensure_models(
     ).resolved(task, name, confidence_planner=True)
     rediffuser = load_rediffuser_planner(diffuser, confidence_dir / CHECKPOINT_DIR, task.name, options)
     return DatasetModels(diffuser_dir, value_dir, confidence_dir / CHECKPOINT_DIR, decisions, diffuser, rediffuser)
+
+
+def _given_model(path: str, dataset: str, option: str) -> Path:
+    """The checkpoint folder of a model given by the user, refused unless it was trained on ``dataset``."""
+    folder = resolve_checkpoint_dir(path)
+    trained_on = load_checkpoint(folder).meta["dataset"]["name"]
+    if trained_on != dataset:
+        raise ConfigError(f"{option} {path} was trained on {trained_on}, not {dataset}; pass a model of {dataset}")
+    return folder
 
 
 def _diffuser_planner(
@@ -227,14 +246,15 @@ def seed_settings(config: LocomotionExperimentConfig, models: DatasetModels) -> 
         settings["guide_scale"] = config.guide_scale
     settings["rediffuser"] = {k: models.rediffuser.describe()[k] for k in ("beta", "top_k", "selection")}
     settings["decisions"] = models.decisions.fingerprint()
-    folders = {
-        "diffuser": models.diffuser_dir / CHECKPOINT_DIR,
-        "value": models.value_dir / CHECKPOINT_DIR,
-        "confidence": models.confidence_dir,
-    }
+    folders = {"diffuser": models.diffuser_dir, "value": models.value_dir, "confidence": models.confidence_dir}
     for role, folder in folders.items():
-        settings[role] = hashlib.sha256((folder / "weights.safetensors").read_bytes()).hexdigest()[:16]
+        settings[role] = weights_digest(folder)[:16]
     return json.loads(json.dumps(settings))
+
+
+def weights_digest(folder: Path) -> str:
+    """SHA-256 of a checkpoint's weights (a run folder or a checkpoint folder)."""
+    return hashlib.sha256((resolve_checkpoint_dir(folder) / "weights.safetensors").read_bytes()).hexdigest()
 
 
 def run_seed(name: str, seed: int, config: LocomotionExperimentConfig, models: DatasetModels) -> dict[str, Any]:
@@ -324,6 +344,11 @@ def run_experiment(
     """Run (or resume) the experiment and write per-seed JSON, ``summary.json`` and ``tables.md``."""
     config = config or experiment_preset(preset)
     GuideOptions(scale=config.guide_scale)  # a bad scale is refused before anything trains
+    if (config.diffuser or config.value) and len(config.datasets) != 1:
+        raise ConfigError("--diffuser / --value name the models of one dataset: pass exactly one --datasets")
+    for given, option in ((config.diffuser, "--diffuser"), (config.value, "--value")):
+        if given is not None:  # a missing checkpoint or one of another dataset is refused up front
+            _given_model(given, config.datasets[0], option)
     for name in config.datasets:
         if name not in DATASETS:
             raise ConfigError(f"'{name}' is not one of the locomotion datasets; choose from {', '.join(DATASETS)}")
