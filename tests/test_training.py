@@ -425,6 +425,9 @@ def test_warm_start_begins_from_the_sources_ema_and_refuses_other_models(tmp_pat
     assert again.trainer.meta["initialized_from"]["total_steps"] == 60
     resumed = _run(tmp_path, "warm", _config(steps=30))
     assert not resumed.trainer.warm_start(exported) and resumed.trainer.step == 20  # a resume keeps its own state
+    resumed.trainer.fit()
+    meta = load_checkpoint(tmp_path / "warm").meta
+    assert meta["step"] == 30 and meta["initialized_from"]["total_steps"] == 40  # the provenance survives a resume
     meta_path = exported / "meta.json"  # a copy made before the diffusion config gained its `loss` field
     meta = json.loads(meta_path.read_text())
     del meta["config"]["diffusion"]["loss"]

@@ -339,6 +339,8 @@ class Trainer:
         self.rng.bit_generator.state = state["numpy_rng"]
         self.step = int(state["step"])
         self._record_precision(checkpoint.meta)
+        if "initialized_from" in checkpoint.meta:  # a warm-started run keeps its provenance when it resumes
+            self.meta["initialized_from"] = checkpoint.meta["initialized_from"]
         self._pending_losses = [float(x) for x in state.get("pending_losses", [])]
         if hasattr(self.dataset, "load_state_dict") and "source" in state:
             self.dataset.load_state_dict(state["source"])
