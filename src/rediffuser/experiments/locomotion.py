@@ -233,7 +233,8 @@ def _ensure_decisions(
             torch.Generator().manual_seed(12345), progress=progress, source_meta=meta, keep=config.keep,
         )  # fmt: skip
 
-    what = f"{config.decisions} value-guided decisions (top {config.keep} of {config.candidates})"
+    ranked = "value-ranked (unguided)" if config.guide_scale == 0 else "value-guided"
+    what = f"{config.decisions} {ranked} decisions (top {config.keep} of {config.candidates})"
     return ensure_decisions(name, path, task.name, fits, collect, what)
 
 
