@@ -151,4 +151,6 @@ def run_experiment_command(
     if not is_writer():
         return
     typer.echo((out / "tables.md").read_text())
-    typer.echo(f"wrote {out / 'summary.json'}, {out / 'tables.md'} and the figures under {out}")
+    figures = sorted(out.rglob("*.png"))
+    also = f" and {len(figures)} figures under {out}" if figures else ""
+    typer.echo(f"wrote {out / 'summary.json'}, {out / 'tables.md'}{also}")
