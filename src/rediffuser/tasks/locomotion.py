@@ -60,9 +60,16 @@ def planning_defaults(name: str) -> dict[str, PlanningDefaults]:
     return table
 
 
+QUICK_STEPS, QUICK_BATCH = 40_000, 128  # the quick Diffuser (see locomotion_preset)
+
+
 def locomotion_preset(task: Task, preset: str) -> DiffuserConfig:
-    """``paper``: width 32, 1M steps of batch 2 x 32; ``quick``: width 16, 20k steps of batch 32; ``tiny``: tests.
-    HalfCheetah plans 4 steps with a (1, 4, 8) U-Net and linear attention; the others 32 steps with (1, 2, 4, 8)."""
+    """``paper``: width 32, 1M steps of batch 2 x 32; ``quick``: width 16, 40k steps of batch 128; ``tiny``: tests.
+    HalfCheetah plans 4 steps with a (1, 4, 8) U-Net and linear attention; the others 32 steps with (1, 2, 4, 8).
+
+    The quick size comes from hopper-medium's curve (``results/locomotion/curve/``, from scratch, batch 128, 1 seed x
+    10 unguided): 63.7 / 76.1 / 91.1 at 20k / 30k / 40k steps (BC 93.6), about 77 minutes of one Xeon core; the
+    earlier 20k steps of batch 32 scored 21.4."""
     data = DataConfig(normalizer="gaussian", windows="padded", max_path_length=1000)
     cheetah = task.name == "halfcheetah"
     mults = (1, 4, 8) if cheetah else (1, 2, 4, 8)
@@ -76,7 +83,7 @@ def locomotion_preset(task: Task, preset: str) -> DiffuserConfig:
             ModelConfig(dim=16, dim_mults=mults, attention=cheetah),
             diffusion,
             data,
-            TrainConfig(steps=20_000, gradient_accumulation=1, save_every=2_000),
+            TrainConfig(steps=QUICK_STEPS, batch_size=QUICK_BATCH, gradient_accumulation=1, save_every=2_000),
         )
     return DiffuserConfig(
         ModelConfig(dim=16, dim_mults=(1, 2)), DiffusionConfig(8, 8, action_weight=10.0), data, tiny_train()
