@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -12,6 +14,7 @@ from rediffuser.data import registry
 from rediffuser.data.hdf5 import load_d4rl, save_d4rl
 from rediffuser.data.locomotion_generator import (
     ROLLOUT_BLAS_CORE,
+    ROLLOUT_BLAS_THREADS,
     concatenate_medium_expert,
     generate_policy_dataset,
     rollout_episodes,
@@ -20,7 +23,7 @@ from rediffuser.data.locomotion_generator import (
 )
 from rediffuser.envs.locomotion import locomotion_spec
 from rediffuser.errors import ConfigError, DatasetError
-from rediffuser.hardware import cpu_flags, numpy_blas_core
+from rediffuser.hardware import cpu_flags, numpy_blas_core, numpy_blas_threads
 
 from synthetic import locomotion_like
 
@@ -81,14 +84,19 @@ def test_rollouts_are_deterministic_for_a_seed():
 
 
 PINNABLE = numpy_blas_core() is not None and {"avx2", "fma"} <= cpu_flags()
+CPUS = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 @pytest.mark.skipif(not PINNABLE, reason="needs NumPy's OpenBLAS on an x86 CPU with AVX2 and FMA")
+@pytest.mark.skipif(CPUS < ROLLOUT_BLAS_THREADS, reason="OpenBLAS computes with one thread on one CPU (it warns)")
 def test_rollouts_make_the_shipped_datasets_file_on_every_x86_cpu(tmp_path):
     """The first 400 steps of hopper-medium-v2 from the shipped actor: the fingerprint that the AVX2 machines (which
     made the shipped models' data) give, whichever kernels OpenBLAS chose here. Without the pin, an AVX-512 CPU's
     SkylakeX kernels round the actor's products differently and the episodes (and the fingerprint) diverge."""
     assert with_rollout_numerics(numpy_blas_core) == ROLLOUT_BLAS_CORE  # in a child if not already so here
+    assert with_rollout_numerics(numpy_blas_threads) >= ROLLOUT_BLAS_THREADS  # one thread rounds differently
+    one_thread = call_in_fresh_interpreter(with_rollout_numerics, (numpy_blas_threads,), env={"OMP_NUM_THREADS": "1"})
+    assert one_thread == ROLLOUT_BLAS_THREADS  # OMP_NUM_THREADS=1 (a pinned job) is overridden for the rollout
     path = tmp_path / "hopper.hdf5"
     registry.write_locomotion(path, registry.recipe("hopper-medium-v2"), size=400, progress=False)
     data = load_d4rl(path)

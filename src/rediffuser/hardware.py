@@ -13,6 +13,7 @@ import contextlib
 from collections.abc import Iterator
 from functools import cache
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -38,11 +39,8 @@ def cpu_flags() -> frozenset[str]:
     return frozenset()
 
 
-@cache
-def numpy_blas_core() -> str | None:
-    """The kernel family that NumPy's bundled OpenBLAS chose for this CPU at load time (``Haswell``, ``SkylakeX``,
-    ``Zen``, ...; ``OPENBLAS_CORETYPE`` in the environment at start-up overrides the choice); None where NumPy
-    uses another BLAS or the library cannot be asked."""
+def _numpy_openblas(symbols: tuple[str, ...], restype: Any) -> Any:
+    """Call the first of ``symbols`` that NumPy's bundled OpenBLAS exports (None where there is none)."""
     import ctypes
 
     import numpy as np
@@ -50,15 +48,36 @@ def numpy_blas_core() -> str | None:
     libraries = Path(np.__file__).resolve().parent.parent / "numpy.libs"
     for path in sorted(libraries.glob("libscipy_openblas*")):
         try:
-            library = ctypes.CDLL(str(path))  # the copy NumPy already loaded: its choice, not a fresh one
+            library = ctypes.CDLL(str(path))  # the copy NumPy already loaded: its state, not a fresh one
         except OSError:
             return None
-        for symbol in ("scipy_openblas_get_corename64_", "scipy_openblas_get_corename", "openblas_get_corename"):
+        for symbol in symbols:
             function = getattr(library, symbol, None)
             if function is not None:
-                function.restype = ctypes.c_char_p
-                return function().decode()
+                function.restype = restype
+                return function()
     return None
+
+
+def numpy_blas_threads() -> int | None:
+    """The threads NumPy's bundled OpenBLAS computes with (capped by the CPUs this process may use, and by
+    ``OPENBLAS_NUM_THREADS`` / ``OMP_NUM_THREADS`` at start-up); None where NumPy uses another BLAS."""
+    import ctypes
+
+    symbols = ("scipy_openblas_get_num_threads64_", "scipy_openblas_get_num_threads", "openblas_get_num_threads")
+    return _numpy_openblas(symbols, ctypes.c_int)
+
+
+@cache
+def numpy_blas_core() -> str | None:
+    """The kernel family that NumPy's bundled OpenBLAS chose for this CPU at load time (``Haswell``, ``SkylakeX``,
+    ``Zen``, ...; ``OPENBLAS_CORETYPE`` in the environment at start-up overrides the choice); None where NumPy
+    uses another BLAS or the library cannot be asked."""
+    import ctypes
+
+    symbols = ("scipy_openblas_get_corename64_", "scipy_openblas_get_corename", "openblas_get_corename")
+    name = _numpy_openblas(symbols, ctypes.c_char_p)
+    return None if name is None else name.decode()
 
 
 def cpu_model() -> str:

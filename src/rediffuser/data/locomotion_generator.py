@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -31,7 +32,7 @@ from rediffuser.behaviour.actor import TanhGaussianActor
 from rediffuser.data.hdf5 import OfflineDataset
 from rediffuser.envs.locomotion import MAX_EPISODE_STEPS, locomotion_spec, make_locomotion_env, normalized_score
 from rediffuser.errors import ConfigError
-from rediffuser.hardware import cpu_flags, numpy_blas_core
+from rediffuser.hardware import cpu_flags, numpy_blas_core, numpy_blas_threads
 
 GENERATOR_NAME = "rediffuser.locomotion_rollout"
 GENERATOR_VERSION = "1"
@@ -39,6 +40,7 @@ ROLLOUT_BLAS_CORE = "Haswell"
 """The OpenBLAS kernels every shipped locomotion dataset was rolled out with (AVX2 + FMA). Under other kernels
 (AVX-512's ``SkylakeX``, say) the actor's float32 matrix products round differently in the last bit, the chaotic
 dynamics turn that into other episodes, and the file gets another fingerprint, which the shipped models refuse."""
+ROLLOUT_BLAS_THREADS = 2  # OpenBLAS's one-thread path rounds differently; two or more threads agree (measured)
 
 Result = TypeVar("Result")
 COMPLETE_ATTR = "complete"
@@ -69,7 +71,18 @@ def with_rollout_numerics(function: Callable[..., Result], *args: Any, **kwargs:
     ``function`` must then be a module-level function.
     Where they cannot run (no AVX2 / FMA, or NumPy on another BLAS) it runs here and says that the file will
     differ from the shipped models' data."""
-    core = numpy_blas_core()
+    core, threads = numpy_blas_core(), numpy_blas_threads()
+    if threads == 1:  # OpenBLAS's one-thread path rounds differently from its threaded one (measured)
+        if len(os.sched_getaffinity(0)) < ROLLOUT_BLAS_THREADS:
+            print(
+                "note: NumPy's OpenBLAS may use one CPU only here (the process is pinned to one core); the shipped "
+                "locomotion datasets were rolled out with two or more BLAS threads, so this file will differ from "
+                "theirs: generate on two or more cores",
+                file=sys.stderr,
+            )
+        else:  # OPENBLAS_NUM_THREADS / OMP_NUM_THREADS = 1: a fresh interpreter with two
+            env = {"OPENBLAS_CORETYPE": ROLLOUT_BLAS_CORE, "OPENBLAS_NUM_THREADS": str(ROLLOUT_BLAS_THREADS)}
+            return call_in_fresh_interpreter(function, args, kwargs, env=env)
     if core == ROLLOUT_BLAS_CORE:
         return function(*args, **kwargs)
     if core is None or not {"avx2", "fma"} <= cpu_flags():
