@@ -71,7 +71,12 @@ def main() -> None:
     names = [name for name, r in KNOWN_DATASETS.items() if r.family == "locomotion"]
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--datasets", nargs="*", default=names)
-    parser.add_argument("--core", type=int, default=None)
+    parser.add_argument(
+        "--core",
+        type=int,
+        default=None,
+        help="pin to one core; datasets it has to generate then differ from the shipped ones (one BLAS thread)",
+    )
     parser.add_argument("--out", type=Path, default=RESULTS / "locomotion_validation.json")
     args = parser.parse_args()
     cores = pin_to_one_core(args.core)
