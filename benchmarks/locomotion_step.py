@@ -19,7 +19,6 @@ Each row also reports its speed-up over ``guided`` and, for ``scale0``, that its
 from __future__ import annotations
 
 import argparse
-import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -27,6 +26,7 @@ import numpy as np
 import torch
 
 from _common import write_result
+from diffuser_speed import round_robin  # warm-up, then the best of rounds
 from rediffuser.assets import shipped_checkpoint
 from rediffuser.evaluation.loading import build_planner
 from rediffuser.hardware import machine
@@ -58,16 +58,6 @@ def planners(sampler: str, steps: int, candidates: int) -> dict[str, object]:
     return {name: build_planner("diffuser", diffuser, ENV, torch.device("cpu"), o) for name, o in settings.items()}
 
 
-def round_robin(calls: dict[str, Callable[[], object]], repeats: int) -> dict[str, float]:
-    best = dict.fromkeys(calls, float("inf"))
-    for _ in range(repeats):
-        for name, call in calls.items():
-            start = time.perf_counter()
-            call()
-            best[name] = min(best[name], time.perf_counter() - start)
-    return best
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--episodes", type=int, default=10, help="episodes planned together (one lockstep call)")
@@ -85,8 +75,6 @@ def main() -> None:
     def call(name: str) -> Callable[[], object]:
         return lambda: built[name].plan(obs, None, torch.Generator().manual_seed(0))
 
-    for name in built:  # warm-up
-        call(name)()
     seconds = round_robin({name: call(name) for name in built}, args.repeats)
     scale0, unguided = call("scale0")(), call("unguided")()
     same = all(np.array_equal(a.candidates, b.candidates) for a, b in zip(scale0, unguided, strict=True))
