@@ -6,7 +6,8 @@ Settings (the published ones, 2-thread CPU): Maze2D umaze (H 128, T 64, (1, 4, 8
 Paths: ``ddpm`` (the baseline: the reference numerics, ``use_reference_kernels``), ``ddpm-fast`` (the same DDPM
 with the fast kernels, the default), ``ddpm-bf16`` (autocast; measured only where the CPU computes bf16 natively,
 or with ``--all-bf16``), ``ddpm-compiled`` (torch.compile, inductor; compile time reported apart;
-``ddpm-bf16-compiled`` under autocast), ``ddim-k`` and ``dpm++2m-k`` (``-bf16`` as ``ddpm-bf16``) on the same
+``ddpm-winograd-compiled`` with Winograd convolutions, ``ddpm-bf16-compiled`` under autocast), ``ddim-k`` and
+``dpm++2m-k`` (``-bf16`` as ``ddpm-bf16``) on the same
 DDPM-trained weights; a ``-winograd`` suffix runs the same path with the denoiser's kernel-5 convolutions as
 Winograd F(4, 5) (``--conv winograd``). Each path reports its latency, its speed-up over the baseline, its achieved
 GFLOP/s (FLOPs counted by ``torch.utils.flop_counter``; Winograd paths are rated by the direct convolution's FLOPs,
@@ -220,6 +221,8 @@ def measure(name: str, repeats: int, gemm: dict[str, float], all_bf16: bool, com
             compile_module(guide.value.model)
         rows["ddpm-compiled"] = compiled_row(decision("ddpm", None), began)  # the same call, compiled
         compile_seconds = rows["ddpm-compiled"]["compile_seconds"]
+        # the compiled forward again with Winograd convolutions (inductor fuses their transforms too)
+        rows["ddpm-winograd-compiled"] = compiled_row(decision("ddpm", None, conv="winograd"), time.perf_counter())
         if time_bf16:  # the compiled forward again under autocast (inductor compiles a bf16 graph)
             rows["ddpm-bf16-compiled"] = compiled_row(decision("ddpm", None, bf16=True), time.perf_counter())
         diffusion, guide, conditions = build(name)  # eager again for the training step
@@ -253,6 +256,14 @@ def measure(name: str, repeats: int, gemm: dict[str, float], all_bf16: bool, com
     if all_bf16 or native_bf16(DEVICE):
         train_paths["bf16"] = train_step(bf16=True)
     train = {path: 1000 * seconds for path, seconds in round_robin(train_paths, max(repeats, 5)).items()}
+    train_compile_seconds = None
+    if compile_paths:  # the Trainer's step with its forward compiled (``train --compile``); backward by AOTAutograd
+        began = time.perf_counter()
+        compile_module(diffusion.model)
+        compiled_step = train_step()
+        compiled_step()
+        train_compile_seconds = time.perf_counter() - began
+        train["fp32-compiled"] = 1000 * best_of(compiled_step, max(repeats, 5))
     reference_train, reference_decision = REFERENCE_MS[name]
     return {
         "setting": name,
@@ -266,6 +277,7 @@ def measure(name: str, repeats: int, gemm: dict[str, float], all_bf16: bool, com
         "compile_seconds": compile_seconds,
         "train_step_ms": train,
         "train_speedup_vs_reference": {k: train["fp32-reference"] / v for k, v in train.items()},
+        "train_compile_seconds": train_compile_seconds,
         "reference_ms_on_an_intel_amx_day": {"train_step": reference_train, "ddpm_decision": reference_decision},
     }
 

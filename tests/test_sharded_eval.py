@@ -139,3 +139,18 @@ def test_a_rank_that_dies_after_the_group_formed_ends_the_others_with_one_line(u
     assert ranks[0].returncode == 2, zero_err[-1500:]
     assert "rank 0: the episode results were not gathered" in zero_err and "Traceback" not in zero_err
     assert not (tmp_path / "r.json").exists()
+
+
+def test_a_command_destroys_its_process_group_before_the_interpreter_exits(tmp_path, capsys):
+    """Left to interpreter teardown, gloo's worker threads can abort a rank with SIGABRT after a successful run."""
+    from rediffuser.cli import main
+
+    store = torch.distributed.FileStore(str(tmp_path / "store"), 1)
+    torch.distributed.init_process_group("gloo", store=store, rank=0, world_size=1)
+    try:
+        main(["data", "--help"])
+        assert not torch.distributed.is_initialized()
+    finally:
+        if torch.distributed.is_initialized():
+            torch.distributed.destroy_process_group()
+    assert "Usage" in capsys.readouterr().out

@@ -65,6 +65,15 @@ def _exit_now_if_a_process_group_broke(code: int) -> None:
         os._exit(code)
 
 
+def _close_process_group() -> None:
+    """After a command that ran under ``torchrun``: destroy its process group (imports nothing otherwise)."""
+    dist = sys.modules.get("torch.distributed")
+    if dist is not None and dist.is_available() and dist.is_initialized():
+        from rediffuser.training.trainer import close_process_group
+
+        close_process_group()
+
+
 def _say_interrupted() -> None:
     print(INTERRUPTED, file=sys.stderr)
 
@@ -76,6 +85,7 @@ def main(argv: list[str] | None = None) -> None:
     try:
         _refuse_torchrun_outside_training(argv)
         code = app(args=argv, standalone_mode=False)
+        _close_process_group()
     except RediffuserError as error:
         print(f"error: {error}", file=sys.stderr)
         _exit_now_if_a_process_group_broke(2)
@@ -83,6 +93,8 @@ def main(argv: list[str] | None = None) -> None:
     except typer.Exit as done:
         if done.exit_code == 130:  # Typer's translation of Ctrl-C (SIGINT)
             _say_interrupted()
+        elif not done.exit_code:
+            _close_process_group()
         raise SystemExit(done.exit_code) from None
     except (typer.Abort, KeyboardInterrupt):
         _say_interrupted()

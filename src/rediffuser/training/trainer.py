@@ -134,6 +134,19 @@ def sync(after: str) -> None:
         raise distributed_failure(f"the ranks did not meet after {after}", distributed_timeout(), error) from None
 
 
+def close_process_group() -> None:
+    """End a command that formed a process group: meet the other ranks, then destroy the group while the
+    interpreter is whole. Left to the interpreter's clean-up, gloo's worker threads can abort a rank (SIGABRT) as
+    Python tears down; a no-op without ``torchrun``."""
+    if not (torch.distributed.is_available() and torch.distributed.is_initialized()):
+        return
+    try:
+        torch.distributed.barrier()
+    except RuntimeError as error:
+        raise distributed_failure("the ranks did not meet at the end", distributed_timeout(), error) from None
+    torch.distributed.destroy_process_group()
+
+
 def refuse_torchrun(command: str) -> None:
     """Refuse a command that does not run data-parallel when ``torchrun`` launched several processes."""
     if launched_world_size() > 1:
