@@ -16,6 +16,7 @@ from rediffuser.data.normalizers import normalizer_from_dict
 from rediffuser.errors import CheckpointError, ConfigError
 from rediffuser.evaluation.harness import evaluate, rollout_seed
 from rediffuser.planning import DiffuserPlanner, PlannerOptions, ReDiffuserPlanner
+from rediffuser.planning.rediffuser import top_k_mask
 from rediffuser.tasks import Task, get_task, register_task, task_names, task_of_dataset, task_of_env
 from rediffuser.training.runs import load_diffusion_model, prepare_diffuser_run
 
@@ -248,6 +249,29 @@ def test_top_k_by_value_limits_the_confidence_choice(hopper_runs, tmp_path):
         PlannerOptions(top_k=2)
     with pytest.raises(ConfigError, match=r"--top-k must be in \[1, --samples-per-horizon = 8\]"):
         PlannerOptions(value=value_dir, samples_per_horizon=8, top_k=9)
+
+
+def test_value_embedded_planning_scores_only_the_top_k(hopper_runs, tmp_path):
+    guided, confidence, value_dir, data = _guided_with_confidence(hopper_runs, tmp_path)
+    options = PlannerOptions(value=value_dir, samples_per_horizon=8, top_k=2, beta=1.0)
+    planner = ReDiffuserPlanner(guided, confidence, options)
+    scored = []
+    distance = confidence.distance
+    confidence.distance = lambda inputs: scored.append(len(inputs)) or distance(inputs)  # type: ignore[method-assign]
+    proposals = planner.propose(data.observations[:4], None, torch.Generator().manual_seed(0))
+    assert scored == [4 * 2]  # 2 of 8 candidates per episode, in one call
+    everything = planner.distances(proposals.candidates[0])  # [4, 8]: every candidate scored
+    top = top_k_mask(proposals.values, 2)[:, 0]
+    np.testing.assert_allclose(proposals.distances[:, 0][top], everything[top], rtol=1e-6)
+    assert np.isinf(proposals.distances[:, 0][~top]).all()
+    for plan in planner.choose(proposals, torch.Generator().manual_seed(1)):
+        assert np.isfinite(plan.confidence) and plan.chosen in np.flatnonzero(np.isfinite(plan.candidate_confidences))
+        assert np.isfinite(plan.info["mean_u"]).all()
+    scored.clear()
+    annotated = ReDiffuserPlanner(guided, confidence, options.with_(beta=0.0)).plan(
+        data.observations[:4], None, torch.Generator().manual_seed(5)
+    )
+    assert scored == [4 * 2] and all(np.isfinite(plan.confidence) for plan in annotated)  # beta 0: the same k
 
 
 def test_eval_replans_locomotion_through_the_harness(hopper_runs, tmp_path):

@@ -262,8 +262,12 @@ def run_seed(name: str, seed: int, config: LocomotionExperimentConfig, models: D
     """Both planners on the paired episodes of one seed (same reset states, same generator seed)."""
     task = task_of_dataset(name)
     env = task.env_ids[0]
-    scored_diffuser = ReDiffuserPlanner(
-        models.diffuser, models.rediffuser.confidence, beta=0.0, samples_per_horizon=config.candidates
+    scored_diffuser = ReDiffuserPlanner(  # scores the same top k as ReDiffuser (the executed plan is among them)
+        models.diffuser,
+        models.rediffuser.confidence,
+        beta=0.0,
+        samples_per_horizon=config.candidates,
+        top_k=models.rediffuser.top_k,
     )
     variants = {}
     for label, planner in (("diffuser", scored_diffuser), ("rediffuser", models.rediffuser)):

@@ -5,8 +5,8 @@ gap``; KUKA ``128, 120, ..., 96``; locomotion only ``H``) the Diffuser samples `
 ``{0: s_0, h - 1: goal}`` (goal-conditioned tasks) or ``{0: s_0}``; each is padded to ``H`` and laid out as the
 task's confidence function reads it (:func:`decision_inputs`); ``u = d / alpha(h)`` with ``alpha(h) = (h / H)^p``;
 with a value model and ``top_k`` only the ``top_k`` candidates by value stay in the running (value-embedded
-planning, Sec. 3.3.2); a selection rule (:mod:`rediffuser.planning.selection`) picks one plan per episode. The
-chosen plan keeps its own ``h`` states.
+planning, Sec. 3.3.2), and only they are scored (the others' distance is ``inf``); a selection rule
+(:mod:`rediffuser.planning.selection`) picks one plan per episode. The chosen plan keeps its own ``h`` states.
 
 Batched: one model call per horizon plans for all N episodes at once.
 
@@ -76,8 +76,9 @@ class ReDiffuserPlanner:
 
     Every :class:`Plan` holds the chosen horizon ``h`` (``plan.horizon``), its ``h`` planned states and actions
     (unpadded), the ``K`` candidates of that horizon ``[K, h, A + O]`` with their confidences
-    (``candidate_confidences``) and values, the chosen one's confidence ``c = -d`` (Eq. 7, not discounted), and in
-    ``info`` the horizons tried, ``alpha(h)``, the mean and minimum ``u`` per horizon and every candidate's
+    (``candidate_confidences``; ``-inf`` for a candidate outside the ``top_k``, which is never scored) and values,
+    the chosen one's confidence ``c = -d`` (Eq. 7, not discounted), and in ``info`` the horizons tried,
+    ``alpha(h)``, the mean (over the scored candidates) and minimum ``u`` per horizon and every candidate's
     confidence.
 
     Raises:
@@ -183,6 +184,16 @@ class ReDiffuserPlanner:
             distances = self.confidence.distance(inputs)
         return distances.reshape(states.shape[:-2])
 
+    def _score(self, candidates: np.ndarray, values: np.ndarray | None) -> np.ndarray:
+        """RND distances ``[N, K]`` of candidates ``[N, K, h, A + O]``: all of them, or with ``top_k`` only the
+        ``top_k`` highest-value ones of each episode (the only ones that can be chosen); ``inf`` for the rest."""
+        if self.top_k is None or values is None or self.top_k == candidates.shape[1]:
+            return self.distances(candidates)
+        keep = top_k_mask([values], self.top_k)[:, 0]  # [N, K]
+        distances = np.full(keep.shape, np.inf)
+        distances[keep] = self.distances(candidates[keep])
+        return distances
+
     def confidence_of(self, states: list[np.ndarray]) -> np.ndarray:
         """Confidence ``c = -d`` (Eq. 7) of state sequences ``[h_i, O]`` of any lengths ``h_i <= H``, each padded to
         ``H`` in the task's layout (as a plan of horizon ``h_i`` is): e.g. the rest of a plan being executed."""
@@ -224,7 +235,7 @@ class ReDiffuserPlanner:
             candidates.append(trajectories.reshape(n, k, h, -1))
             values.append(None if result.values is None else result.values.detach().cpu().numpy().reshape(n, k))
             scored = time.perf_counter()
-            distances.append(self.distances(candidates[-1]))
+            distances.append(self._score(candidates[-1], values[-1]))
             scoring += time.perf_counter() - scored
         return Proposals(
             candidates=candidates,
@@ -278,7 +289,7 @@ class ReDiffuserPlanner:
                     info={
                         "horizons": list(self.horizons),
                         "alpha": alpha.tolist(),
-                        "mean_u": u[episode].mean(axis=-1).tolist(),
+                        "mean_u": finite_mean(u[episode]).tolist(),
                         "min_u": u[episode].min(axis=-1).tolist(),
                         "confidences": (-distance[episode]).tolist(),
                         "selection": rule.name,
@@ -293,7 +304,11 @@ class ReDiffuserPlanner:
     ) -> list[Plan]:
         """``beta = 0``: the wrapped Diffuser's plans, unchanged, with their confidence recorded."""
         plans = self.diffuser.plan(observations, goals, generator)
-        distance = self.distances(np.stack([plan.candidates for plan in plans]))
+        values = None if plans[0].values is None else np.stack([plan.values for plan in plans])
+        distance = self._score(np.stack([plan.candidates for plan in plans]), values)
+        for plan, row in zip(plans, distance, strict=True):  # a Diffuser that chose outside the top k (no value)
+            if not np.isfinite(row[plan.chosen]):
+                row[plan.chosen] = self.distances(plan.candidates[plan.chosen][None])[0]
         seconds = (time.perf_counter() - began) / len(plans)
         alpha = float(confidence_discount(self.horizon, self.horizon, self.p))
         for plan, row in zip(plans, distance, strict=True):
@@ -303,12 +318,18 @@ class ReDiffuserPlanner:
             plan.info.update(
                 horizons=[self.horizon],
                 alpha=[alpha],
-                mean_u=[float(row.mean() / alpha)],
+                mean_u=[float(finite_mean(row) / alpha)],
                 min_u=[float(row.min() / alpha)],
                 confidences=[(-row).tolist()],
                 selection="diffuser (beta = 0)",
             )
         return plans
+
+
+def finite_mean(u: np.ndarray) -> np.ndarray:
+    """Mean over the last axis of the finite entries (the scored candidates; ``inf`` marks unscored ones)."""
+    finite = np.isfinite(u)
+    return np.where(finite, u, 0.0).sum(axis=-1) / np.maximum(finite.sum(axis=-1), 1)
 
 
 def top_k_mask(values: list[np.ndarray | None], k: int) -> np.ndarray:
