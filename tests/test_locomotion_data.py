@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 import pytest
 
@@ -23,7 +21,7 @@ from rediffuser.data.locomotion_generator import (
 )
 from rediffuser.envs.locomotion import locomotion_spec
 from rediffuser.errors import ConfigError, DatasetError
-from rediffuser.hardware import cpu_flags, numpy_blas_core, numpy_blas_threads
+from rediffuser.hardware import cpu_flags, numpy_blas_core, numpy_blas_threads, numpy_blas_threads_set
 
 from synthetic import locomotion_like
 
@@ -84,24 +82,29 @@ def test_rollouts_are_deterministic_for_a_seed():
 
 
 PINNABLE = numpy_blas_core() is not None and {"avx2", "fma"} <= cpu_flags()
-CPUS = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 @pytest.mark.skipif(not PINNABLE, reason="needs NumPy's OpenBLAS on an x86 CPU with AVX2 and FMA")
-@pytest.mark.skipif(CPUS < ROLLOUT_BLAS_THREADS, reason="OpenBLAS computes with one thread on one CPU (it warns)")
 def test_rollouts_make_the_shipped_datasets_file_on_every_x86_cpu(tmp_path):
-    """The first 400 steps of hopper-medium-v2 from the shipped actor: the fingerprint that the AVX2 machines (which
-    made the shipped models' data) give, whichever kernels OpenBLAS chose here. Without the pin, an AVX-512 CPU's
-    SkylakeX kernels round the actor's products differently and the episodes (and the fingerprint) diverge."""
+    """The first 400 steps of hopper-medium-v2 from the shipped actor: the fingerprint of the shipped models' data,
+    whichever kernels and threads OpenBLAS chose here. Without the pin, an AVX-512 CPU's SkylakeX kernels, or two
+    OpenBLAS threads, round the actor's products differently and the episodes (and the fingerprint) diverge."""
     assert with_rollout_numerics(numpy_blas_core) == ROLLOUT_BLAS_CORE  # in a child if not already so here
-    assert with_rollout_numerics(numpy_blas_threads) >= ROLLOUT_BLAS_THREADS  # one thread rounds differently
-    one_thread = call_in_fresh_interpreter(with_rollout_numerics, (numpy_blas_threads,), env={"OMP_NUM_THREADS": "1"})
-    assert one_thread == ROLLOUT_BLAS_THREADS  # OMP_NUM_THREADS=1 (a pinned job) is overridden for the rollout
+    assert with_rollout_numerics(numpy_blas_threads) == ROLLOUT_BLAS_THREADS == 1
+    threaded = call_in_fresh_interpreter(with_rollout_numerics, (numpy_blas_threads,), env={"OMP_NUM_THREADS": "2"})
+    assert threaded == 1  # a process with two BLAS threads rolls out with one
     path = tmp_path / "hopper.hdf5"
     registry.write_locomotion(path, registry.recipe("hopper-medium-v2"), size=400, progress=False)
     data = load_d4rl(path)
     assert data.attrs["rollout_blas_core"] == ROLLOUT_BLAS_CORE
-    assert data.fingerprint() == "2163443fd597138c", "the rollout no longer reproduces the shipped datasets"
+    assert data.fingerprint() == "b05f92ba5572cedb", "the rollout no longer reproduces the shipped datasets"
+
+
+def test_blas_threads_are_set_for_a_block_and_restored():
+    before = numpy_blas_threads()
+    with numpy_blas_threads_set(1) as done:
+        assert done == (before is not None) and numpy_blas_threads() == (1 if done else before)
+    assert numpy_blas_threads() == before
 
 
 def test_a_call_in_a_fresh_interpreter_returns_its_value_or_raises_its_error():

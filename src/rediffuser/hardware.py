@@ -39,8 +39,9 @@ def cpu_flags() -> frozenset[str]:
     return frozenset()
 
 
-def _numpy_openblas(symbols: tuple[str, ...], restype: Any) -> Any:
-    """Call the first of ``symbols`` that NumPy's bundled OpenBLAS exports (None where there is none)."""
+def _numpy_openblas(symbols: tuple[str, ...], restype: Any, *args: Any) -> Any:
+    """Call the first of ``symbols`` that NumPy's bundled OpenBLAS exports with ``args``; None where there is none
+    (False for a function without a result that was not found)."""
     import ctypes
 
     import numpy as np
@@ -55,8 +56,9 @@ def _numpy_openblas(symbols: tuple[str, ...], restype: Any) -> Any:
             function = getattr(library, symbol, None)
             if function is not None:
                 function.restype = restype
-                return function()
-    return None
+                result = function(*args)
+                return True if restype is None else result
+    return False if restype is None else None
 
 
 def numpy_blas_threads() -> int | None:
@@ -66,6 +68,23 @@ def numpy_blas_threads() -> int | None:
 
     symbols = ("scipy_openblas_get_num_threads64_", "scipy_openblas_get_num_threads", "openblas_get_num_threads")
     return _numpy_openblas(symbols, ctypes.c_int)
+
+
+@contextlib.contextmanager
+def numpy_blas_threads_set(threads: int) -> Iterator[bool]:
+    """Within the block NumPy's bundled OpenBLAS computes with ``threads`` threads, restored after; yields False
+    (and changes nothing) where NumPy uses another BLAS or the library cannot be told."""
+    import ctypes
+
+    before = numpy_blas_threads()
+    symbols = ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads", "openblas_set_num_threads")
+    if before is None or _numpy_openblas(symbols, None, ctypes.c_int(threads)) is False:
+        yield False
+        return
+    try:
+        yield numpy_blas_threads() == threads
+    finally:
+        _numpy_openblas(symbols, None, ctypes.c_int(before))
 
 
 @cache

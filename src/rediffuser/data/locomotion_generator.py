@@ -9,14 +9,13 @@ environment, the actor's metadata, the seed and the generator version.
 Episodes run in lockstep over ``n_envs`` environments (one batched actor call per step) and are written in the
 order they finish; everything is seeded from one ``SeedSequence``, so a seed gives the same file on every x86 CPU
 when the rollout runs under :func:`with_rollout_numerics` (the actor's float32 products on one fixed set of
-OpenBLAS kernels).
+OpenBLAS kernels, with one thread).
 """
 
 from __future__ import annotations
 
 import itertools
 import json
-import os
 import sys
 import time
 from collections.abc import Callable
@@ -32,7 +31,7 @@ from rediffuser.behaviour.actor import TanhGaussianActor
 from rediffuser.data.hdf5 import OfflineDataset
 from rediffuser.envs.locomotion import MAX_EPISODE_STEPS, locomotion_spec, make_locomotion_env, normalized_score
 from rediffuser.errors import ConfigError
-from rediffuser.hardware import cpu_flags, numpy_blas_core, numpy_blas_threads
+from rediffuser.hardware import cpu_flags, numpy_blas_core, numpy_blas_threads_set
 
 GENERATOR_NAME = "rediffuser.locomotion_rollout"
 GENERATOR_VERSION = "1"
@@ -40,7 +39,10 @@ ROLLOUT_BLAS_CORE = "Haswell"
 """The OpenBLAS kernels every shipped locomotion dataset was rolled out with (AVX2 + FMA). Under other kernels
 (AVX-512's ``SkylakeX``, say) the actor's float32 matrix products round differently in the last bit, the chaotic
 dynamics turn that into other episodes, and the file gets another fingerprint, which the shipped models refuse."""
-ROLLOUT_BLAS_THREADS = 2  # OpenBLAS's one-thread path rounds differently; two or more threads agree (measured)
+ROLLOUT_BLAS_THREADS = 1
+"""The OpenBLAS threads every shipped locomotion dataset was rolled out with: OpenBLAS's one-thread path rounds
+the actor's products differently from its threaded one (2, 3, 4 and 8 threads agree with each other, not with 1),
+and the shipped models' hopper-medium-v2 (fingerprint ad45cc06f3951130) is the one-thread file (measured)."""
 
 Result = TypeVar("Result")
 COMPLETE_ATTR = "complete"
@@ -65,26 +67,17 @@ class Episode:
 
 
 def with_rollout_numerics(function: Callable[..., Result], *args: Any, **kwargs: Any) -> Result:
-    """``function(*args, **kwargs)`` with NumPy's OpenBLAS on :data:`ROLLOUT_BLAS_CORE`'s kernels, so that a
-    rollout gives the same file on every x86 CPU: in this process when they are already in use, otherwise in a
-    fresh interpreter started with ``OPENBLAS_CORETYPE`` set (OpenBLAS picks its kernels once, at load time);
-    ``function`` must then be a module-level function.
+    """``function(*args, **kwargs)`` with NumPy's OpenBLAS on :data:`ROLLOUT_BLAS_CORE`'s kernels and
+    :data:`ROLLOUT_BLAS_THREADS` thread, so that a rollout gives the same file on every x86 CPU, pinned or not: in
+    this process when those kernels are already in use (the thread count is set for the call and restored),
+    otherwise in a fresh interpreter started with ``OPENBLAS_CORETYPE`` set (OpenBLAS picks its kernels once, at
+    load time); ``function`` must then be a module-level function.
     Where they cannot run (no AVX2 / FMA, or NumPy on another BLAS) it runs here and says that the file will
     differ from the shipped models' data."""
-    core, threads = numpy_blas_core(), numpy_blas_threads()
-    if threads == 1:  # OpenBLAS's one-thread path rounds differently from its threaded one (measured)
-        if len(os.sched_getaffinity(0)) < ROLLOUT_BLAS_THREADS:
-            print(
-                "note: NumPy's OpenBLAS may use one CPU only here (the process is pinned to one core); the shipped "
-                "locomotion datasets were rolled out with two or more BLAS threads, so this file will differ from "
-                "theirs: generate on two or more cores",
-                file=sys.stderr,
-            )
-        else:  # OPENBLAS_NUM_THREADS / OMP_NUM_THREADS = 1: a fresh interpreter with two
-            env = {"OPENBLAS_CORETYPE": ROLLOUT_BLAS_CORE, "OPENBLAS_NUM_THREADS": str(ROLLOUT_BLAS_THREADS)}
-            return call_in_fresh_interpreter(function, args, kwargs, env=env)
+    core = numpy_blas_core()
     if core == ROLLOUT_BLAS_CORE:
-        return function(*args, **kwargs)
+        with numpy_blas_threads_set(ROLLOUT_BLAS_THREADS):
+            return function(*args, **kwargs)
     if core is None or not {"avx2", "fma"} <= cpu_flags():
         print(
             f"note: NumPy's BLAS here ({core or 'not OpenBLAS'}) cannot use the {ROLLOUT_BLAS_CORE} kernels the "
@@ -92,8 +85,10 @@ def with_rollout_numerics(function: Callable[..., Result], *args: Any, **kwargs:
             "fingerprint), so the shipped locomotion models will not pair with it",
             file=sys.stderr,
         )
-        return function(*args, **kwargs)
-    return call_in_fresh_interpreter(function, args, kwargs, env={"OPENBLAS_CORETYPE": ROLLOUT_BLAS_CORE})
+        with numpy_blas_threads_set(ROLLOUT_BLAS_THREADS):
+            return function(*args, **kwargs)
+    env = {"OPENBLAS_CORETYPE": ROLLOUT_BLAS_CORE, "OPENBLAS_NUM_THREADS": str(ROLLOUT_BLAS_THREADS)}
+    return call_in_fresh_interpreter(function, args, kwargs, env=env)
 
 
 def _new_episode() -> Episode:
