@@ -75,7 +75,7 @@ def main() -> None:
         "--core",
         type=int,
         default=None,
-        help="pin to one core; datasets it has to generate then differ from the shipped ones (one BLAS thread)",
+        help="pin to one core (datasets roll out with one BLAS thread either way, as the shipped ones did)",
     )
     parser.add_argument("--out", type=Path, default=RESULTS / "locomotion_validation.json")
     args = parser.parse_args()
