@@ -104,6 +104,19 @@ def test_unet_outputs_agree_and_unknown_algorithms_are_refused():
     assert resolve_conv_algorithm("direct", torch.device("cpu")) == "direct"
 
 
+def test_a_compiled_winograd_unet_is_one_graph_and_matches_eager():
+    """Under torch.compile the kernels are transformed inside the graph: the cache would break it into a graph
+    per layer (and recompile for each, up to dynamo's limit)."""
+    torch.manual_seed(0)
+    net = set_conv_algorithm(TemporalUnet(6, dim=32, dim_mults=(1, 4)).eval(), "winograd")
+    x, t = torch.randn(3, 16, 6), torch.tensor([0, 5, 9])
+    compiled = torch.compile(net.forward, fullgraph=True, backend="aot_eager")  # a graph break raises here
+    with torch.no_grad():
+        eager = net(x, t)
+        torch.testing.assert_close(compiled(x, t), eager, rtol=1e-5, atol=1e-6)
+        assert any(m._cache is not None for m in net.modules() if isinstance(m, TemporalConv))  # eager: cached
+
+
 def _planner_model() -> torch.nn.Module:
     torch.manual_seed(0)
     config = DiffuserConfig(

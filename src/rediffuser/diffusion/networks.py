@@ -183,6 +183,8 @@ class TemporalConv(nn.Conv1d):
         )
 
     def _transformed(self) -> torch.Tensor:
+        if torch.compiler.is_compiling():  # in the graph: a cache would break it (and recompile per layer)
+            return winograd_weights(self.weight.detach())
         key = (self.weight.data_ptr(), self.weight._version, self.weight.device)
         if self._cache is None or self._cache[0] != key:
             self._cache = (key, winograd_weights(self.weight.detach()))

@@ -262,12 +262,8 @@ def run_seed(name: str, seed: int, config: LocomotionExperimentConfig, models: D
     """Both planners on the paired episodes of one seed (same reset states, same generator seed)."""
     task = task_of_dataset(name)
     env = task.env_ids[0]
-    scored_diffuser = ReDiffuserPlanner(  # scores the same top k as ReDiffuser (the executed plan is among them)
-        models.diffuser,
-        models.rediffuser.confidence,
-        beta=0.0,
-        samples_per_horizon=config.candidates,
-        top_k=models.rediffuser.top_k,
+    scored_diffuser = ReDiffuserPlanner(  # ReDiffuser's options at beta 0: the Diffuser, its top k scored
+        models.diffuser, models.rediffuser.confidence, models.rediffuser.options.with_(beta=0.0)
     )
     variants = {}
     for label, planner in (("diffuser", scored_diffuser), ("rediffuser", models.rediffuser)):
