@@ -405,6 +405,15 @@ def test_the_shipped_hopper_models_load_by_name_and_pair():
     planner = build_planner("diffuser", "shipped:hopper-medium-quick-diffuser", "hopper", torch.device("cpu"), options)
     plans = planner.plan(np.zeros((2, 11)) + 1.25 * np.eye(11)[0], None, torch.Generator().manual_seed(0))
     assert plans[0].actions.shape == (32, 3) and plans[0].values.shape == (4,)
+    rediffuser = build_planner(  # the shipped confidence model was trained on this Diffuser's decisions
+        "rediffuser",
+        "shipped:hopper-medium-quick-diffuser",
+        "hopper",
+        torch.device("cpu"),
+        options.with_(confidence="shipped:hopper-medium-quick-confidence", top_k=2),
+    )
+    chosen = rediffuser.plan(np.zeros((2, 11)) + 1.25 * np.eye(11)[0], None, torch.Generator().manual_seed(0))
+    assert all(plan.confidence <= 0 for plan in chosen)
     with pytest.raises(CheckpointError, match="no shipped checkpoint 'nothing'"):
         resolve_checkpoint_dir("shipped:nothing")
 
