@@ -6,13 +6,15 @@ reference (replanning at every step, the paper's protocol), ReDiffuser's per-see
 ``../experiment-quick/hopper-medium-v2/`` (same shipped models, planner settings and reset states; noise drawn by the
 harness of that time, so the reference is not paired episode by episode).
 
-    python results/locomotion/gated/summarize.py
+    python results/locomotion/gated/summarize.py                      # this folder (the former shipped models)
+    python results/locomotion/gated/summarize.py results/locomotion/gated-40k results/locomotion/experiment-quick-40k
 """
 
 from __future__ import annotations
 
 import json
 import re
+import sys
 from collections import defaultdict
 from pathlib import Path
 
@@ -20,6 +22,8 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 EXPERIMENT = HERE.parent / "experiment-quick" / "hopper-medium-v2"
+if len(sys.argv) == 3:  # another folder of gated runs and the experiment that gives its K = 1 row
+    HERE, EXPERIMENT = Path(sys.argv[1]).resolve(), Path(sys.argv[2]).resolve() / "hopper-medium-v2"
 NAME = re.compile(r"seed(\d+)-(k\d+(?:-gate-\d+)?)\.json$")
 
 
@@ -92,7 +96,7 @@ def collect() -> list[dict]:
         match = NAME.search(path.name)
         if match:
             by_label[match.group(2)][int(match.group(1))] = episodes_of(json.loads(path.read_text()))
-    rows = [row("k1", reference_runs(), "experiment-quick (ReDiffuser)")] if EXPERIMENT.exists() else []
+    rows = [row("k1", reference_runs(), f"{EXPERIMENT.parent.name} (ReDiffuser)")] if EXPERIMENT.exists() else []
     rows += [row(label, runs, "run_gated.sh") for label, runs in by_label.items()]
     return sorted(rows, key=lambda r: (r["actions"], r["min_confidence"] is not None, -(r["min_confidence"] or 0)))
 
