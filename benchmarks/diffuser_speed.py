@@ -221,7 +221,7 @@ def measure(name: str, repeats: int, gemm: dict[str, float], all_bf16: bool, com
             compile_module(guide.value.model)
         rows["ddpm-compiled"] = compiled_row(decision("ddpm", None), began)  # the same call, compiled
         compile_seconds = rows["ddpm-compiled"]["compile_seconds"]
-        # the compiled forward again with Winograd convolutions (inductor fuses their transforms too)
+        # the compiled forward again with Winograd convolutions (kernels transformed inside the graph)
         rows["ddpm-winograd-compiled"] = compiled_row(decision("ddpm", None, conv="winograd"), time.perf_counter())
         if time_bf16:  # the compiled forward again under autocast (inductor compiles a bf16 graph)
             rows["ddpm-bf16-compiled"] = compiled_row(decision("ddpm", None, bf16=True), time.perf_counter())

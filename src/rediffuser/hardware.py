@@ -10,7 +10,7 @@ values returned to the caller stay fp32 in every case.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from functools import cache
 from pathlib import Path
 from typing import Any
@@ -39,9 +39,9 @@ def cpu_flags() -> frozenset[str]:
     return frozenset()
 
 
-def _numpy_openblas(symbols: tuple[str, ...], restype: Any, *args: Any) -> Any:
-    """Call the first of ``symbols`` that NumPy's bundled OpenBLAS exports with ``args``; None where there is none
-    (False for a function without a result that was not found)."""
+def _numpy_openblas(symbols: tuple[str, ...], restype: Any) -> Callable[..., Any] | None:
+    """The first of ``symbols`` that NumPy's bundled OpenBLAS exports, returning ``restype``; None where there is
+    none (NumPy on another BLAS, or no such function)."""
     import ctypes
 
     import numpy as np
@@ -56,9 +56,8 @@ def _numpy_openblas(symbols: tuple[str, ...], restype: Any, *args: Any) -> Any:
             function = getattr(library, symbol, None)
             if function is not None:
                 function.restype = restype
-                result = function(*args)
-                return True if restype is None else result
-    return False if restype is None else None
+                return function
+    return None
 
 
 def numpy_blas_threads() -> int | None:
@@ -67,24 +66,24 @@ def numpy_blas_threads() -> int | None:
     import ctypes
 
     symbols = ("scipy_openblas_get_num_threads64_", "scipy_openblas_get_num_threads", "openblas_get_num_threads")
-    return _numpy_openblas(symbols, ctypes.c_int)
+    get = _numpy_openblas(symbols, ctypes.c_int)
+    return None if get is None else get()
 
 
 @contextlib.contextmanager
 def numpy_blas_threads_set(threads: int) -> Iterator[bool]:
     """Within the block NumPy's bundled OpenBLAS computes with ``threads`` threads, restored after; yields False
     (and changes nothing) where NumPy uses another BLAS or the library cannot be told."""
-    import ctypes
-
-    before = numpy_blas_threads()
     symbols = ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads", "openblas_set_num_threads")
-    if before is None or _numpy_openblas(symbols, None, ctypes.c_int(threads)) is False:
+    set_threads, before = _numpy_openblas(symbols, None), numpy_blas_threads()
+    if set_threads is None or before is None:
         yield False
         return
+    set_threads(threads)
     try:
         yield numpy_blas_threads() == threads
     finally:
-        _numpy_openblas(symbols, None, ctypes.c_int(before))
+        set_threads(before)
 
 
 @cache
@@ -95,8 +94,8 @@ def numpy_blas_core() -> str | None:
     import ctypes
 
     symbols = ("scipy_openblas_get_corename64_", "scipy_openblas_get_corename", "openblas_get_corename")
-    name = _numpy_openblas(symbols, ctypes.c_char_p)
-    return None if name is None else name.decode()
+    get = _numpy_openblas(symbols, ctypes.c_char_p)
+    return None if get is None else get().decode()
 
 
 def cpu_model() -> str:

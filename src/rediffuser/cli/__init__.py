@@ -67,8 +67,7 @@ def _exit_now_if_a_process_group_broke(code: int) -> None:
 
 def _close_process_group() -> None:
     """After a command that ran under ``torchrun``: destroy its process group (imports nothing otherwise)."""
-    dist = sys.modules.get("torch.distributed")
-    if dist is not None and dist.is_available() and dist.is_initialized():
+    if "torch.distributed" in sys.modules:
         from rediffuser.training.trainer import close_process_group
 
         close_process_group()

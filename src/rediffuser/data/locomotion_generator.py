@@ -75,20 +75,18 @@ def with_rollout_numerics(function: Callable[..., Result], *args: Any, **kwargs:
     Where they cannot run (no AVX2 / FMA, or NumPy on another BLAS) it runs here and says that the file will
     differ from the shipped models' data."""
     core = numpy_blas_core()
-    if core == ROLLOUT_BLAS_CORE:
-        with numpy_blas_threads_set(ROLLOUT_BLAS_THREADS):
-            return function(*args, **kwargs)
-    if core is None or not {"avx2", "fma"} <= cpu_flags():
+    if core != ROLLOUT_BLAS_CORE and core is not None and {"avx2", "fma"} <= cpu_flags():
+        env = {"OPENBLAS_CORETYPE": ROLLOUT_BLAS_CORE, "OPENBLAS_NUM_THREADS": str(ROLLOUT_BLAS_THREADS)}
+        return call_in_fresh_interpreter(function, args, kwargs, env=env)
+    if core != ROLLOUT_BLAS_CORE:  # the kernels cannot be had here
         print(
             f"note: NumPy's BLAS here ({core or 'not OpenBLAS'}) cannot use the {ROLLOUT_BLAS_CORE} kernels the "
             "shipped locomotion datasets were rolled out with; this file will differ from theirs (another "
             "fingerprint), so the shipped locomotion models will not pair with it",
             file=sys.stderr,
         )
-        with numpy_blas_threads_set(ROLLOUT_BLAS_THREADS):
-            return function(*args, **kwargs)
-    env = {"OPENBLAS_CORETYPE": ROLLOUT_BLAS_CORE, "OPENBLAS_NUM_THREADS": str(ROLLOUT_BLAS_THREADS)}
-    return call_in_fresh_interpreter(function, args, kwargs, env=env)
+    with numpy_blas_threads_set(ROLLOUT_BLAS_THREADS):
+        return function(*args, **kwargs)
 
 
 def _new_episode() -> Episode:
