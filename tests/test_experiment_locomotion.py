@@ -73,3 +73,28 @@ def test_locomotion_experiment_refuses_unknown_datasets_and_presets(tmp_path):
         run_experiment("tiny", tmp_path / "out", tmp_path / "runs", "cpu", config, progress=False)
     with pytest.raises(ConfigError, match="unknown experiment preset 'fast'"):
         experiment_preset("fast")
+
+
+def test_the_quick_experiment_plans_with_the_shipped_models_that_match_its_preset(tmp_path):
+    """The shipped hopper-medium Diffuser is the quick preset's run (40k steps of batch 128), so the experiment plans
+    with it instead of training it again; the shipped value (batch 32) is not the preset's, so it trains its own;
+    a run already begun in ``--runs`` is resumed, never replaced by the shipped one."""
+    from rediffuser.assets import shipped_checkpoint
+    from rediffuser.config import to_dict
+    from rediffuser.experiments._resume import shipped_if_preset
+    from rediffuser.tasks import task_of_dataset
+
+    hopper = task_of_dataset("hopper-medium-v2")
+    diffuser, value = to_dict(hopper.diffuser_preset("quick")), to_dict(hopper.value_preset("quick"))
+    own = tmp_path / "hopper-medium-v2-quick-diffuser"
+    shipped = shipped_checkpoint("hopper-medium-quick-diffuser")
+    assert shipped_if_preset(own, diffuser, "hopper-medium-quick-diffuser") == shipped
+    longer = {**diffuser, "train": {**diffuser["train"], "steps": 50_000}}  # more steps than it was trained for
+    assert shipped_if_preset(own, longer, "hopper-medium-quick-diffuser") == own
+    own_value = tmp_path / "hopper-medium-v2-quick-value"
+    assert shipped_if_preset(own_value, value, "hopper-medium-quick-value") == own_value
+    assert shipped_if_preset(own, diffuser, "walker2d-medium-quick-diffuser") == own  # not shipped
+    (own / "checkpoint").mkdir(parents=True)
+    (own / "checkpoint" / "meta.json").write_text("{}")
+    assert shipped_if_preset(own, diffuser, "hopper-medium-quick-diffuser") == own
+    assert experiment_preset("quick").guide_scale == 0.0  # the quick models are ranked by value, not guided

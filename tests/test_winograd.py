@@ -10,6 +10,7 @@ from torch.nn import functional as F
 
 from rediffuser.config import DiffuserConfig, DiffusionConfig, ModelConfig
 from rediffuser.data.normalizers import fit_normalizer
+from rediffuser.diffusion import networks
 from rediffuser.diffusion.factory import build_diffusion
 from rediffuser.diffusion.networks import (
     WINOGRAD_POINTS,
@@ -104,17 +105,43 @@ def test_unet_outputs_agree_and_unknown_algorithms_are_refused():
     assert resolve_conv_algorithm("direct", torch.device("cpu")) == "direct"
 
 
-def test_a_compiled_winograd_unet_is_one_graph_and_matches_eager():
-    """Under torch.compile the kernels are transformed inside the graph: the cache would break it into a graph
-    per layer (and recompile for each, up to dynamo's limit)."""
+def test_a_compiled_winograd_unet_is_one_graph_that_follows_weight_updates():
+    """Under torch.compile each Winograd convolution is one opaque operator (a module's cache would break the graph
+    at every layer and recompile for each); the operator's own cache keeps one entry per layer across calls and
+    rebuilds it after an in-place weight update."""
     torch.manual_seed(0)
     net = set_conv_algorithm(TemporalUnet(6, dim=32, dim_mults=(1, 4)).eval(), "winograd")
+    winograd_layers = [
+        m for m in net.modules() if isinstance(m, TemporalConv) and min(m.in_channels, m.out_channels) >= 64
+    ]
     x, t = torch.randn(3, 16, 6), torch.tensor([0, 5, 9])
     compiled = torch.compile(net.forward, fullgraph=True, backend="aot_eager")  # a graph break raises here
+    networks._winograd_cache.clear()
     with torch.no_grad():
         eager = net(x, t)
-        torch.testing.assert_close(compiled(x, t), eager, rtol=1e-5, atol=1e-6)
-        assert any(m._cache is not None for m in net.modules() if isinstance(m, TemporalConv))  # eager: cached
+        for _ in range(2):
+            torch.testing.assert_close(compiled(x, t), eager, rtol=1e-5, atol=1e-6)
+        assert len(networks._winograd_cache) == len(winograd_layers) > 0
+        for parameter in net.parameters():
+            parameter.mul_(1.1)
+        updated = net(x, t)
+        assert not torch.allclose(updated, eager)
+        torch.testing.assert_close(compiled(x, t), updated, rtol=1e-5, atol=1e-6)
+    assert all(m._cache is not None for m in winograd_layers)  # eager calls use the module's cache
+
+
+def test_the_winograd_operator_passes_pytorchs_operator_checks():
+    torch.manual_seed(0)
+    x, weight, bias = torch.randn(2, 64, 12), torch.randn(64, 64, 5), torch.randn(64)
+    torch.library.opcheck(
+        torch.ops.rediffuser.winograd_conv1d, (x, weight, bias), test_utils=("test_schema", "test_faketensor")
+    )
+    torch.testing.assert_close(
+        torch.ops.rediffuser.winograd_conv1d(x, weight, None),
+        F.conv1d(x, weight, padding=2),
+        rtol=1e-4,
+        atol=1e-4,
+    )
 
 
 def _planner_model() -> torch.nn.Module:

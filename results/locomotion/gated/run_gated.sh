@@ -5,7 +5,7 @@
 # plan's first action always runs, then up to K - 1 more: open-loop (no gate) or only while the confidence of the
 # rest of the plan, re-scored from the state reached, stays at or above the threshold.
 # The files in this folder were made with the models shipped before 2026-12-18 (20k-step Diffuser, guided,
-# thresholds: quartiles of that confidence model's executed decisions in experiment-quick: 25th -2900, median
+# thresholds: quartiles of that confidence model's executed decisions in experiment-quick-20k: 25th -2900, median
 # -2260, 75th -1640). The current shipped models (40k-step Diffuser, unguided, their own confidence model) write to
 # ../gated-40k/ with their own quartiles (ReDiffuser's executed decisions in experiment-quick-40k, seed 0: 25th
 # -3140, median -2580, 75th -2160):  OUT=results/locomotion/gated-40k bash results/locomotion/gated/run_gated.sh 0

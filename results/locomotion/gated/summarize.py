@@ -3,7 +3,7 @@ and ``gated.png`` beside this file.
 
 Reads ``seed*-*.json`` written by ``run_gated.sh`` (one file per seed and execution setting) and, as the K = 1
 reference (replanning at every step, the paper's protocol), ReDiffuser's per-seed results in
-``../experiment-quick/hopper-medium-v2/`` (same shipped models, planner settings and reset states; noise drawn by the
+``../experiment-quick-20k/hopper-medium-v2/`` (same shipped models, planner settings and reset states; noise drawn by the
 harness of that time, so the reference is not paired episode by episode).
 
     python results/locomotion/gated/summarize.py                      # this folder (the former shipped models)
@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-EXPERIMENT = HERE.parent / "experiment-quick" / "hopper-medium-v2"
+EXPERIMENT = HERE.parent / "experiment-quick-20k" / "hopper-medium-v2"
 if len(sys.argv) == 3:  # another folder of gated runs and the experiment that gives its K = 1 row
     HERE, EXPERIMENT = Path(sys.argv[1]).resolve(), Path(sys.argv[2]).resolve() / "hopper-medium-v2"
 NAME = re.compile(r"seed(\d+)-(k\d+(?:-gate-\d+)?)\.json$")

@@ -19,6 +19,7 @@ fewer multiplications than the direct form; :func:`set_conv_algorithm` chooses `
 
 from __future__ import annotations
 
+import collections
 import itertools
 import math
 
@@ -183,8 +184,6 @@ class TemporalConv(nn.Conv1d):
         )
 
     def _transformed(self) -> torch.Tensor:
-        if torch.compiler.is_compiling():  # in the graph: a cache would break it (and recompile per layer)
-            return winograd_weights(self.weight.detach())
         key = (self.weight.data_ptr(), self.weight._version, self.weight.device)
         if self._cache is None or self._cache[0] != key:
             self._cache = (key, winograd_weights(self.weight.detach()))
@@ -192,8 +191,42 @@ class TemporalConv(nn.Conv1d):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self._winograd_applies(x):
+            if torch.compiler.is_compiling():  # one opaque node: the graph stays whole around it
+                return torch.ops.rediffuser.winograd_conv1d(x, self.weight, self.bias)
             return winograd_conv1d(x, self.weight, self.bias, self._transformed())
         return super().forward(x)
+
+
+WINOGRAD_CACHE_SIZE = 1024  # transformed kernels kept by the compiled path's operator (least recently used go)
+_winograd_cache: collections.OrderedDict[tuple, tuple[torch.Tensor, torch.Tensor]] = collections.OrderedDict()
+
+
+def cached_winograd_weights(weight: torch.Tensor) -> torch.Tensor:
+    """:func:`winograd_weights` of ``weight``, cached by its storage, layout and version counter. The entry holds
+    ``weight`` itself, so no other tensor can take its storage while it is cached, and every in-place update (an
+    optimizer or EMA step) bumps the version and so rebuilds it."""
+    key = (weight.data_ptr(), weight._version, tuple(weight.shape), weight.stride(), weight.dtype, weight.device)
+    entry = _winograd_cache.get(key)
+    if entry is None:
+        entry = (weight, winograd_weights(weight.detach()))
+        _winograd_cache[key] = entry
+        if len(_winograd_cache) > WINOGRAD_CACHE_SIZE:
+            _winograd_cache.popitem(last=False)
+    else:
+        _winograd_cache.move_to_end(key)
+    return entry[1]
+
+
+@torch.library.custom_op("rediffuser::winograd_conv1d", mutates_args=())
+def _winograd_conv1d_operator(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
+    """:func:`winograd_conv1d` as one operator for ``torch.compile``: inductor fuses the GroupNorm and Mish around
+    it and calls this eager implementation (its kernel transforms cached) for the products. Inference only."""
+    return winograd_conv1d(x.contiguous(), weight, bias, cached_winograd_weights(weight))
+
+
+@_winograd_conv1d_operator.register_fake
+def _(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
+    return x.new_empty(x.shape[0], weight.shape[0], x.shape[2])
 
 
 def resolve_conv_algorithm(algorithm: str, device: torch.device) -> str:

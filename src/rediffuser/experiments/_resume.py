@@ -79,6 +79,21 @@ def finished_run(folder: Path, wanted: dict[str, Any]) -> bool:
     return stored.get("step", 0) >= wanted["train"]["steps"]
 
 
+def shipped_if_preset(folder: Path, wanted: dict[str, Any], shipped_name: str) -> Path:
+    """The shipped checkpoint ``shipped_name`` in place of the run ``folder`` when ``folder`` holds no run yet and the
+    shipped model was trained with exactly ``wanted`` for all its steps (so an experiment does not train again what
+    the package ships); else ``folder`` (trained, resumed or reused as before)."""
+    from rediffuser.assets import SHIPPED, shipped_checkpoint
+
+    if (folder / CHECKPOINT_DIR / "meta.json").exists() or shipped_name not in SHIPPED:
+        return folder
+    shipped = shipped_checkpoint(shipped_name)
+    meta = json.loads((shipped / "meta.json").read_text())
+    wanted = json.loads(json.dumps(wanted))
+    same = same_run_setting(meta.get("config"), wanted) and meta.get("step", 0) >= wanted["train"]["steps"]
+    return shipped if same else folder
+
+
 def ensure_confidence(
     name: str, decisions: DecisionSet, preset: str, folder: Path, device: torch.device, progress: bool
 ) -> None:

@@ -46,6 +46,7 @@ from rediffuser.experiments._resume import (
     ensure_decisions,
     finished_run,
     open_experiment,
+    shipped_if_preset,
     store_result,
     stored_result,
     with_precision,
@@ -94,9 +95,14 @@ class LocomotionExperimentConfig:
 
 
 def experiment_preset(preset: str) -> LocomotionExperimentConfig:
-    """``quick`` (this machine: DPM-Solver++ 5 steps), ``paper`` (the published protocol) or ``tiny`` (tests)."""
+    """``quick`` (this machine: DPM-Solver++ 5 steps, no value guidance), ``paper`` (the published protocol) or
+    ``tiny`` (tests).
+
+    The quick preset ranks unguided candidates by value: on the quick hopper-medium models, guidance at the published
+    scale cost 16 points (57.3 guided against 73.6 unguided at 30k steps, ``results/locomotion/README.md``), and a
+    zero scale skips the value gradients (3.45x cheaper per decision)."""
     if preset == "quick":
-        return LocomotionExperimentConfig(sampler="dpm++2m", sampling_steps=5)
+        return LocomotionExperimentConfig(sampler="dpm++2m", sampling_steps=5, guide_scale=0.0)
     if preset == "paper":
         return LocomotionExperimentConfig(confidence_preset="paper")
     if preset == "tiny":
@@ -146,26 +152,31 @@ def ensure_models(
     progress: bool,
 ) -> DatasetModels:  # fmt: skip
     """Train (or reuse, or finish) the dataset's Diffuser, value function and confidence model (a Diffuser or value
-    model given in ``config`` is used as it is)."""
+    model given in ``config`` is used as it is, and so is a shipped one of exactly the preset's settings)."""
     task = task_of_dataset(name)
     diffuser_config = apply_overrides(task.diffuser_preset(preset), list(config.diffuser_overrides))
     value_config = apply_overrides(task.value_preset(preset), list(config.value_overrides))
     stem = name if config.dataset_size is None else f"{name}-{config.dataset_size}"
-    diffuser_dir, value_dir = runs / f"{stem}-{preset}-diffuser", runs / f"{stem}-{preset}-value"
+    own_diffuser, own_value = runs / f"{stem}-{preset}-diffuser", runs / f"{stem}-{preset}-value"
     confidence_dir = runs / f"{stem}-{preset}-confidence"
+    shipped = name.removesuffix("-v2") + f"-{preset}" if config.dataset_size is None else ""
     if config.diffuser is not None:  # its own confidence model, beside the preset's
         diffuser_dir = _given_model(config.diffuser, name, "--diffuser")
         confidence_dir = confidence_dir.with_name(f"{confidence_dir.name}-{weights_digest(diffuser_dir)[:8]}")
+    else:  # the package's own model of this preset when it ships one, else the run trained here
+        diffuser_dir = shipped_if_preset(own_diffuser, to_dict(diffuser_config), f"{shipped}-diffuser")
     if config.value is not None:
         value_dir = _given_model(config.value, name, "--value")
+    else:
+        value_dir = shipped_if_preset(own_value, to_dict(value_config), f"{shipped}-value")
     data = None
-    if config.diffuser is None and not finished_run(diffuser_dir, to_dict(diffuser_config)):
+    if diffuser_dir == own_diffuser and not finished_run(diffuser_dir, to_dict(diffuser_config)):
         log(f"[{name}] training the {preset} Diffuser in {diffuser_dir}")
         data = load_d4rl(training_data(name, config, runs, progress))
         prepare_diffuser_run(
             data, name, task.name, diffuser_config, diffuser_dir, device, progress=progress
         ).trainer.fit()
-    if config.value is None and not finished_run(value_dir, to_dict(value_config)):
+    if value_dir == own_value and not finished_run(value_dir, to_dict(value_config)):
         log(f"[{name}] training the {preset} value function in {value_dir}")
         data = data or load_d4rl(training_data(name, config, runs, progress))
         run = prepare_value_run(
