@@ -3,8 +3,8 @@ and ``gated.png`` beside this file.
 
 Reads ``seed*-*.json`` written by ``run_gated.sh`` (one file per seed and execution setting) and, as the K = 1
 reference (replanning at every step, the paper's protocol), ReDiffuser's per-seed results in
-``../experiment-quick-20k/hopper-medium-v2/`` (same shipped models, planner settings and reset states; noise drawn by the
-harness of that time, so the reference is not paired episode by episode).
+``../experiment-quick-20k/hopper-medium-v2/`` (same shipped models, planner settings and reset states; noise drawn by
+the harness of that time, so the reference is not paired episode by episode).
 
     python results/locomotion/gated/summarize.py                      # this folder (the former shipped models)
     python results/locomotion/gated/summarize.py results/locomotion/gated-40k results/locomotion/experiment-quick-40k
