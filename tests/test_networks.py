@@ -92,6 +92,10 @@ def test_fast_mish_matches_aten_mish_and_its_gradient():
     (fast_grad,) = torch.autograd.grad(fast(leaf).sum(), leaf)
     (aten_grad,) = torch.autograd.grad(torch.nn.functional.mish(leaf).sum(), leaf)
     assert torch.allclose(fast_grad, aten_grad, atol=3e-6)
+    half = leaf.detach().bfloat16().requires_grad_(True)
+    (fast_half,) = torch.autograd.grad(fast(half).sum(), half)
+    (aten_half,) = torch.autograd.grad(torch.nn.functional.mish(half).sum(), half)
+    assert fast_half.dtype == torch.bfloat16 and torch.allclose(fast_half.float(), aten_half.float(), atol=1e-2)
     double = torch.linspace(-8.0, 8.0, 97, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(fast, (double,))
 
