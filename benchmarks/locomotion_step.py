@@ -8,9 +8,12 @@ the shipped quick hopper-medium Diffuser and value (the weights do not change th
 * ``scale0-with-gradients``: a guide step of 1e-30, i.e. what ``--guide-scale 0`` cost before a zero step skipped
   its gradients (the samples are the same as unguided to float32 precision);
 * ``scale0``: ``--guide-scale 0`` now (no gradients; the candidates are still ranked by value);
-* ``unguided``: no value model at all (the first candidate is executed).
+* ``unguided``: no value model at all (the first candidate is executed);
+* ``scale0-winograd``, ``scale0-compiled``, ``scale0-winograd-compiled``: ``scale0`` with ``--conv winograd``
+  and / or ``--compile`` (its first call, which compiles, timed apart as ``compile_seconds``).
 
-Each row also reports its speed-up over ``guided`` and, for ``scale0``, that its plans equal ``unguided``'s.
+Each row also reports its speed-up over ``guided`` and over ``scale0``, and, for ``scale0``, that its plans equal
+``unguided``'s (the Winograd rows: their largest difference from ``scale0``'s candidates).
 
     OMP_NUM_THREADS=1 taskset -c 0 python benchmarks/locomotion_step.py --threads 1 \
         --out benchmarks/results/locomotion_step.json
@@ -19,6 +22,7 @@ Each row also reports its speed-up over ``guided`` and, for ``scale0``, that its
 from __future__ import annotations
 
 import argparse
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -54,6 +58,11 @@ def planners(sampler: str, steps: int, candidates: int) -> dict[str, object]:
         "scale0-with-gradients": base.with_(value=value, guide=GuideOptions(scale=1e-30)),
         "scale0": base.with_(value=value, guide=GuideOptions(scale=0.0)),
         "unguided": base,
+        "scale0-winograd": base.with_(value=value, guide=GuideOptions(scale=0.0), conv="winograd"),
+        "scale0-compiled": base.with_(value=value, guide=GuideOptions(scale=0.0), compile=True),
+        "scale0-winograd-compiled": base.with_(
+            value=value, guide=GuideOptions(scale=0.0), conv="winograd", compile=True
+        ),
     }
     return {name: build_planner("diffuser", diffuser, ENV, torch.device("cpu"), o) for name, o in settings.items()}
 
@@ -75,15 +84,34 @@ def main() -> None:
     def call(name: str) -> Callable[[], object]:
         return lambda: built[name].plan(obs, None, torch.Generator().manual_seed(0))
 
+    compile_seconds = {}
+    for name in built:
+        if name.endswith("-compiled"):  # the first call compiles
+            began = time.perf_counter()
+            call(name)()
+            compile_seconds[name] = time.perf_counter() - began
     seconds = round_robin({name: call(name) for name in built}, args.repeats)
-    scale0, unguided = call("scale0")(), call("unguided")()
-    same = all(np.array_equal(a.candidates, b.candidates) for a, b in zip(scale0, unguided, strict=True))
+    plans = {name: call(name)() for name in ("scale0", "unguided", "scale0-winograd", "scale0-winograd-compiled")}
     rows = {
-        name: {"ms_per_step": 1000 * s, "speedup_over_guided": seconds["guided"] / s} for name, s in seconds.items()
+        name: {
+            "ms_per_step": 1000 * s,
+            "speedup_over_guided": seconds["guided"] / s,
+            "speedup_over_scale0": seconds["scale0"] / s,
+        }
+        for name, s in seconds.items()
     }
-    rows["scale0"]["candidates_equal_unguided"] = same
+    for name, s in compile_seconds.items():
+        rows[name]["compile_seconds"] = s
+    pairs = zip(plans["scale0"], plans["unguided"], strict=True)
+    rows["scale0"]["candidates_equal_unguided"] = all(np.array_equal(a.candidates, b.candidates) for a, b in pairs)
+    for name in ("scale0-winograd", "scale0-winograd-compiled"):
+        pairs = zip(plans["scale0"], plans[name], strict=True)
+        rows[name]["max_candidate_difference"] = max(float(np.abs(a.candidates - b.candidates).max()) for a, b in pairs)
     for name, row in rows.items():
-        print(f"{name:24s} {row['ms_per_step']:9.1f} ms   x{row['speedup_over_guided']:.2f} of guided")
+        print(
+            f"{name:26s} {row['ms_per_step']:9.1f} ms   x{row['speedup_over_guided']:.2f} of guided   "
+            f"x{row['speedup_over_scale0']:.2f} of scale0"
+        )
     payload = {
         "setting": {
             "env": ENV,

@@ -133,6 +133,8 @@ def test_a_compiled_winograd_unet_is_one_graph_that_follows_weight_updates():
 def test_the_winograd_operator_passes_pytorchs_operator_checks():
     torch.manual_seed(0)
     x, weight, bias = torch.randn(2, 64, 12), torch.randn(64, 64, 5), torch.randn(64)
+    one_tile = torch.randn(3, 64, 4)  # a single tile: the products' layout is not the fake's without a copy
+    torch.library.opcheck(torch.ops.rediffuser.winograd_conv1d, (one_tile, weight, bias), test_utils="test_faketensor")
     torch.library.opcheck(
         torch.ops.rediffuser.winograd_conv1d, (x, weight, bias), test_utils=("test_schema", "test_faketensor")
     )

@@ -78,8 +78,8 @@ def locomotion(
         float | None,
         typer.Option(
             "--guide-scale",
-            help="Value-guidance step of both planners and the decisions (default: the dataset's published one; "
-            "0: no guidance, candidates ranked by value).",
+            help="Value-guidance step of both planners and the decisions (default: the preset's; quick 0: no "
+            "guidance, candidates ranked by value; paper: the dataset's published one).",
         ),
     ] = None,
     diffuser: Annotated[

@@ -233,7 +233,7 @@ def cached_winograd_weights(weight: torch.Tensor) -> torch.Tensor:
 def _winograd_conv1d_operator(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
     """:func:`winograd_conv1d` as one operator for ``torch.compile``: inductor fuses the GroupNorm and Mish around
     it and calls this eager implementation (its kernel transforms cached) for the products. Inference only."""
-    return winograd_conv1d(x.contiguous(), weight, bias, cached_winograd_weights(weight))
+    return winograd_conv1d(x.contiguous(), weight, bias, cached_winograd_weights(weight)).contiguous()  # as faked
 
 
 @_winograd_conv1d_operator.register_fake
