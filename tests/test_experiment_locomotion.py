@@ -43,6 +43,10 @@ def test_tiny_locomotion_experiment_pairs_planners_and_resumes(tmp_path, monkeyp
     seed = json.loads((out / "hopper-medium-v2" / "seed0.json").read_text())
     assert seed["settings"]["guide_scale"] == 0.0  # recomputed, not the guided seed's result
     assert "no guidance (the candidates ranked by value)" in (out / "tables.md").read_text()
+    assert "conv" not in seed["settings"]  # direct convolutions: the settings earlier results were stored with
+    run_experiment("tiny", out, runs, "cpu", with_changes(flat, {"conv": "winograd"}), progress=False, bc_dir=None)
+    assert "seed 0" in capsys.readouterr().out  # recomputed with the other convolutions
+    assert json.loads((out / "hopper-medium-v2" / "seed0.json").read_text())["settings"]["conv"] == "winograd"
 
     given = with_changes(flat, {"diffuser": str(runs / "hopper-medium-v2-3000-tiny-diffuser")})
     given.value = str(runs / "hopper-medium-v2-3000-tiny-value" / "checkpoint")  # a run or a checkpoint folder
@@ -59,6 +63,9 @@ def test_locomotion_experiment_refuses_unknown_datasets_and_presets(tmp_path):
         run_experiment("tiny", tmp_path / "out", tmp_path / "runs", "cpu", config, progress=False)
     config = with_changes(experiment_preset("tiny"), {"guide_scale": -1.0})
     with pytest.raises(ConfigError, match="--guide-scale must be a number >= 0"):
+        run_experiment("tiny", tmp_path / "out", tmp_path / "runs", "cpu", config, progress=False)
+    config = with_changes(experiment_preset("tiny"), {"conv": "fft"})
+    with pytest.raises(ConfigError, match="unknown --conv 'fft'"):
         run_experiment("tiny", tmp_path / "out", tmp_path / "runs", "cpu", config, progress=False)
     assert not (tmp_path / "runs").exists()  # refused before anything trained
     config = with_changes(experiment_preset("tiny"), {"diffuser": "shipped:hopper-medium-quick-diffuser"})
@@ -97,4 +104,5 @@ def test_the_quick_experiment_plans_with_the_shipped_models_that_match_its_prese
     (own / "checkpoint").mkdir(parents=True)
     (own / "checkpoint" / "meta.json").write_text("{}")
     assert shipped_if_preset(own, diffuser, "hopper-medium-quick-diffuser") == own
-    assert experiment_preset("quick").guide_scale == 0.0  # the quick models are ranked by value, not guided
+    quick = experiment_preset("quick")
+    assert (quick.guide_scale, quick.conv, quick.compile) == (0.0, "auto", False)  # ranked by value, Winograd

@@ -97,6 +97,21 @@ def locomotion(
         typer.Option("--out", help="Results folder. Default: results/locomotion/experiment-<preset>."),
     ] = None,
     precision: PresetPrecisionOption = None,
+    conv: Annotated[
+        str | None,
+        typer.Option(
+            "--conv",
+            help="The denoiser's kernel-5 convolutions: direct, winograd (equal up to float32 rounding) or auto "
+            "(winograd on CPUs). Default: the preset's (quick: auto).",
+        ),
+    ] = None,
+    compile_networks: Annotated[
+        bool | None,
+        typer.Option(
+            "--compile/--no-compile",
+            help="torch.compile the denoiser and value network (recompiles as episodes end). Default: off.",
+        ),
+    ] = None,
     runs: RunsOption = Path("runs"),
     device: DeviceOption = "auto",
     progress: ProgressOption = True,
@@ -105,6 +120,7 @@ def locomotion(
     changes = {"datasets": datasets, "episodes": episodes, "candidates": candidates}
     changes |= {"seeds": seeds, "sampler": sampler, "sampling_steps": sampling_steps, "precision": precision}
     changes |= {"guide_scale": guide_scale, "diffuser": diffuser, "value": value}
+    changes |= {"conv": conv, "compile": compile_networks}
     run_experiment_command(locomotion_experiment, "locomotion", preset, out, runs, device, progress, changes)
 
 

@@ -75,6 +75,12 @@ class LocomotionExperimentConfig:
     sampler: str = doc("ddpm", "sampler of both planners: ddpm (the reference), ddim or dpm++2m")
     sampling_steps: int | None = doc(None, "model calls of ddim / dpm++2m")
     precision: str = doc("fp32", PRECISION_DOC)
+    conv: str = doc(
+        "direct",
+        "the denoiser's kernel-5 convolutions: direct, winograd (F(4, 5), equal up to float32 rounding) or auto "
+        "(winograd on CPUs)",
+    )
+    compile: bool = doc(False, "torch.compile the denoiser and value network (recompiles when episodes end)")
     guide_scale: float | None = doc(
         None,
         "value-guidance step of both planners and of the decisions (None: the dataset's published one; 0: no "
@@ -98,11 +104,15 @@ def experiment_preset(preset: str) -> LocomotionExperimentConfig:
     """``quick`` (this machine: DPM-Solver++ 5 steps, no value guidance), ``paper`` (the published protocol) or
     ``tiny`` (tests).
 
+    It plans with Winograd convolutions on CPUs (``conv="auto"``): 1.14x per hopper decision step, 1.34x with
+    ``compile`` (``benchmarks/locomotion_step.py``; compiling is left off: the batch shrinks as episodes end, and every
+    new size recompiles).
+
     The quick preset ranks unguided candidates by value: on the quick hopper-medium models, guidance at the published
     scale cost 16 points (57.3 guided against 73.6 unguided at 30k steps, ``results/locomotion/README.md``), and a
     zero scale skips the value gradients (3.45x cheaper per decision)."""
     if preset == "quick":
-        return LocomotionExperimentConfig(sampler="dpm++2m", sampling_steps=5, guide_scale=0.0)
+        return LocomotionExperimentConfig(sampler="dpm++2m", sampling_steps=5, guide_scale=0.0, conv="auto")
     if preset == "paper":
         return LocomotionExperimentConfig(confidence_preset="paper")
     if preset == "tiny":
@@ -216,6 +226,8 @@ def _diffuser_planner(
         value=value_dir,
         guide=GuideOptions(scale=config.guide_scale),
         precision=config.precision,
+        conv=config.conv,
+        compile=config.compile,
     )
     planner = build_planner("diffuser", diffuser_dir, task.env_ids[0], device, options)
     assert isinstance(planner, DiffuserPlanner)
@@ -256,6 +268,10 @@ def seed_settings(config: LocomotionExperimentConfig, models: DatasetModels) -> 
     settings = with_precision(settings, models.diffuser.precision)
     if config.guide_scale is not None:  # the published scale keeps the settings earlier results were stored with
         settings["guide_scale"] = config.guide_scale
+    if models.diffuser.conv != "direct":  # direct convolutions keep the settings earlier results were stored with
+        settings["conv"] = models.diffuser.conv
+    if config.compile:
+        settings["compile"] = True
     settings["rediffuser"] = {k: models.rediffuser.describe()[k] for k in ("beta", "top_k", "selection")}
     settings["decisions"] = models.decisions.fingerprint()
     folders = {"diffuser": models.diffuser_dir, "value": models.value_dir, "confidence": models.confidence_dir}
@@ -355,7 +371,8 @@ def run_experiment(
 ) -> dict[str, Any]:
     """Run (or resume) the experiment and write per-seed JSON, ``summary.json`` and ``tables.md``."""
     config = config or experiment_preset(preset)
-    GuideOptions(scale=config.guide_scale)  # a bad scale is refused before anything trains
+    GuideOptions(scale=config.guide_scale)  # a bad scale or convolution is refused before anything trains
+    PlannerOptions(conv=config.conv)
     if (config.diffuser or config.value) and len(config.datasets) != 1:
         raise ConfigError("--diffuser / --value name the models of one dataset: pass exactly one --datasets")
     for given, option in ((config.diffuser, "--diffuser"), (config.value, "--value")):
