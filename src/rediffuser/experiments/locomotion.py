@@ -104,13 +104,13 @@ def experiment_preset(preset: str) -> LocomotionExperimentConfig:
     """``quick`` (this machine: DPM-Solver++ 5 steps, no value guidance), ``paper`` (the published protocol) or
     ``tiny`` (tests).
 
-    It plans with Winograd convolutions on CPUs (``conv="auto"``): 1.14x per hopper decision step, 1.34x with
-    ``compile`` (``benchmarks/locomotion_step.py``; compiling is left off: the batch shrinks as episodes end, and every
-    new size recompiles).
-
     The quick preset ranks unguided candidates by value: on the quick hopper-medium models, guidance at the published
     scale cost 16 points (57.3 guided against 73.6 unguided at 30k steps, ``results/locomotion/README.md``), and a
-    zero scale skips the value gradients (3.45x cheaper per decision)."""
+    zero scale skips the value gradients (3.45x cheaper per decision).
+
+    It plans with Winograd convolutions on CPUs (``conv="auto"``): 1.14x per hopper decision step, 1.34x with
+    ``compile`` (``benchmarks/locomotion_step.py``; compiling is left off: the batch shrinks as episodes end, and every
+    new size recompiles)."""
     if preset == "quick":
         return LocomotionExperimentConfig(sampler="dpm++2m", sampling_steps=5, guide_scale=0.0, conv="auto")
     if preset == "paper":
