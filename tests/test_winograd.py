@@ -188,3 +188,16 @@ def test_rediffuser_samples_with_the_diffusers_convolution_algorithm():
     confidence = ConfidenceModel("maze2d-umaze", 4, 16, 32, source=diffuser_identity(diffusion))
     planner = ReDiffuserPlanner(diffuser, confidence, PlannerOptions(horizon_gap=8, samples_per_horizon=2))
     assert planner._sampler.conv == "winograd" and planner.describe()["diffuser"]["conv"] == "winograd"
+
+
+def test_the_operator_cache_keeps_the_newest_kernels_and_rebuilds_after_updates(monkeypatch):
+    monkeypatch.setattr(networks, "WINOGRAD_CACHE_SIZE", 2)
+    networks._winograd_cache.clear()
+    weights = [torch.randn(8, 8, 5) for _ in range(3)]
+    first = networks.cached_winograd_weights(weights[0])
+    assert networks.cached_winograd_weights(weights[0]) is first  # a hit
+    for weight in weights[1:]:
+        networks.cached_winograd_weights(weight)
+    assert len(networks._winograd_cache) == 2 and networks.cached_winograd_weights(weights[0]) is not first
+    weights[2].mul_(2.0)  # an in-place update bumps the version: rebuilt, not the stale transform
+    torch.testing.assert_close(networks.cached_winograd_weights(weights[2]), networks.winograd_weights(weights[2]))
