@@ -1,0 +1,18 @@
+#!/usr/bin/env bash
+# Put the nine-dataset experiment's unfinished work back where `rediffuser experiment locomotion --preset quick`
+# looks for it (runs/ and the experiment folder are not kept between sessions). Never overwrites what is there.
+set -euo pipefail
+cd "$(dirname "$0")/../../.."
+mkdir -p runs
+for run in results/locomotion/wip/*-quick-*/; do
+  name=$(basename "$run")
+  [ -e "runs/$name" ] || cp -r "$run" "runs/$name"
+done
+for file in results/locomotion/wip/*-decisions.safetensors; do
+  [ -e "$file" ] || continue
+  dataset=$(basename "$file" -decisions.safetensors)
+  target=results/locomotion/experiment-quick/$dataset/decisions.safetensors
+  mkdir -p "$(dirname "$target")"
+  [ -e "$target" ] || cp "$file" "$target"
+done
+echo "restored: $(ls runs | tr '\n' ' ')"
