@@ -107,8 +107,8 @@ def test_unet_outputs_agree_and_unknown_algorithms_are_refused():
 
 def test_a_compiled_winograd_unet_is_one_graph_that_follows_weight_updates():
     """Under torch.compile each Winograd convolution is one opaque operator (a module's cache would break the graph
-    at every layer and recompile for each); the operator's own cache keeps one entry per layer across calls and
-    rebuilds it after an in-place weight update."""
+    at every layer and recompile for each); eager and compiled calls share one kernel cache, one entry per layer
+    across calls, rebuilt after an in-place weight update."""
     torch.manual_seed(0)
     net = set_conv_algorithm(TemporalUnet(6, dim=32, dim_mults=(1, 4)).eval(), "winograd")
     winograd_layers = [
@@ -121,13 +121,13 @@ def test_a_compiled_winograd_unet_is_one_graph_that_follows_weight_updates():
         eager = net(x, t)
         for _ in range(2):
             torch.testing.assert_close(compiled(x, t), eager, rtol=1e-5, atol=1e-6)
-        assert len(networks._winograd_cache) == len(winograd_layers) > 0
+        assert len(networks._winograd_cache) == len(winograd_layers) > 0  # the eager call's entries, reused
         for parameter in net.parameters():
             parameter.mul_(1.1)
         updated = net(x, t)
         assert not torch.allclose(updated, eager)
         torch.testing.assert_close(compiled(x, t), updated, rtol=1e-5, atol=1e-6)
-    assert all(m._cache is not None for m in winograd_layers)  # eager calls use the module's cache
+        assert len(networks._winograd_cache) == len(winograd_layers)  # rebuilt in place, not added
 
 
 def test_the_winograd_operator_passes_pytorchs_operator_checks():
@@ -201,3 +201,4 @@ def test_the_operator_cache_keeps_the_newest_kernels_and_rebuilds_after_updates(
     assert len(networks._winograd_cache) == 2 and networks.cached_winograd_weights(weights[0]) is not first
     weights[2].mul_(2.0)  # an in-place update bumps the version: rebuilt, not the stale transform
     torch.testing.assert_close(networks.cached_winograd_weights(weights[2]), networks.winograd_weights(weights[2]))
+    assert len(networks._winograd_cache) == 2  # in its entry's place

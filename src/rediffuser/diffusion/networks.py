@@ -167,11 +167,31 @@ def winograd_conv1d(
     return y if bias is None else y + bias[:, None]
 
 
+WINOGRAD_CACHE_SIZE = 1024  # weights whose transformed kernels are kept (the least recently used go)
+_winograd_cache: collections.OrderedDict[tuple, tuple[torch.Tensor, int, torch.Tensor]] = collections.OrderedDict()
+
+
+def cached_winograd_weights(weight: torch.Tensor) -> torch.Tensor:
+    """:func:`winograd_weights` of ``weight``, cached by its storage and layout: one entry per weight, rebuilt when
+    its version counter moved (every in-place update: an optimizer or EMA step, ``load_state_dict``). The entry
+    holds ``weight`` itself, so no other tensor can take its storage while it is cached."""
+    key = (weight.data_ptr(), tuple(weight.shape), weight.stride(), weight.dtype, weight.device)
+    entry = _winograd_cache.get(key)
+    if entry is None or entry[1] != weight._version:
+        entry = (weight, weight._version, winograd_weights(weight.detach()))
+        _winograd_cache[key] = entry
+        if len(_winograd_cache) > WINOGRAD_CACHE_SIZE:
+            _winograd_cache.popitem(last=False)
+    _winograd_cache.move_to_end(key)
+    return entry[2]
+
+
 class TemporalConv(nn.Conv1d):
     """``Conv1d(kernel k, padding k // 2)`` over time that runs as :func:`winograd_conv1d` when
     ``algorithm == "winograd"`` and the call allows it (no gradient recorded, kernel 5, float32 outside autocast,
     horizon a multiple of 4, at least :data:`WINOGRAD_MIN_CHANNELS` channels in and out); otherwise PyTorch's
-    direct convolution. The transformed kernels are cached and rebuilt whenever the weights change.
+    direct convolution. The transformed kernels come from :func:`cached_winograd_weights` (eager and compiled
+    calls share it), rebuilt whenever the weights change.
 
     Inference only: in training (and for value-guidance gradients) the transforms' copies and their backward cost
     more than the smaller products save on this project's layer sizes: a training step of batch 32 with a
@@ -182,7 +202,6 @@ class TemporalConv(nn.Conv1d):
     def __init__(self, in_channels: int, out_channels: int, kernel_size: int) -> None:
         super().__init__(in_channels, out_channels, kernel_size, padding=kernel_size // 2)
         self.algorithm = "direct"
-        self._cache: tuple[tuple[int, int, torch.device], torch.Tensor] | None = None  # (weights' identity, U)
 
     def _winograd_applies(self, x: torch.Tensor) -> bool:
         return (
@@ -195,38 +214,12 @@ class TemporalConv(nn.Conv1d):
             and not torch.is_autocast_enabled(x.device.type)
         )
 
-    def _transformed(self) -> torch.Tensor:
-        key = (self.weight.data_ptr(), self.weight._version, self.weight.device)
-        if self._cache is None or self._cache[0] != key:
-            self._cache = (key, winograd_weights(self.weight.detach()))
-        return self._cache[1]
-
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self._winograd_applies(x):
             if torch.compiler.is_compiling():  # one opaque node: the graph stays whole around it
                 return torch.ops.rediffuser.winograd_conv1d(x, self.weight, self.bias)
-            return winograd_conv1d(x, self.weight, self.bias, self._transformed())
+            return winograd_conv1d(x, self.weight, self.bias, cached_winograd_weights(self.weight))
         return super().forward(x)
-
-
-WINOGRAD_CACHE_SIZE = 1024  # transformed kernels kept by the compiled path's operator (least recently used go)
-_winograd_cache: collections.OrderedDict[tuple, tuple[torch.Tensor, torch.Tensor]] = collections.OrderedDict()
-
-
-def cached_winograd_weights(weight: torch.Tensor) -> torch.Tensor:
-    """:func:`winograd_weights` of ``weight``, cached by its storage, layout and version counter. The entry holds
-    ``weight`` itself, so no other tensor can take its storage while it is cached, and every in-place update (an
-    optimizer or EMA step) bumps the version and so rebuilds it."""
-    key = (weight.data_ptr(), weight._version, tuple(weight.shape), weight.stride(), weight.dtype, weight.device)
-    entry = _winograd_cache.get(key)
-    if entry is None:
-        entry = (weight, winograd_weights(weight.detach()))
-        _winograd_cache[key] = entry
-        if len(_winograd_cache) > WINOGRAD_CACHE_SIZE:
-            _winograd_cache.popitem(last=False)
-    else:
-        _winograd_cache.move_to_end(key)
-    return entry[1]
 
 
 @torch.library.custom_op("rediffuser::winograd_conv1d", mutates_args=())
