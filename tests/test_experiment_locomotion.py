@@ -29,9 +29,16 @@ def test_tiny_locomotion_experiment_pairs_planners_and_resumes(tmp_path, monkeyp
         assert max(variant["lengths"]) <= 6  # the tiny preset's episode cap
     table = (out / "tables.md").read_text()
     assert "| hopper-medium-v2 |" in table and "52.9 / 92.9 / 100.2" in table
+    figure5 = json.loads((out / "hopper-medium-v2" / "figure5.json").read_text())
+    assert figure5["steps"] == 8 and set(figure5["traces"]) == {"diffuser", "rediffuser"}  # the tiny horizon
+    for trace in figure5["traces"].values():  # the plan made at t = 0 starts at the visited state of t = 0
+        assert len(trace["planned"]) == 8 and 1 < len(trace["executed"]) <= 9
+        assert trace["planned"][0] == pytest.approx(trace["executed"][0], abs=1e-4)
+    assert (out / "hopper-medium-v2" / "figure5.png").stat().st_size > 0 and (out / "table3.png").stat().st_size > 0
     capsys.readouterr()
     again = run_experiment("tiny", out, runs, "cpu", progress=False, bc_dir=None)
-    assert "training" not in capsys.readouterr().out  # every model and seed reused
+    printed = capsys.readouterr().out
+    assert "training" not in printed and "Figure 5" not in printed  # every model, seed and figure reused
     assert again == summary
 
     flat = with_changes(experiment_preset("tiny"), {"guide_scale": 0.0, "seeds": None})  # --guide-scale 0 is kept

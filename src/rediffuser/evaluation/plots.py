@@ -72,31 +72,32 @@ def plot_episodes(
 
 
 def plot_planned_vs_executed(
-    planned: np.ndarray, executed: np.ndarray, out: str | Path, title: str = "", dims: int = 4
+    traces: dict[str, tuple[np.ndarray, np.ndarray]], out: str | Path, title: str = "", dims: int = 4
 ) -> Path:
-    """The paper's Figure 5: a plan made at t = 0 against the states the agent then visited.
+    """The paper's Figure 5: a plan made at t = 0 against the states the agent then visited, one row per trace.
 
     Args:
-        planned: the first plan's states ``[H, O]`` (the state at t = 0 first).
-        executed: the visited states ``[T, O]`` from t = 0 (T >= 1; compared over ``min(H, T)`` steps).
-        dims: how many observation dimensions get their own panel; the last panel is the mean absolute bias
-            ``|planned - executed|`` over every dimension against time.
+        traces: per label (a planner), the first plan's states ``[H, O]`` (the state at t = 0 first) and the
+            visited states ``[T, O]`` from t = 0 (T >= 1; compared over ``min(H, T)`` steps).
+        dims: how many observation dimensions get their own panel; the last panel of a row is the mean absolute
+            bias ``|planned - executed|`` over every dimension against time.
     """
     plt = pyplot()
-    steps = min(len(planned), len(executed))
-    dims = min(dims, planned.shape[1])
-    fig, axes = plt.subplots(1, dims + 1, figsize=(3.0 * (dims + 1), 2.8))
-    time = np.arange(steps)
-    for d in range(dims):
-        axes[d].plot(time, planned[:steps, d], label="planned at t = 0")
-        axes[d].plot(time, executed[:steps, d], label="executed")
-        axes[d].set_title(f"observation {d}", fontsize=9)
-        axes[d].set_xlabel("step")
-    axes[0].legend(fontsize=7)
-    bias = np.abs(planned[:steps] - executed[:steps]).mean(axis=1)
-    axes[dims].plot(time, bias, color="black")
-    axes[dims].set_title("mean |planned - executed|", fontsize=9)
-    axes[dims].set_xlabel("step")
+    dims = min(dims, min(planned.shape[1] for planned, _ in traces.values()))
+    fig, axes = plt.subplots(len(traces), dims + 1, figsize=(3.0 * (dims + 1), 2.8 * len(traces)), squeeze=False)
+    for row, (label, (planned, executed)) in zip(axes, traces.items(), strict=True):
+        steps = min(len(planned), len(executed))
+        time = np.arange(steps)
+        for d in range(dims):
+            row[d].plot(time, planned[:steps, d], label="planned at t = 0")
+            row[d].plot(time, executed[:steps, d], label="executed")
+            row[d].set_title(f"{label}: observation {d}", fontsize=9)
+            row[d].set_xlabel("step")
+        row[0].legend(fontsize=7)
+        bias = np.abs(planned[:steps] - executed[:steps]).mean(axis=1)
+        row[dims].plot(time, bias, color="black")
+        row[dims].set_title(f"{label}: mean |planned - executed|", fontsize=9)
+        row[dims].set_xlabel("step")
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return save_figure(fig, out)
@@ -108,7 +109,6 @@ def plot_rollout(batch: Any, plans: list[Plan], out: str | Path, count: int, tit
     if hasattr(batch, "executed_paths"):
         return plot_episodes(batch.env_name, plans, batch.executed_paths(), batch.targets, out, count, title=title)
     if hasattr(batch, "first_states") and plans and len(plans[0].observations) > 1:
-        return plot_planned_vs_executed(
-            plans[0].observations, np.stack(batch.first_states), out, f"{batch.env_name} {title}"
-        )
+        traces = {title: (plans[0].observations, np.stack(batch.first_states))}
+        return plot_planned_vs_executed(traces, out, f"{batch.env_name} {title}")
     return None

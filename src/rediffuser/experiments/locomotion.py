@@ -12,7 +12,9 @@ same reset states, ``1000 * seed + k``) with
   kept, one drawn with probability ``softmax(-scaling * d)`` (the dataset's published k and scaling unless set).
 
 Each seed's result is written as soon as it exists and reused when the experiment runs again with the same
-settings (an interrupted experiment resumes; so do the training runs it starts).
+settings (an interrupted experiment resumes; so do the training runs it starts). Figures: Table 3 as bars
+(``table3.png``) and, per dataset, the paper's Figure 5 (the plan made at t = 0 against the visited states, from a
+short episode of each planner: ``figure5.png`` and its data).
 """
 
 from __future__ import annotations
@@ -36,8 +38,9 @@ from rediffuser.data.registry import generate_once, recipe, resolve_dataset, wri
 from rediffuser.envs.locomotion import MAX_EPISODE_STEPS, LocomotionEpisodes
 from rediffuser.errors import ConfigError
 from rediffuser.evaluation.calibration import fall_warning
-from rediffuser.evaluation.harness import rollout_shard
+from rediffuser.evaluation.harness import rollout_seed, rollout_shard
 from rediffuser.evaluation.loading import build_planner
+from rediffuser.evaluation.plots import plot_planned_vs_executed, pyplot, save_figure
 from rediffuser.evaluation.results import summarize_seeds
 from rediffuser.experiments._ranks import is_writer, log
 from rediffuser.experiments._resume import (
@@ -285,21 +288,78 @@ def weights_digest(folder: Path) -> str:
     return hashlib.sha256((resolve_checkpoint_dir(folder) / "weights.safetensors").read_bytes()).hexdigest()
 
 
+def paired_planners(models: DatasetModels) -> dict[str, ReDiffuserPlanner]:
+    """The two planners of a paired seed: ``diffuser`` (ReDiffuser's options at beta 0: the Diffuser, its top k
+    scored, so that every executed decision has a confidence) and ``rediffuser``."""
+    options = models.rediffuser.options.with_(beta=0.0)
+    scored_diffuser = ReDiffuserPlanner(models.diffuser, models.rediffuser.confidence, options)
+    return {"diffuser": scored_diffuser, "rediffuser": models.rediffuser}
+
+
 def run_seed(name: str, seed: int, config: LocomotionExperimentConfig, models: DatasetModels) -> dict[str, Any]:
     """Both planners on the paired episodes of one seed (same reset states, same generator seed)."""
     task = task_of_dataset(name)
     env = task.env_ids[0]
-    scored_diffuser = ReDiffuserPlanner(  # ReDiffuser's options at beta 0: the Diffuser, its top k scored
-        models.diffuser, models.rediffuser.confidence, models.rediffuser.options.with_(beta=0.0)
-    )
     variants = {}
-    for label, planner in (("diffuser", scored_diffuser), ("rediffuser", models.rediffuser)):
+    for label, planner in paired_planners(models).items():
 
         def batch(first: int, count: int) -> LocomotionEpisodes:
             return LocomotionEpisodes(env, count, seed, max_steps=config.max_episode_steps, first=first)
 
         variants[label], _, _ = rollout_shard(planner, task, env, config.episodes, seed, make_batch=batch)
     return {"dataset": name, "env": env, "seed": seed, "episodes": config.episodes, "variants": variants}
+
+
+def figure5_traces(name: str, models: DatasetModels) -> dict[str, Any]:
+    """The data of the paper's Figure 5: seed 0's first reset state, run for one plan's horizon by each planner (a
+    short episode of its own, beside the scored seeds): the plan made at t = 0 and the states then visited."""
+    task = task_of_dataset(name)
+    env, horizon = task.env_ids[0], models.diffuser.horizon
+    traces = {}
+    for label, planner in paired_planners(models).items():
+        _, plans, batch = rollout_seed(planner, task, env, 1, 0, batch=LocomotionEpisodes(env, 1, 0, max_steps=horizon))
+        traces[label] = {
+            "planned": np.round(plans[0].observations, 5).tolist(),
+            "executed": np.round(np.stack(batch.first_states), 5).tolist(),
+        }
+    return {"dataset": name, "env": env, "seed": 0, "episode": 0, "steps": horizon, "traces": traces}
+
+
+def write_figure5(name: str, folder: Path, models: DatasetModels, settings: dict[str, Any]) -> Path:
+    """``figure5.json`` (reused while the seeds' settings hold) and ``figure5.png``: planned against executed
+    states of both planners, per dimension and as the mean absolute bias over time."""
+    path = folder / "figure5.json"
+    data = stored_result(path, settings)
+    if data is None:
+        log(f"[{name}] Figure 5: one short episode per planner")
+        data = store_result(path, figure5_traces(name, models), settings)
+    traces = {label: (np.asarray(t["planned"]), np.asarray(t["executed"])) for label, t in data["traces"].items()}
+    title = f"{name}: the plan made at t = 0 against the visited states (seed 0, first reset state)"
+    return plot_planned_vs_executed(traces, folder / "figure5.png", title)
+
+
+def plot_table3(summary: dict[str, Any], out: Path) -> Path:
+    """Table 3 as bars per dataset: BC, Diffuser and ReDiffuser (ours; error bars: the spread across seeds) with
+    the paper's numbers as black markers."""
+    plt = pyplot()
+    names = list(summary)
+    columns = (("bc", "BC"), ("diffuser", "Diffuser"), ("rediffuser", "ReDiffuser"))
+    width = 0.27
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.3 * len(names) + 2), 4.2))
+    for i, (key, label) in enumerate(columns):
+        x = np.arange(len(names)) + (i - 1) * width
+        ours = [summary[n].get(key, {}) for n in names]
+        means = [o.get("mean", np.nan) for o in ours]
+        spread = [o.get("std_across_seeds", 0.0) for o in ours]
+        ax.bar(x, means, width, yerr=spread, capsize=2, label=f"{label} (ours)")
+        paper = [summary[n]["published"].get(key, np.nan) for n in names]
+        ax.scatter(x, paper, color="black", marker="_", s=120, zorder=3, label="paper" if i == 0 else None)
+    ax.set_xticks(np.arange(len(names)), [n.removesuffix("-v2") for n in names], rotation=20, ha="right")
+    ax.set_xlim(-0.6, len(names) - 0.4)
+    ax.set_ylabel("normalized score")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return save_figure(fig, out)
 
 
 def summarize(results: list[dict[str, Any]], bc_dir: Path | None = None) -> dict[str, Any]:
@@ -369,7 +429,8 @@ def run_experiment(
     report: Callable[[str], None] = log,
     bc_dir: Path | None = Path("results/locomotion/bc"),
 ) -> dict[str, Any]:
-    """Run (or resume) the experiment and write per-seed JSON, ``summary.json`` and ``tables.md``."""
+    """Run (or resume) the experiment and write per-seed JSON, ``summary.json``, ``tables.md``, ``table3.png`` and
+    each dataset's Figure 5 (``figure5.json`` / ``.png``)."""
     config = config or experiment_preset(preset)
     GuideOptions(scale=config.guide_scale)  # a bad scale or convolution is refused before anything trains
     PlannerOptions(conv=config.conv)
@@ -393,10 +454,13 @@ def run_experiment(
                 report(f"[{name}] seed {seed}: {config.episodes} paired episodes")
                 result = store_result(path, run_seed(name, seed, config, models), settings)
             results.append(result)
+        if is_writer():
+            write_figure5(name, out / name, models, settings)
     summary = summarize(results, bc_dir)
     if not is_writer():
         return summary
     write_summary(out, preset, config, summary)
     with atomic_path(out / "tables.md") as tmp:
         tmp.write_text(table_markdown(summary, preset, config))
+    plot_table3(summary, out / "table3.png")
     return summary
