@@ -63,6 +63,31 @@ def test_tiny_locomotion_experiment_pairs_planners_and_resumes(tmp_path, monkeyp
     assert len(list(runs.glob("hopper-medium-v2-3000-tiny-confidence-*"))) == 1  # its own, beside the preset's
 
 
+def test_decisions_at_dataset_states_get_their_own_files(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("REDIFFUSER_DATA", str(tmp_path / "data"))
+    out, runs = tmp_path / "out", tmp_path / "runs"
+    config = with_changes(experiment_preset("tiny"), {"seeds": (0,)})
+    run_experiment("tiny", out, runs, "cpu", config, progress=False, bc_dir=None)
+    reset_decisions = (out / "hopper-medium-v2" / "decisions.safetensors").read_bytes()
+    reset_seed = json.loads((out / "hopper-medium-v2" / "seed0.json").read_text())
+    assert "decision_states" not in reset_seed["settings"]  # the settings earlier results were stored with
+    capsys.readouterr()
+    run_experiment("tiny", out, runs, "cpu", with_changes(config, {"decision_states": "dataset"}), progress=False,
+                   bc_dir=None)  # fmt: skip
+    printed = capsys.readouterr().out
+    assert "at dataset states" in printed and "training the tiny" not in printed  # the same Diffuser and value
+    seed = json.loads((out / "hopper-medium-v2" / "seed0.json").read_text())
+    assert seed["settings"]["decision_states"] == "dataset" and seed["settings"]["decisions"] != reset_seed[
+        "settings"]["decisions"]  # fmt: skip
+    assert seed["settings"]["confidence"] != reset_seed["settings"]["confidence"]
+    assert (out / "hopper-medium-v2" / "decisions.safetensors").read_bytes() == reset_decisions  # left as it was
+    assert (out / "hopper-medium-v2" / "decisions-dataset-states.safetensors").exists()
+    assert (runs / "hopper-medium-v2-3000-tiny-confidence").exists()
+    assert (runs / "hopper-medium-v2-3000-tiny-confidence-dataset-states").exists()
+    with pytest.raises(ConfigError, match="unknown --decision-states 'goals'"):
+        run_experiment("tiny", out, runs, "cpu", with_changes(config, {"decision_states": "goals"}), progress=False)
+
+
 def test_locomotion_experiment_refuses_unknown_datasets_and_presets(tmp_path):
     config = experiment_preset("tiny")
     config.datasets = ("maze2d-umaze-v1",)

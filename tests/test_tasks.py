@@ -342,6 +342,32 @@ def test_locomotion_decisions_are_the_value_best_samples_at_reset_states(hopper_
         collect_decisions(unguided, "hopper", 4, 4, 2, progress=False)
 
 
+def test_locomotion_decisions_at_given_start_states_answer_those_states(hopper_runs):
+    from rediffuser.confidence import collect_decisions
+    from rediffuser.confidence.decisions import dataset_states
+    from rediffuser.evaluation.loading import build_planner
+
+    diffuser_dir, value_dir, _ = hopper_runs
+    guided = build_planner(
+        "diffuser", diffuser_dir, "hopper", torch.device("cpu"), PlannerOptions(candidates=4, value=value_dir)
+    )
+    pool = np.random.default_rng(0).normal(size=(50, 11)).astype(np.float32)
+    starts = dataset_states(pool, 3, torch.Generator().manual_seed(1))
+    assert starts.shape == (3, 11) and all(any(np.array_equal(s, row) for row in pool) for s in starts)
+    assert len({tuple(s) for s in starts}) == 3  # without replacement
+    np.testing.assert_array_equal(dataset_states(pool, 3, torch.Generator().manual_seed(1)), starts)
+    decisions = collect_decisions(
+        guided, "hopper", 6, 4, 2, torch.Generator().manual_seed(3), False, keep=2, starts=starts, starts_from="dataset"
+    )
+    np.testing.assert_array_equal(decisions.starts, starts)
+    np.testing.assert_allclose(decisions.states[:, 0], np.repeat(starts, 2, axis=0), atol=1e-4)  # inpainted
+    assert decisions.info["starts_from"] == "dataset"
+    with pytest.raises(ConfigError, match=r"finite \[3, 11\] array"):
+        collect_decisions(guided, "hopper", 6, 4, 2, progress=False, keep=2, starts=starts[:2])
+    with pytest.raises(ConfigError, match="cannot draw 51 start states"):
+        dataset_states(pool, 51, torch.Generator())
+
+
 def test_published_planning_settings_follow_the_dataset():
     from rediffuser.planning.options import GuideOptions, PlannerOptions
     from rediffuser.tasks import dataset_level

@@ -112,6 +112,15 @@ def locomotion(
             help="torch.compile the denoiser and value network (recompiles as episodes end). Default: off.",
         ),
     ] = None,
+    decision_states: Annotated[
+        str | None,
+        typer.Option(
+            "--decision-states",
+            help="Start states of the historical decisions: reset (the paper's environment reset states) or dataset "
+            "(beyond the paper: states drawn from the offline dataset, covering mid-episode states; their own "
+            "decisions file and confidence model). Default: reset.",
+        ),
+    ] = None,
     runs: RunsOption = Path("runs"),
     device: DeviceOption = "auto",
     progress: ProgressOption = True,
@@ -120,7 +129,7 @@ def locomotion(
     changes = {"datasets": datasets, "episodes": episodes, "candidates": candidates}
     changes |= {"seeds": seeds, "sampler": sampler, "sampling_steps": sampling_steps, "precision": precision}
     changes |= {"guide_scale": guide_scale, "diffuser": diffuser, "value": value}
-    changes |= {"conv": conv, "compile": compile_networks}
+    changes |= {"conv": conv, "compile": compile_networks, "decision_states": decision_states}
     run_experiment_command(locomotion_experiment, "locomotion", preset, out, runs, device, progress, changes)
 
 

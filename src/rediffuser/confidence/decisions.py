@@ -6,7 +6,8 @@ Collectors (:data:`COLLECTORS`, chosen by the task's :class:`~rediffuser.tasks.C
   xy uniform in a box over the maze, start velocity U(-1, 1)^2, target xy uniform in the same box with zero
   velocity, condition ``{0: start, H - 1: target}``, 16 samples per condition);
 * ``value_top_k`` (locomotion, Sec. 3.3.2): value-guided samples at environment reset states (64 per state),
-  keeping the top ``k`` by value (the paper keeps 1, the reference code 4);
+  keeping the top ``k`` by value (the paper keeps 1, the reference code 4); beyond the paper, at given start states
+  instead (``starts``: e.g. :func:`dataset_states`, the states an agent plans from in the middle of an episode);
 * ``chained`` (KUKA, Sec. 3.3.3): pseudo-episodes of the model's own plans: a plan from an environment reset
   state, then ``chain_rounds - 1`` more, each conditioned on the previous plan's last state (with the task's
   ``chain_zero`` columns, KUKA's attached flags, set to 0 as the environment hands it over); no physics runs.
@@ -393,12 +394,34 @@ def _chained_conditions(
     return np.concatenate(starts), None
 
 
+def dataset_states(observations: np.ndarray, n: int, generator: torch.Generator) -> np.ndarray:
+    """``n`` observations drawn uniformly (without replacement) from a dataset's ``observations`` ``[N, O]``: start
+    states of historical decisions that cover the states visited mid-episode, not only the reset states."""
+    if not 1 <= n <= len(observations):
+        raise ConfigError(f"cannot draw {n} start states from a dataset of {len(observations)} observations")
+    rows = torch.randperm(len(observations), generator=generator, device=generator.device)[:n].cpu().numpy()
+    return np.asarray(observations[np.sort(rows)], np.float32)
+
+
 # How each collector draws the conditions its decisions answer.
 COLLECTORS = {
     "random_boxes": _random_box_conditions,
     "value_top_k": _reset_conditions,
     "chained": _chained_conditions,
 }
+
+
+def _given_starts(task: Task, starts: np.ndarray, n_conditions: int, observation_dim: int) -> np.ndarray:
+    """``starts`` checked: only ``value_top_k`` conditions on the start state alone, one per kept group."""
+    if task.confidence.collector != "value_top_k":
+        raise ConfigError(f"given start states are for value-ranked decisions (locomotion), not for {task.name}")
+    starts = np.asarray(starts, np.float32)
+    if starts.shape != (n_conditions, observation_dim) or not np.isfinite(starts).all():
+        raise ConfigError(
+            f"start states must be a finite [{n_conditions}, {observation_dim}] array (n / keep rows), got "
+            f"{list(starts.shape)}"
+        )
+    return starts.copy()
 
 
 def collect_decisions(
@@ -412,6 +435,8 @@ def collect_decisions(
     source_meta: dict[str, Any] | None = None,
     keep: int | None = None,
     env: str | None = None,
+    starts: np.ndarray | None = None,
+    starts_from: str = "given states",
 ) -> DecisionSet:
     """Collect ``n`` historical decisions of ``planner``'s Diffuser with the task's collector (Sec. 3.3, Eq. 8).
 
@@ -433,6 +458,8 @@ def collect_decisions(
         source_meta: the Diffuser checkpoint's metadata, recorded (task, dataset) in the set's identity.
         keep: decisions kept per condition, the top ones by value (default: ``samples_per_condition``).
         env: the environment whose reset states condition ``value_top_k`` (default: the task's first).
+        starts: ``value_top_k`` only: the ``n / keep`` start states ``[n / keep, O]`` to condition on instead of
+            reset states (beyond the paper; recorded as ``starts_from`` in the set's info).
     """
     found = get_task(task)
     keep = samples_per_condition if keep is None else keep
@@ -462,7 +489,11 @@ def collect_decisions(
     horizon = planner.horizon
     n_conditions = n // keep
     per_round = n_conditions // rounds
-    starts, targets = COLLECTORS[found.confidence.collector](found, planner, per_round, generator, env)
+    given = starts is not None
+    if given:
+        starts, targets = _given_starts(found, starts, n_conditions, observation_dim), None
+    else:
+        starts, targets = COLLECTORS[found.confidence.collector](found, planner, per_round, generator, env)
     if rounds > 1:  # later rounds start where the previous plans ended (filled in below)
         starts = np.concatenate([starts, np.empty((n_conditions - per_round, observation_dim), np.float32)])
     repeats = samples_per_condition // planner.n_candidates
@@ -496,6 +527,8 @@ def collect_decisions(
         "keep": keep,
         "chain_rounds": rounds,
     }
+    if given:
+        info["starts_from"] = starts_from
     if found.confidence.box is not None:
         info["box"] = [list(side) for side in found.confidence.box]
     return DecisionSet(states, starts, targets, found.name, diffuser_identity(planner.diffusion, source_meta), info)

@@ -31,6 +31,7 @@ import torch
 
 from rediffuser._io import atomic_path
 from rediffuser.confidence import DecisionSet, collect_decisions
+from rediffuser.confidence.decisions import dataset_states
 from rediffuser.confidence.identity import diffuser_identity
 from rediffuser.config import apply_overrides, doc, to_dict
 from rediffuser.data.hdf5 import load_d4rl
@@ -90,7 +91,12 @@ class LocomotionExperimentConfig:
         "guidance, the candidates still ranked by value)",
     )
     decisions: int = doc(4096, "historical decisions for the confidence model (the paper's 4,096)")
-    keep: int = doc(4, "decisions kept per reset state, the top ones by value (the reference code 4; paper 1)")
+    keep: int = doc(4, "decisions kept per start state, the top ones by value (the reference code 4; paper 1)")
+    decision_states: str = doc(
+        "reset",
+        "start states of the historical decisions: reset (the paper: environment reset states) or dataset (beyond "
+        "the paper: states drawn from the offline dataset, which cover the states planned from mid-episode)",
+    )
     confidence_preset: str = doc("quick", "preset of the confidence model")
     top_k: int | None = doc(None, "value-embedded planning's k (None: the dataset's published one)")
     scaling: float | None = doc(None, "value-embedded planning's scaling (None: the dataset's published one)")
@@ -171,7 +177,7 @@ def ensure_models(
     value_config = apply_overrides(task.value_preset(preset), list(config.value_overrides))
     stem = name if config.dataset_size is None else f"{name}-{config.dataset_size}"
     own_diffuser, own_value = runs / f"{stem}-{preset}-diffuser", runs / f"{stem}-{preset}-value"
-    confidence_dir = runs / f"{stem}-{preset}-confidence"
+    confidence_dir = runs / f"{stem}-{preset}-confidence{_states_suffix(config)}"
     shipped = name.removesuffix("-v2") + f"-{preset}" if config.dataset_size is None else ""
     if config.diffuser is not None:  # its own confidence model, beside the preset's
         diffuser_dir = _given_model(config.diffuser, name, "--diffuser")
@@ -197,8 +203,15 @@ def ensure_models(
         )
         run.trainer.fit()
     diffuser = _diffuser_planner(diffuser_dir, value_dir, task, config, device)
-    decisions_path = out / name / "decisions.safetensors"
-    decisions = _ensure_decisions(name, task, config, diffuser, diffuser_dir, decisions_path, progress)
+    decisions_path = out / name / f"decisions{_states_suffix(config)}.safetensors"
+
+    def starts() -> np.ndarray | None:  # drawn only when the decisions are collected
+        if config.decision_states == "reset":
+            return None
+        observations = (data or load_d4rl(training_data(name, config, runs, progress))).observations
+        return dataset_states(observations, config.decisions // config.keep, torch.Generator().manual_seed(0))
+
+    decisions = _ensure_decisions(name, task, config, diffuser, diffuser_dir, decisions_path, progress, starts)
     ensure_confidence(name, decisions, config.confidence_preset, confidence_dir, device, progress)
     options = PlannerOptions(
         value=value_dir,
@@ -208,6 +221,19 @@ def ensure_models(
     ).resolved(task, name, confidence_planner=True)
     rediffuser = load_rediffuser_planner(diffuser, confidence_dir / CHECKPOINT_DIR, task.name, options)
     return DatasetModels(diffuser_dir, value_dir, confidence_dir / CHECKPOINT_DIR, decisions, diffuser, rediffuser)
+
+
+DECISION_STATES = ("reset", "dataset")
+
+
+def _states_suffix(config: LocomotionExperimentConfig) -> str:
+    """File-name suffix of the decisions and confidence model collected at other than reset states (their own
+    files, so the reset states' ones, which stored seeds name, stay)."""
+    if config.decision_states not in DECISION_STATES:
+        raise ConfigError(
+            f"unknown --decision-states '{config.decision_states}'; choose one of {', '.join(DECISION_STATES)}"
+        )
+    return "" if config.decision_states == "reset" else f"-{config.decision_states}-states"
 
 
 def _given_model(path: str, dataset: str, option: str) -> Path:
@@ -239,9 +265,10 @@ def _diffuser_planner(
 
 def _ensure_decisions(
     name: str, task: Task, config: LocomotionExperimentConfig, planner: DiffuserPlanner, diffuser_dir: Path,
-    path: Path, progress: bool,
+    path: Path, progress: bool, starts: Callable[[], np.ndarray | None],
 ) -> DecisionSet:  # fmt: skip
-    """The value-guided historical decisions (collected unless a file of the same Diffuser and counts exists)."""
+    """The value-guided historical decisions (collected unless a file of the same Diffuser and counts exists), at
+    reset states or at ``starts()``."""
     meta = load_checkpoint(diffuser_dir).meta
     identity = diffuser_identity(planner.diffusion, meta)
 
@@ -251,16 +278,19 @@ def _ensure_decisions(
             and decisions.samples_per_condition == config.keep
             and decisions.source.get("weights_sha256") == identity["weights_sha256"]
             and decisions.info.get("planner", {}).get("guide") == planner.describe()["guide"]
+            and decisions.info.get("starts_from", "reset") == config.decision_states
         )
 
     def collect() -> DecisionSet:
         return collect_decisions(
             planner, task, config.decisions, config.candidates, max(1, 256 // config.candidates),
             torch.Generator().manual_seed(12345), progress=progress, source_meta=meta, keep=config.keep,
+            starts=starts(), starts_from=config.decision_states,
         )  # fmt: skip
 
     ranked = "value-ranked (unguided)" if config.guide_scale == 0 else "value-guided"
     what = f"{config.decisions} {ranked} decisions (top {config.keep} of {config.candidates})"
+    what += f" at {config.decision_states} states"
     return ensure_decisions(name, path, task.name, fits, collect, what)
 
 
@@ -276,6 +306,8 @@ def seed_settings(config: LocomotionExperimentConfig, models: DatasetModels) -> 
     if config.compile:
         settings["compile"] = True
     settings["rediffuser"] = {k: models.rediffuser.describe()[k] for k in ("beta", "top_k", "selection")}
+    if config.decision_states != "reset":  # reset states keep the settings earlier results were stored with
+        settings["decision_states"] = config.decision_states
     settings["decisions"] = models.decisions.fingerprint()
     folders = {"diffuser": models.diffuser_dir, "value": models.value_dir, "confidence": models.confidence_dir}
     for role, folder in folders.items():
@@ -432,8 +464,9 @@ def run_experiment(
     """Run (or resume) the experiment and write per-seed JSON, ``summary.json``, ``tables.md``, ``table3.png`` and
     each dataset's Figure 5 (``figure5.json`` / ``.png``)."""
     config = config or experiment_preset(preset)
-    GuideOptions(scale=config.guide_scale)  # a bad scale or convolution is refused before anything trains
+    GuideOptions(scale=config.guide_scale)  # a bad scale, convolution or state set is refused before any training
     PlannerOptions(conv=config.conv)
+    _states_suffix(config)
     if (config.diffuser or config.value) and len(config.datasets) != 1:
         raise ConfigError("--diffuser / --value name the models of one dataset: pass exactly one --datasets")
     for given, option in ((config.diffuser, "--diffuser"), (config.value, "--value")):

@@ -1,0 +1,70 @@
+"""What value-embedded planning changes on a dataset's quick models: at states drawn from the dataset, the top k
+candidates by value, their RND distances and the probability softmax(-scaling * d) gives each.
+
+    python results/locomotion/probes/selection_probe.py hopper-medium-v2 [--states 64]
+
+Writes results/locomotion/probes/selection-<dataset>-<at>.json (--at dataset: states drawn from the dataset; reset:
+fresh reset states, where the historical decisions were collected). Uses the models of results/locomotion/experiment-quick
+(reused, never trained here: run the experiment for the dataset first)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from rediffuser.data.hdf5 import load_d4rl
+from rediffuser.data.registry import resolve_dataset
+from rediffuser.envs.locomotion import LocomotionEpisodes
+from rediffuser.experiments.locomotion import ensure_models, experiment_preset
+from rediffuser.tasks import task_of_dataset
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("dataset")
+    parser.add_argument("--states", type=int, default=64)
+    parser.add_argument("--at", choices=("dataset", "reset"), default="dataset", help="states drawn from the dataset or reset states")
+    args = parser.parse_args()
+    config = experiment_preset("quick")
+    out = Path("results/locomotion/experiment-quick")
+    models = ensure_models(args.dataset, "quick", config, out, Path("runs"), torch.device("cpu"), progress=False)
+    planner = models.rediffuser
+    if args.at == "dataset":
+        observations = load_d4rl(resolve_dataset(args.dataset)).observations
+        states = observations[np.random.default_rng(0).choice(len(observations), args.states, replace=False)]
+    else:
+        states = LocomotionEpisodes(task_of_dataset(args.dataset).env_ids[0], args.states, seed=99).observations
+    proposals = planner.propose(states, None, torch.Generator().manual_seed(0))
+    values, distances = proposals.values[0], proposals.distances[:, 0]  # [N, K] at the one horizon
+    order = np.argsort(-values, axis=1)[:, : planner.top_k]  # the top k by value, best first
+    top_values = np.take_along_axis(values, order, 1)
+    top_distances = np.take_along_axis(distances, order, 1)
+    logits = -planner.beta * top_distances
+    chance = np.exp(logits - logits.max(1, keepdims=True))
+    chance /= chance.sum(1, keepdims=True)
+    summary = {
+        "dataset": args.dataset,
+        "states": args.states,
+        "at": args.at,
+        "top_k": planner.top_k,
+        "scaling": planner.beta,
+        "p_best_value_chosen": float(chance[:, 0].mean()),
+        "p_most_familiar_is_best_value": float((top_distances.argmin(1) == 0).mean()),
+        "value_gap_best_minus_rest_mean": float((top_values[:, :1] - top_values[:, 1:]).mean()),
+        "value_spread_over_candidates_mean": float(values.std(1).mean()),
+        "distance_top_k_mean": float(top_distances.mean()),
+        "distance_gap_rest_minus_best_mean": float((top_distances[:, 1:] - top_distances[:, :1]).mean()),
+        "distance_top_k_median": float(np.median(top_distances)),
+        "expected_value_rediffuser_minus_diffuser": float((chance * top_values).sum(1).mean() - top_values[:, 0].mean()),
+    }
+    path = Path(f"results/locomotion/probes/selection-{args.dataset}-{args.at}.json")
+    path.write_text(json.dumps(summary, indent=2) + "\n")
+    print(json.dumps(summary, indent=2))
+
+
+if __name__ == "__main__":
+    main()
