@@ -447,6 +447,22 @@ def _collect_unknown_precision(ws, fx):
             "--precision", "half"]  # fmt: skip
 
 
+def _collect_unknown_states(ws, fx):
+    run = copy_run(ws, fx)
+    return ["decisions", "collect", "--checkpoint", str(run), "--n", "8", "--out", str(ws / "d.safetensors"),
+            "--states", "goals"]  # fmt: skip
+
+
+def _collect_dataset_states_on_a_maze(ws, fx):
+    run = copy_run(ws, fx)
+    return ["decisions", "collect", "--checkpoint", str(run), "--n", "8", "--out", str(ws / "d.safetensors"),
+            "--states", "dataset"]  # fmt: skip
+
+
+def _locomotion_experiment_unknown_decision_states(ws, fx):
+    return ["experiment", "locomotion", "--preset", "tiny", "--decision-states", "goals", "--out", str(ws / "x")]
+
+
 def _experiment_into_a_user_folder(ws, fx):
     return ["experiment", "maze2d", "--preset", "tiny", "--out", str(victim(ws)), "--runs", str(ws / "runs")]
 
@@ -606,6 +622,9 @@ CASES: dict[str, Builder] = {
         _quickstart_unknown_precision,
         _experiment_unknown_precision,
         _collect_unknown_precision,
+        _collect_unknown_states,
+        _collect_dataset_states_on_a_maze,
+        _locomotion_experiment_unknown_decision_states,
         _warm_start_from_nothing,
         _quickstart_maze_without_shipped_models,
         _experiment_into_a_user_folder,

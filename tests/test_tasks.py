@@ -368,6 +368,27 @@ def test_locomotion_decisions_at_given_start_states_answer_those_states(hopper_r
         dataset_states(pool, 51, torch.Generator())
 
 
+def test_decisions_collect_cli_at_dataset_states_checks_the_data(hopper_runs, tmp_path, capsys):
+    from rediffuser.cli import main
+    from rediffuser.confidence import DecisionSet
+    from rediffuser.data.hdf5 import save_d4rl
+
+    diffuser_dir, value_dir, data = hopper_runs
+    path = save_d4rl(tmp_path / "synthetic-hopper.hdf5", data)
+    args = ["decisions", "collect", "--checkpoint", str(diffuser_dir), "--value", str(value_dir), "--n", "6",
+            "--samples-per-condition", "4", "--keep", "2", "--sampler", "ddim", "--sampling-steps", "2",
+            "--states", "dataset", "--no-progress"]  # fmt: skip
+    main([*args, "--dataset", str(path), "--out", str(tmp_path / "d.safetensors")])
+    decisions = DecisionSet.load(tmp_path / "d.safetensors")
+    assert decisions.info["starts_from"] == "dataset" and len(decisions) == 6
+    assert all(any(np.allclose(s, row) for row in data.observations) for s in decisions.starts)  # dataset states
+    other = save_d4rl(tmp_path / "other.hdf5", locomotion_like(n_episodes=3, max_length=40, seed=5))
+    with pytest.raises(SystemExit) as refused:
+        main([*args, "--dataset", str(other), "--out", str(tmp_path / "e.safetensors")])
+    assert refused.value.code == 2 and "trained on dataset 'synthetic-hopper'" in capsys.readouterr().err
+    assert not (tmp_path / "e.safetensors").exists()
+
+
 def test_published_planning_settings_follow_the_dataset():
     from rediffuser.planning.options import GuideOptions, PlannerOptions
     from rediffuser.tasks import dataset_level

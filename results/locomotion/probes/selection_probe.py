@@ -3,9 +3,10 @@ candidates by value, their RND distances and the probability softmax(-scaling * 
 
     python results/locomotion/probes/selection_probe.py hopper-medium-v2 [--states 64]
 
-Writes results/locomotion/probes/selection-<dataset>-<at>.json (--at dataset: states drawn from the dataset; reset:
-fresh reset states, where the historical decisions were collected). Uses the models of results/locomotion/experiment-quick
-(reused, never trained here: run the experiment for the dataset first)."""
+Writes results/locomotion/probes/selection-<dataset>-<decision states>-decisions-at-<at>.json (--at dataset: states
+drawn from the dataset; reset: fresh reset states; --decision-states: where the historical decisions were collected,
+with --out the experiment folder that holds them). Uses the models of the quick experiment (the Diffuser
+and value reused: run the experiment for the dataset first; the decisions and confidence model are made if missing)."""
 
 from __future__ import annotations
 
@@ -27,11 +28,13 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("dataset")
     parser.add_argument("--states", type=int, default=64)
-    parser.add_argument("--at", choices=("dataset", "reset"), default="dataset", help="states drawn from the dataset or reset states")
+    parser.add_argument("--decision-states", choices=("reset", "dataset"), default="reset")
+    parser.add_argument("--out", type=Path, default=Path("results/locomotion/experiment-quick"))
+    parser.add_argument("--at", choices=("dataset", "reset"), default="dataset", help="states to plan from")
     args = parser.parse_args()
     config = experiment_preset("quick")
-    out = Path("results/locomotion/experiment-quick")
-    models = ensure_models(args.dataset, "quick", config, out, Path("runs"), torch.device("cpu"), progress=False)
+    config.decision_states = args.decision_states
+    models = ensure_models(args.dataset, "quick", config, args.out, Path("runs"), torch.device("cpu"), progress=False)
     planner = models.rediffuser
     if args.at == "dataset":
         observations = load_d4rl(resolve_dataset(args.dataset)).observations
@@ -50,6 +53,7 @@ def main() -> None:
         "dataset": args.dataset,
         "states": args.states,
         "at": args.at,
+        "decision_states": args.decision_states,
         "top_k": planner.top_k,
         "scaling": planner.beta,
         "p_best_value_chosen": float(chance[:, 0].mean()),
@@ -59,9 +63,11 @@ def main() -> None:
         "distance_top_k_mean": float(top_distances.mean()),
         "distance_gap_rest_minus_best_mean": float((top_distances[:, 1:] - top_distances[:, :1]).mean()),
         "distance_top_k_median": float(np.median(top_distances)),
-        "expected_value_rediffuser_minus_diffuser": float((chance * top_values).sum(1).mean() - top_values[:, 0].mean()),
+        "expected_value_rediffuser_minus_diffuser": float(((chance * top_values).sum(1) - top_values[:, 0]).mean()),
     }
-    path = Path(f"results/locomotion/probes/selection-{args.dataset}-{args.at}.json")
+    path = Path(
+        f"results/locomotion/probes/selection-{args.dataset}-{args.decision_states}-decisions-at-{args.at}.json"
+    )
     path.write_text(json.dumps(summary, indent=2) + "\n")
     print(json.dumps(summary, indent=2))
 

@@ -95,6 +95,22 @@ def collect(
         typer.Option("--keep", help="Keep the top k plans by value per condition (locomotion; needs --value)."),
     ] = None,
     value: ValueOption = None,
+    states: Annotated[
+        str,
+        typer.Option(
+            "--states",
+            help="Locomotion: start states of the decisions: reset (the paper's environment reset states) or dataset "
+            "(beyond the paper: n / keep states drawn from the Diffuser's training dataset).",
+        ),
+    ] = "reset",
+    dataset: Annotated[
+        str | None,
+        typer.Option(
+            "--dataset",
+            help="With --states dataset: the Diffuser's training data (name or file; default: the name its checkpoint "
+            "records). Refused unless it is the data the Diffuser was trained on.",
+        ),
+    ] = None,
     seed: SeedOption = 0,
     sampler: SamplerOption = "ddpm",
     sampling_steps: StepsOption = None,
@@ -103,15 +119,22 @@ def collect(
     progress: ProgressOption = True,
 ) -> None:
     """Sample historical decisions of a Diffuser with its task's collector (Sec. 3.3): Maze2D between random
-    starts and targets; locomotion value-guided at environment reset states, the top --keep by value; KUKA
-    pseudo-episodes of 3 plans chained from reset states."""
+    starts and targets; locomotion value-guided at environment reset states (or dataset states), the top --keep by
+    value; KUKA pseudo-episodes of 3 plans chained from reset states."""
     from rediffuser.tasks import get_task
 
+    if states not in ("reset", "dataset"):
+        raise ConfigError(f"unknown --states '{states}'; choose reset or dataset")
     out = claim_output(out, DECISIONS)
     planner, meta = _diffuser(checkpoint, device, sampler, sampling_steps, value, precision)
     if samples_per_condition is None:
         samples_per_condition = get_task(meta["task"]).confidence.collect_samples
     generator = torch.Generator().manual_seed(seed)
+    starts = None
+    if states == "dataset":
+        if get_task(meta["task"]).confidence.collector != "value_top_k":
+            raise ConfigError(f"--states dataset is for locomotion's value-ranked decisions, not for {meta['task']}")
+        starts = _training_states(meta, dataset, n // (keep or samples_per_condition), generator)
     decisions = collect_decisions(
         planner,
         meta["task"],
@@ -122,9 +145,24 @@ def collect(
         progress,
         source_meta=meta,
         keep=keep,
+        starts=starts,
+        starts_from=states,
     )
     decisions.save(out)
     typer.echo(f"collected {len(decisions)} decisions of horizon {decisions.horizon} for {decisions.task}: {out}")
+
+
+def _training_states(meta: dict[str, Any], dataset: str | None, n: int, generator: torch.Generator) -> np.ndarray:
+    """``n`` states drawn from the dataset the Diffuser was trained on (``dataset`` or the name its checkpoint
+    records; refused unless its fingerprint is the checkpoint's)."""
+    from rediffuser.confidence.decisions import dataset_states
+    from rediffuser.data.hdf5 import load_d4rl
+    from rediffuser.data.registry import resolve_dataset
+    from rediffuser.training.checkpoint import require_same_data
+
+    data = load_d4rl(resolve_dataset(dataset or meta["dataset"]["name"]))
+    require_same_data(meta, data.fingerprint(), f"the dataset {dataset or meta['dataset']['name']}")
+    return dataset_states(data.observations, n, generator)
 
 
 @train_app.command("confidence")
