@@ -35,6 +35,15 @@ def test_tiny_locomotion_experiment_pairs_planners_and_resumes(tmp_path, monkeyp
         assert len(trace["planned"]) == 8 and 1 < len(trace["executed"]) <= 9
         assert trace["planned"][0] == pytest.approx(trace["executed"][0], abs=1e-4)
     assert (out / "hopper-medium-v2" / "figure5.png").stat().st_size > 0 and (out / "table3.png").stat().st_size > 0
+    stored = json.loads((out / "summary.json").read_text())
+    earlier_row = {**stored["summary"]["hopper-medium-v2"], "marker": 1}
+    stored["summary"] = {"walker2d-medium-v2": earlier_row, **stored["summary"]}  # a row an earlier run wrote
+    (out / "summary.json").write_text(json.dumps(stored))
+    kept = run_experiment("tiny", out, runs, "cpu", progress=False, bc_dir=None)
+    assert list(kept) == ["hopper-medium-v2", "walker2d-medium-v2"] and kept["walker2d-medium-v2"] == earlier_row
+    assert "| walker2d-medium-v2 |" in (out / "tables.md").read_text()
+    del stored["summary"]["walker2d-medium-v2"]
+    (out / "summary.json").write_text(json.dumps(stored))
     capsys.readouterr()
     again = run_experiment("tiny", out, runs, "cpu", progress=False, bc_dir=None)
     printed = capsys.readouterr().out

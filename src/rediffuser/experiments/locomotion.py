@@ -422,6 +422,18 @@ def summarize(results: list[dict[str, Any]], bc_dir: Path | None = None) -> dict
     return summary
 
 
+def with_earlier_datasets(summary: dict[str, Any], out: Path, preset: str) -> dict[str, Any]:
+    """``summary`` with the rows of the datasets that an earlier run of the same preset summarized in ``out`` and
+    this run did not name (so that a folder filled one dataset at a time shows every row), in :data:`DATASETS`
+    order."""
+    path = out / "summary.json"
+    earlier = json.loads(path.read_text()) if path.exists() else {}
+    rows = earlier.get("summary", {}) if earlier.get("preset") == preset else {}
+    merged = {**{name: row for name, row in rows.items() if name not in summary}, **summary}
+    order = {name: i for i, name in enumerate(DATASETS)}
+    return dict(sorted(merged.items(), key=lambda item: order.get(item[0], len(order))))
+
+
 def table_markdown(summary: dict[str, Any], preset: str, config: LocomotionExperimentConfig) -> str:
     """Table 3 beside the published columns (normalized score, mean +- spread across seeds)."""
     lines = [
@@ -489,7 +501,7 @@ def run_experiment(
             results.append(result)
         if is_writer():
             write_figure5(name, out / name, models, settings)
-    summary = summarize(results, bc_dir)
+    summary = with_earlier_datasets(summarize(results, bc_dir), out, preset)
     if not is_writer():
         return summary
     write_summary(out, preset, config, summary)
