@@ -81,9 +81,10 @@ def test_decisions_at_dataset_states_get_their_own_files(tmp_path, monkeypatch, 
     reset_seed = json.loads((out / "hopper-medium-v2" / "seed0.json").read_text())
     assert "decision_states" not in reset_seed["settings"]  # the settings earlier results were stored with
     capsys.readouterr()
-    run_experiment("tiny", out, runs, "cpu", with_changes(config, {"decision_states": "dataset"}), progress=False,
+    run_experiment("tiny", out, runs, "cpu", with_changes(config, {"decision_states": "dataset"}), progress=True,
                    bc_dir=None)  # fmt: skip
-    printed = capsys.readouterr().out
+    printed, shown = capsys.readouterr()
+    assert "hopper-medium-v2 seed 0 rediffuser" in shown and "running=" in shown  # the per-step bar
     assert "at dataset states" in printed and "training the tiny" not in printed  # the same Diffuser and value
     seed = json.loads((out / "hopper-medium-v2" / "seed0.json").read_text())
     assert seed["settings"]["decision_states"] == "dataset" and seed["settings"]["decisions"] != reset_seed[

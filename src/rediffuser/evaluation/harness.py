@@ -103,11 +103,15 @@ def confident_rows(planner: Planner, batch: EpisodeBatch, rows: np.ndarray, plan
     return np.asarray(planner.confidence_of(rest)) >= threshold  # type: ignore[attr-defined]
 
 
-def run_replanning(decide: _Decisions, planner: Planner, batch: EpisodeBatch, execution: Execution) -> int:
+def run_replanning(
+    decide: _Decisions, planner: Planner, batch: EpisodeBatch, execution: Execution, progress: str | None = None
+) -> int:
     """``replan`` control under ``execution``: every running episode whose plan is used up (or not confident
     enough) gets a new one in one batched call, then every running episode executes its plan's next action.
-    Returns the environment steps taken; the gate's scoring time goes to ``decide.gate_seconds``."""
+    Returns the environment steps taken; the gate's scoring time goes to ``decide.gate_seconds``. ``progress``
+    labels a bar of the episodes' steps (None: no bar)."""
     episodes = len(batch.running)
+    bar = tqdm(total=getattr(batch, "max_steps", None), desc=progress, unit="step", disable=progress is None)
     current: list[Plan | None] = [None] * episodes
     executed = np.zeros(episodes, dtype=np.int64)  # actions executed from the current plan
     steps = 0
@@ -128,6 +132,9 @@ def run_replanning(decide: _Decisions, planner: Planner, batch: EpisodeBatch, ex
         batch.step(rows, np.stack([current[r].actions[executed[r]] for r in rows]))
         executed[rows] += 1
         steps += rows.size
+        bar.update(1)
+        bar.set_postfix(running=int(batch.running.sum()), refresh=False)
+    bar.close()
     return steps
 
 
@@ -191,17 +198,18 @@ def run_episodes(
     control: ControlScheme,
     random: EpisodeStreams | torch.Generator,
     execution: Execution | None = None,
+    progress: str | None = None,
 ) -> _Decisions:
     """Roll ``batch`` out under ``control`` (each episode's draws from its stream in ``random``, or every draw
-    from one shared generator; ``execution`` for ``replan``); returns the planner-call record (first plans,
-    count, seconds, environment steps)."""
+    from one shared generator; ``execution`` and a ``progress`` bar's label for ``replan``); returns the
+    planner-call record (first plans, count, seconds, environment steps)."""
     decide = _Decisions(planner, batch, random)
     execution = execution or Execution()
     check_execution(execution, control, hasattr(planner, "confidence_of"))
     if control.kind == "plan_once":
         follow_plans(batch, decide(np.arange(len(batch.running))))
     elif control.kind == "replan":
-        decide.steps = run_replanning(decide, planner, batch, execution)
+        decide.steps = run_replanning(decide, planner, batch, execution, progress)
     elif control.kind == "stages":
         for _ in range(control.stages):
             rows = np.flatnonzero(batch.running)
@@ -228,14 +236,15 @@ def rollout_seed(
     batch: EpisodeBatch | None = None,
     first: int = 0,
     execution: Execution | None = None,
+    progress: str | None = None,
 ) -> tuple[dict[str, Any], list[Plan], EpisodeBatch]:
     """Run episodes ``first .. first + episodes - 1`` of one seed (the task's episode batch for them, or
-    ``batch``; ``execution`` as in :func:`run_episodes`); return the seed's results, the first decision's plans
-    and the batch."""
+    ``batch``; ``execution`` and ``progress`` as in :func:`run_episodes`); return the seed's results, the first
+    decision's plans and the batch."""
     batch = task.make_episodes(env_name, episodes, seed, multi_task, first=first) if batch is None else batch
     streams = EpisodeStreams(seed, range(first, first + len(batch.running)))
     began = time.perf_counter()
-    decisions = run_episodes(planner, batch, task.control, streams, execution)
+    decisions = run_episodes(planner, batch, task.control, streams, execution, progress)
     first = decisions.first or []
     result = {"seed": seed, **batch.results()}
     result["plan_horizons"] = [plan.horizon for plan in first]
@@ -282,7 +291,10 @@ def evaluate(
     rank, world = distributed_rank()
     per_seed, first_seed = [], None
     for seed in tqdm(seeds, desc=f"eval {env_name}", disable=not progress or rank > 0):
-        result, plans, batch = rollout_shard(planner, task, env_name, episodes, seed, multi_task, execution=execution)
+        label = f"seed {seed}" if progress and rank == 0 else None
+        result, plans, batch = rollout_shard(
+            planner, task, env_name, episodes, seed, multi_task, execution=execution, progress=label
+        )
         per_seed.append(result)
         if first_seed is None:
             first_seed = (plans, batch)
@@ -325,15 +337,18 @@ def rollout_shard(
     multi_task: bool = False,
     make_batch: Callable[[int, int], EpisodeBatch] | None = None,
     execution: Execution | None = None,
+    progress: str | None = None,
 ) -> tuple[dict[str, Any], list[Plan], EpisodeBatch]:
     """:func:`rollout_seed` of all ``episodes`` of ``seed``; under ``torchrun`` each rank runs its :func:`shard`
     and every rank gets the merged result (the plans and batch stay this rank's own). ``make_batch(first, count)``
-    builds the episode batch when the task's default is not wanted."""
+    builds the episode batch when the task's default is not wanted; ``progress`` labels rank 0's step bar."""
     first, count = episode_shard(episodes)
     batch = None if make_batch is None else make_batch(first, count)
+    progress = progress if distributed_rank()[0] == 0 else None
     result, plans, batch = rollout_seed(
-        planner, task, env_name, count, seed, multi_task, batch=batch, first=first, execution=execution
-    )
+        planner, task, env_name, count, seed, multi_task, batch=batch, first=first, execution=execution,
+        progress=progress,
+    )  # fmt: skip
     return (gather_shards(result, count) if count != episodes else result), plans, batch
 
 

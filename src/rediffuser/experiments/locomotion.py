@@ -328,7 +328,9 @@ def paired_planners(models: DatasetModels) -> dict[str, ReDiffuserPlanner]:
     return {"diffuser": scored_diffuser, "rediffuser": models.rediffuser}
 
 
-def run_seed(name: str, seed: int, config: LocomotionExperimentConfig, models: DatasetModels) -> dict[str, Any]:
+def run_seed(
+    name: str, seed: int, config: LocomotionExperimentConfig, models: DatasetModels, progress: bool = False
+) -> dict[str, Any]:
     """Both planners on the paired episodes of one seed (same reset states, same generator seed)."""
     task = task_of_dataset(name)
     env = task.env_ids[0]
@@ -338,7 +340,8 @@ def run_seed(name: str, seed: int, config: LocomotionExperimentConfig, models: D
         def batch(first: int, count: int) -> LocomotionEpisodes:
             return LocomotionEpisodes(env, count, seed, max_steps=config.max_episode_steps, first=first)
 
-        variants[label], _, _ = rollout_shard(planner, task, env, config.episodes, seed, make_batch=batch)
+        bar = f"{name} seed {seed} {label}" if progress else None
+        variants[label], _, _ = rollout_shard(planner, task, env, config.episodes, seed, make_batch=batch, progress=bar)
     return {"dataset": name, "env": env, "seed": seed, "episodes": config.episodes, "variants": variants}
 
 
@@ -497,7 +500,7 @@ def run_experiment(
             result = stored_result(path, settings)
             if result is None:
                 report(f"[{name}] seed {seed}: {config.episodes} paired episodes")
-                result = store_result(path, run_seed(name, seed, config, models), settings)
+                result = store_result(path, run_seed(name, seed, config, models, progress), settings)
             results.append(result)
         if is_writer():
             write_figure5(name, out / name, models, settings)
