@@ -20,6 +20,7 @@ import torch
 from rediffuser.data.hdf5 import load_d4rl
 from rediffuser.data.registry import resolve_dataset
 from rediffuser.envs.locomotion import LocomotionEpisodes
+from rediffuser.experiments._resume import open_experiment
 from rediffuser.experiments.locomotion import ensure_models, experiment_preset
 from rediffuser.tasks import task_of_dataset
 
@@ -34,6 +35,8 @@ def main() -> None:
     args = parser.parse_args()
     config = experiment_preset("quick")
     config.decision_states = args.decision_states
+    config.datasets = (args.dataset,)
+    open_experiment(args.out, "quick", config)  # the experiment's folder, which it may resume
     models = ensure_models(args.dataset, "quick", config, args.out, Path("runs"), torch.device("cpu"), progress=False)
     planner = models.rediffuser
     if args.at == "dataset":
