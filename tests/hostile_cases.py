@@ -455,12 +455,19 @@ def _collect_unknown_states(ws, fx):
 
 def _collect_dataset_states_on_a_maze(ws, fx):
     run = copy_run(ws, fx)
-    return ["decisions", "collect", "--checkpoint", str(run), "--n", "8", "--out", str(ws / "d.safetensors"),
+    return ["decisions", "collect", "--checkpoint", str(run), "--n", "16", "--out", str(ws / "d.safetensors"),
             "--states", "dataset"]  # fmt: skip
 
 
+def _decisions_dataset_without_dataset_states(ws, fx):
+    run = copy_run(ws, fx)
+    return ["decisions", "collect", "--checkpoint", str(run), "--n", "16", "--out", str(ws / "d.safetensors"),
+            "--dataset", str(fx.dataset)]  # fmt: skip
+
+
 def _locomotion_experiment_unknown_decision_states(ws, fx):
-    return ["experiment", "locomotion", "--preset", "tiny", "--decision-states", "goals", "--out", str(ws / "x")]
+    return ["experiment", "locomotion", "--preset", "tiny", "--decision-states", "goals", "--out", str(ws / "x"),
+            "--runs", str(ws / "runs")]  # fmt: skip
 
 
 def _experiment_into_a_user_folder(ws, fx):
@@ -624,6 +631,7 @@ CASES: dict[str, Builder] = {
         _collect_unknown_precision,
         _collect_unknown_states,
         _collect_dataset_states_on_a_maze,
+        _decisions_dataset_without_dataset_states,
         _locomotion_experiment_unknown_decision_states,
         _warm_start_from_nothing,
         _quickstart_maze_without_shipped_models,

@@ -38,6 +38,20 @@ def test_hostile_input_is_one_line_exit_2_and_changes_nothing(name, tmp_path, fi
     assert not (workspace / "pwned").exists()
 
 
+@pytest.mark.parametrize(
+    "name, cause",
+    [
+        ("collect_dataset_states_on_a_maze", "--states dataset is for locomotion"),
+        ("decisions_dataset_without_dataset_states", "add --states dataset"),
+        ("locomotion_experiment_unknown_decision_states", "unknown --decision-states 'goals'"),
+    ],
+)
+def test_refusals_name_their_own_cause(name, cause, tmp_path, fixtures):
+    # the table only checks the form of a refusal; these cases could be refused for another reason first
+    outcome = run_case(CASES[name], tmp_path, fixtures)
+    assert outcome.code == 2 and cause in outcome.stderr, outcome.stderr
+
+
 def test_export_refusal_names_the_folder_and_keeps_the_users_files(tmp_path, fixtures, capsys):
     victim = tmp_path / "victim"
     (victim / "sub").mkdir(parents=True)

@@ -41,7 +41,14 @@ def test_tiny_locomotion_experiment_pairs_planners_and_resumes(tmp_path, monkeyp
     (out / "summary.json").write_text(json.dumps(stored))
     kept = run_experiment("tiny", out, runs, "cpu", progress=False, bc_dir=None)
     assert list(kept) == ["hopper-medium-v2", "walker2d-medium-v2"] and kept["walker2d-medium-v2"] == earlier_row
-    assert "| walker2d-medium-v2 |" in (out / "tables.md").read_text()
+    assert "| walker2d-medium-v2 | 2 x 2 |" in (out / "tables.md").read_text()
+    legacy = {k: v for k, v in earlier_row.items() if k != "config"}  # written before rows carried their config
+    stored["summary"]["walker2d-medium-v2"] = legacy
+    (out / "summary.json").write_text(json.dumps(stored))
+    assert run_experiment("tiny", out, runs, "cpu", progress=False, bc_dir=None)["walker2d-medium-v2"] == legacy
+    stored["summary"]["walker2d-medium-v2"] = {**earlier_row, "config": {**earlier_row["config"], "candidates": 7}}
+    (out / "summary.json").write_text(json.dumps(stored))
+    assert "walker2d-medium-v2" not in run_experiment("tiny", out, runs, "cpu", progress=False, bc_dir=None)
     del stored["summary"]["walker2d-medium-v2"]
     (out / "summary.json").write_text(json.dumps(stored))
     capsys.readouterr()

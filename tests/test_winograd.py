@@ -191,14 +191,28 @@ def test_rediffuser_samples_with_the_diffusers_convolution_algorithm():
 
 
 def test_the_operator_cache_keeps_the_newest_kernels_and_rebuilds_after_updates(monkeypatch):
-    monkeypatch.setattr(networks, "WINOGRAD_CACHE_SIZE", 2)
+    monkeypatch.setattr(networks, "WINOGRAD_CACHE_SIZE", 3)
     networks._winograd_cache.clear()
-    weights = [torch.randn(8, 8, 5) for _ in range(3)]
+    weights = [torch.randn(8, 8, 5) for _ in range(4)]
     first = networks.cached_winograd_weights(weights[0])
-    assert networks.cached_winograd_weights(weights[0]) is first  # a hit
-    for weight in weights[1:]:
+    for weight in weights[1:3]:
         networks.cached_winograd_weights(weight)
-    assert len(networks._winograd_cache) == 2 and networks.cached_winograd_weights(weights[0]) is not first
-    weights[2].mul_(2.0)  # an in-place update bumps the version: rebuilt, not the stale transform
-    torch.testing.assert_close(networks.cached_winograd_weights(weights[2]), networks.winograd_weights(weights[2]))
-    assert len(networks._winograd_cache) == 2  # in its entry's place
+    assert networks.cached_winograd_weights(weights[0]) is first  # a hit, and now the most recently used
+    networks.cached_winograd_weights(weights[3])  # evicts the least recently used: weights[1]
+    cached_pointers = {key[0] for key in networks._winograd_cache}
+    assert cached_pointers == {weights[i].data_ptr() for i in (0, 2, 3)}
+    weights[3].mul_(2.0)  # an in-place update bumps the version: rebuilt, not the stale transform
+    torch.testing.assert_close(networks.cached_winograd_weights(weights[3]), networks.winograd_weights(weights[3]))
+    assert len(networks._winograd_cache) == 3  # in its entry's place
+    assert networks.cached_winograd_weights(weights[0]) is first
+
+
+def test_a_cache_entry_keeps_its_storage_when_the_parameter_data_is_swapped():
+    # Module.to / .double() give a parameter new data; the entry must keep the old storage alive, or a later
+    # tensor allocated at that address (same layout and version) would get another weight's kernels back.
+    networks._winograd_cache.clear()
+    conv = torch.nn.Conv1d(8, 8, 5)
+    networks.cached_winograd_weights(conv.weight)
+    conv.double().float()
+    for key, (held, _, _) in networks._winograd_cache.items():
+        assert held.data_ptr() == key[0]

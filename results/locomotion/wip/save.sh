@@ -16,6 +16,7 @@ for run in runs/*-quick-*/; do
   meta=$run/checkpoint/meta.json
   [ -f "$meta" ] || { echo "skipped $name: no checkpoint yet"; continue; }
   tmp=$(mktemp -d "$wip/.save-XXXXXX")
+  chmod 755 "$tmp"
   if finished "$meta"; then
     mkdir -p "$tmp/checkpoint"
     cp "$meta" "$run/checkpoint/weights.safetensors" "$tmp/checkpoint/"

@@ -32,7 +32,13 @@ from rediffuser.cli._common import (
 )
 from rediffuser.cli._common import SamplingStepsOption as StepsOption
 from rediffuser.confidence.config import CONFIDENCE_PRESETS, ConfidenceConfig, confidence_preset
-from rediffuser.confidence.decisions import DecisionSet, collect_decisions, random_conditions, reference_box
+from rediffuser.confidence.decisions import (
+    DecisionSet,
+    check_counts,
+    collect_decisions,
+    random_conditions,
+    reference_box,
+)
 from rediffuser.confidence.identity import diffuser_identity, require_same_diffuser
 from rediffuser.config import apply_overrides
 from rediffuser.data.normalizers import normalizer_from_dict
@@ -125,16 +131,19 @@ def collect(
 
     if states not in ("reset", "dataset"):
         raise ConfigError(f"unknown --states '{states}'; choose reset or dataset")
+    if dataset is not None and states != "dataset":
+        raise ConfigError("--dataset names where --states dataset draws its start states: add --states dataset")
     out = claim_output(out, DECISIONS)
     planner, meta = _diffuser(checkpoint, device, sampler, sampling_steps, value, precision)
     if samples_per_condition is None:
         samples_per_condition = get_task(meta["task"]).confidence.collect_samples
+    check_counts(n, samples_per_condition, batch_conditions, samples_per_condition if keep is None else keep)
     generator = torch.Generator().manual_seed(seed)
     starts = None
     if states == "dataset":
         if get_task(meta["task"]).confidence.collector != "value_top_k":
             raise ConfigError(f"--states dataset is for locomotion's value-ranked decisions, not for {meta['task']}")
-        starts = _training_states(meta, dataset, n // (keep or samples_per_condition), generator)
+        starts = _training_states(meta, dataset, n // (samples_per_condition if keep is None else keep), generator)
     decisions = collect_decisions(
         planner,
         meta["task"],

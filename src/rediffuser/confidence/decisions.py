@@ -346,7 +346,8 @@ def random_conditions(
     return starts.astype(np.float32), targets.astype(np.float32)
 
 
-def _check_counts(n: int, samples_per_condition: int, batch_conditions: int, keep: int) -> None:
+def check_counts(n: int, samples_per_condition: int, batch_conditions: int, keep: int) -> None:
+    """Refuse counts of a collection that cannot work (each at least 1, keep <= samples, n a multiple of keep)."""
     for name, value in (
         ("n", n),
         ("samples_per_condition", samples_per_condition),
@@ -463,7 +464,7 @@ def collect_decisions(
     """
     found = get_task(task)
     keep = samples_per_condition if keep is None else keep
-    _check_counts(n, samples_per_condition, batch_conditions, keep)
+    check_counts(n, samples_per_condition, batch_conditions, keep)
     rounds = found.confidence.chain_rounds if found.confidence.collector == "chained" else 1
     if n % (keep * rounds):
         raise ConfigError(f"n ({n}) must be a multiple of {keep * rounds} (decisions kept x plans per pseudo-episode)")

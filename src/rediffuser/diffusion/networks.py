@@ -174,11 +174,13 @@ _winograd_cache: collections.OrderedDict[tuple, tuple[torch.Tensor, int, torch.T
 def cached_winograd_weights(weight: torch.Tensor) -> torch.Tensor:
     """:func:`winograd_weights` of ``weight``, cached by its storage and layout: one entry per weight, rebuilt when
     its version counter moved (every in-place update: an optimizer or EMA step, ``load_state_dict``). The entry
-    holds ``weight`` itself, so no other tensor can take its storage while it is cached."""
+    holds a detached view of the weight's storage, so no other tensor can take that storage's address while it is
+    cached (not even after ``Module.to`` swaps the parameter's data). Entries leave least recently used first, so
+    a freed model's kernels stay until :data:`WINOGRAD_CACHE_SIZE` newer weights pushed them out."""
     key = (weight.data_ptr(), tuple(weight.shape), weight.stride(), weight.dtype, weight.device)
     entry = _winograd_cache.get(key)
     if entry is None or entry[1] != weight._version:
-        entry = (weight, weight._version, winograd_weights(weight.detach()))
+        entry = (weight.detach(), weight._version, winograd_weights(weight.detach()))
         _winograd_cache[key] = entry
         if len(_winograd_cache) > WINOGRAD_CACHE_SIZE:
             _winograd_cache.popitem(last=False)

@@ -111,30 +111,33 @@ def run_replanning(
     Returns the environment steps taken; the gate's scoring time goes to ``decide.gate_seconds``. ``progress``
     labels a bar of the episodes' steps (None: no bar)."""
     episodes = len(batch.running)
-    bar = tqdm(total=getattr(batch, "max_steps", None), desc=progress, unit="step", disable=progress is None)
     current: list[Plan | None] = [None] * episodes
     executed = np.zeros(episodes, dtype=np.int64)  # actions executed from the current plan
     steps = 0
-    while batch.running.any():
-        rows = np.flatnonzero(batch.running)
-        limit = np.array([0 if current[r] is None else min(execution.actions, len(current[r].actions)) for r in rows])
-        keep = executed[rows] < limit
-        if execution.min_confidence is not None and keep.any():
-            kept = rows[keep]
-            plans = [current[r] for r in kept]
-            began = time.perf_counter()
-            keep[keep] = confident_rows(planner, batch, kept, plans, executed[kept], execution.min_confidence)
-            decide.gate_seconds += time.perf_counter() - began
-        due = rows[~keep]
-        if due.size:
-            for row, plan in zip(due, decide(due), strict=True):
-                current[row], executed[row] = plan, 0
-        batch.step(rows, np.stack([current[r].actions[executed[r]] for r in rows]))
-        executed[rows] += 1
-        steps += rows.size
-        bar.update(1)
-        bar.set_postfix(running=int(batch.running.sum()), refresh=False)
-    bar.close()
+    with tqdm(
+        total=getattr(batch, "max_steps", None), desc=progress, unit="step", disable=progress is None, leave=False
+    ) as bar:
+        while batch.running.any():
+            rows = np.flatnonzero(batch.running)
+            limit = np.array(
+                [0 if current[r] is None else min(execution.actions, len(current[r].actions)) for r in rows]
+            )
+            keep = executed[rows] < limit
+            if execution.min_confidence is not None and keep.any():
+                kept = rows[keep]
+                plans = [current[r] for r in kept]
+                began = time.perf_counter()
+                keep[keep] = confident_rows(planner, batch, kept, plans, executed[kept], execution.min_confidence)
+                decide.gate_seconds += time.perf_counter() - began
+            due = rows[~keep]
+            if due.size:
+                for row, plan in zip(due, decide(due), strict=True):
+                    current[row], executed[row] = plan, 0
+            batch.step(rows, np.stack([current[r].actions[executed[r]] for r in rows]))
+            executed[rows] += 1
+            steps += rows.size
+            bar.update(1)
+            bar.set_postfix(running=int(batch.running.sum()), refresh=False)
     return steps
 
 

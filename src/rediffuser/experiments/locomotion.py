@@ -61,7 +61,12 @@ from rediffuser.planning.options import GuideOptions, PlannerOptions
 from rediffuser.planning.rediffuser import ReDiffuserPlanner, load_rediffuser_planner
 from rediffuser.tasks import Task, dataset_level, task_of_dataset
 from rediffuser.tasks.locomotion import ENVIRONMENTS, LEVELS
-from rediffuser.training.checkpoint import CHECKPOINT_DIR, load_checkpoint, resolve_checkpoint_dir
+from rediffuser.training.checkpoint import (
+    CHECKPOINT_DIR,
+    load_checkpoint,
+    require_same_data,
+    resolve_checkpoint_dir,
+)
 from rediffuser.training.runs import prepare_diffuser_run, prepare_value_run
 
 DATASETS = tuple(f"{env}-{level}-v2" for level in LEVELS for env in ENVIRONMENTS)
@@ -208,8 +213,9 @@ def ensure_models(
     def starts() -> np.ndarray | None:  # drawn only when the decisions are collected
         if config.decision_states == "reset":
             return None
-        observations = (data or load_d4rl(training_data(name, config, runs, progress))).observations
-        return dataset_states(observations, config.decisions // config.keep, torch.Generator().manual_seed(0))
+        training = data or load_d4rl(training_data(name, config, runs, progress))
+        require_same_data(load_checkpoint(diffuser_dir).meta, training.fingerprint(), f"the dataset {name}")
+        return dataset_states(training.observations, config.decisions // config.keep, torch.Generator().manual_seed(0))
 
     decisions = _ensure_decisions(name, task, config, diffuser, diffuser_dir, decisions_path, progress, starts)
     ensure_confidence(name, decisions, config.confidence_preset, confidence_dir, device, progress)
@@ -404,7 +410,7 @@ def summarize(results: list[dict[str, Any]], bc_dir: Path | None = None) -> dict
         rows = [r for r in results if r["dataset"] == name]
         task = task_of_dataset(name)
         level = dataset_level(name) or ""
-        entry: dict[str, Any] = {"published": dict(task.published.get(level, {}))}
+        entry: dict[str, Any] = {"published": dict(task.published.get(level, {})), "seeds": [r["seed"] for r in rows]}
         for label in ("diffuser", "rediffuser"):
             seeds = [r["variants"][label] for r in rows]
             stats = summarize_seeds([s["normalized_scores"] for s in seeds])
@@ -425,14 +431,32 @@ def summarize(results: list[dict[str, Any]], bc_dir: Path | None = None) -> dict
     return summary
 
 
-def with_earlier_datasets(summary: dict[str, Any], out: Path, preset: str) -> dict[str, Any]:
-    """``summary`` with the rows of the datasets that an earlier run of the same preset summarized in ``out`` and
-    this run did not name (so that a folder filled one dataset at a time shows every row), in :data:`DATASETS`
-    order."""
+def row_config(config: dict[str, Any]) -> dict[str, Any]:
+    """What makes rows of different runs comparable: the experiment config (as stored in JSON) without the
+    datasets and seeds it ran."""
+    return {k: v for k, v in json.loads(json.dumps(config)).items() if k not in ("datasets", "seeds")}
+
+
+def with_earlier_datasets(
+    summary: dict[str, Any], out: Path, preset: str, config: LocomotionExperimentConfig
+) -> dict[str, Any]:
+    """``summary``, each row marked with its :func:`row_config` and seeds, with the rows of the datasets that an
+    earlier run summarized in ``out`` and this run did not name, when that run's preset and row config are this
+    run's (so that a folder filled one dataset at a time shows every row; a row of other planner settings is left
+    out, its seed files stay), in :data:`DATASETS` order."""
     path = out / "summary.json"
     earlier = json.loads(path.read_text()) if path.exists() else {}
+    current = row_config(config.__dict__)
+    for row in summary.values():
+        row["config"] = current
     rows = earlier.get("summary", {}) if earlier.get("preset") == preset else {}
-    merged = {**{name: row for name, row in rows.items() if name not in summary}, **summary}
+    file_config = row_config(earlier.get("config", {}))  # the rows written before rows carried their config
+    kept = {
+        name: row
+        for name, row in rows.items()
+        if name not in summary and row_config(row.get("config", file_config)) == current
+    }
+    merged = {**kept, **summary}
     order = {name: i for i, name in enumerate(DATASETS)}
     return dict(sorted(merged.items(), key=lambda item: order.get(item[0], len(order))))
 
@@ -440,16 +464,16 @@ def with_earlier_datasets(summary: dict[str, Any], out: Path, preset: str) -> di
 def table_markdown(summary: dict[str, Any], preset: str, config: LocomotionExperimentConfig) -> str:
     """Table 3 beside the published columns (normalized score, mean +- spread across seeds)."""
     lines = [
-        f"Locomotion, preset {preset}: {len(config.seeds)} seeds x {config.episodes} paired episodes, "
-        f"{config.candidates} candidates, sampler {config.sampler}"
+        f"Locomotion, preset {preset}: paired episodes, {config.candidates} candidates, sampler {config.sampler}"
         + (f" ({config.sampling_steps} steps)" if config.sampling_steps else "")
         + (", value guidance at the published scales" if config.guide_scale is None else "")
         + (f", guide scale {config.guide_scale:g}" if config.guide_scale else "")
-        + (", no guidance (the candidates ranked by value)" if config.guide_scale == 0 else ""),
+        + (", no guidance (the candidates ranked by value)" if config.guide_scale == 0 else "")
+        + (f", historical decisions at {config.decision_states} states" if config.decision_states != "reset" else ""),
         "",
-        "| dataset | BC (ours) | Diffuser (ours) | ReDiffuser (ours) | BC / Diffuser / ReDiffuser (paper) | "
-        "ms per decision, batched (Diffuser / ReDiffuser) |",
-        "|---|---|---|---|---|---|",
+        "| dataset | seeds x episodes | BC (ours) | Diffuser (ours) | ReDiffuser (ours) | "
+        "BC / Diffuser / ReDiffuser (paper) | ms per decision, batched (Diffuser / ReDiffuser) |",
+        "|---|---|---|---|---|---|---|",
     ]
     for name, entry in summary.items():
         published = entry["published"]
@@ -459,8 +483,10 @@ def table_markdown(summary: dict[str, Any], preset: str, config: LocomotionExper
         def cell(stats: dict[str, Any]) -> str:
             return f"{stats['mean']:.1f} ± {stats['std_across_seeds']:.1f}"
 
+        seeds = entry["diffuser"]["seeds"]
         lines.append(
-            f"| {name} | {bc} | {cell(entry['diffuser'])} | {cell(entry['rediffuser'])} | {paper} | "
+            f"| {name} | {seeds} x {entry['diffuser']['episodes'] // seeds} | {bc} | {cell(entry['diffuser'])} | "
+            f"{cell(entry['rediffuser'])} | {paper} | "
             f"{entry['diffuser']['ms_per_decision']:.0f} / {entry['rediffuser']['ms_per_decision']:.0f} |"
         )
     return "\n".join(lines) + "\n"
@@ -504,7 +530,7 @@ def run_experiment(
             results.append(result)
         if is_writer():
             write_figure5(name, out / name, models, settings)
-    summary = with_earlier_datasets(summarize(results, bc_dir), out, preset)
+    summary = with_earlier_datasets(summarize(results, bc_dir), out, preset, config)
     if not is_writer():
         return summary
     write_summary(out, preset, config, summary)
