@@ -15,6 +15,10 @@ the shipped quick hopper-medium Diffuser and value (the weights do not change th
 Each row also reports its speed-up over ``guided`` and over ``scale0``, and, for ``scale0``, that its plans equal
 ``unguided``'s (the Winograd rows: their largest difference from ``scale0``'s candidates).
 
+``shrinking``: the batch an evaluation sees as episodes end (all episodes, one fewer, half), eager Winograd against
+compiled Winograd: the first call at each size (the compiled planner compiles at the first size and once more, with
+a dynamic batch, at the second; no later size compiles), then the best of ``--repeats`` calls, per episode.
+
     OMP_NUM_THREADS=1 taskset -c 0 python benchmarks/locomotion_step.py --threads 1 \
         --out benchmarks/results/locomotion_step.json
 """
@@ -64,7 +68,34 @@ def planners(sampler: str, steps: int, candidates: int) -> dict[str, object]:
             value=value, guide=GuideOptions(scale=0.0), conv="winograd", compile=True
         ),
     }
-    return {name: build_planner("diffuser", diffuser, ENV, torch.device("cpu"), o) for name, o in settings.items()}
+    shrinking_only = {  # its own compiled model, so that its first sizes compile inside ``shrinking``
+        "scale0-winograd-compiled-shrinking": settings["scale0-winograd-compiled"]
+    }
+    return {
+        name: build_planner("diffuser", diffuser, ENV, torch.device("cpu"), o)
+        for name, o in {**settings, **shrinking_only}.items()
+    }
+
+
+def shrinking(built: dict[str, object], obs: np.ndarray, repeats: int) -> dict[str, dict[str, dict[str, float]]]:
+    """Eager against compiled Winograd at the batch sizes of an evaluation whose episodes end (all, one fewer,
+    half): each size's first call (compilations included) and then its best call, per episode."""
+    sizes = dict.fromkeys((len(obs), len(obs) - 1, max(1, len(obs) // 2)))
+    measured: dict[str, dict[str, dict[str, float]]] = {}
+    for name in ("scale0-winograd", "scale0-winograd-compiled-shrinking"):
+        planner = built[name]
+        measured[name] = {}
+        for n in sizes:
+            began = time.perf_counter()
+            planner.plan(obs[:n], None, torch.Generator().manual_seed(0))
+            first = time.perf_counter() - began
+            best = float("inf")
+            for _ in range(repeats):
+                began = time.perf_counter()
+                planner.plan(obs[:n], None, torch.Generator().manual_seed(0))
+                best = min(best, time.perf_counter() - began)
+            measured[name][str(n)] = {"first_call_seconds": first, "ms_per_episode": 1000 * best / n}
+    return measured
 
 
 def main() -> None:
@@ -85,12 +116,13 @@ def main() -> None:
         return lambda: built[name].plan(obs, None, torch.Generator().manual_seed(0))
 
     compile_seconds = {}
-    for name in built:
+    timed = {name: planner for name, planner in built.items() if not name.endswith("-shrinking")}
+    for name in timed:
         if name.endswith("-compiled"):  # the first call compiles
             began = time.perf_counter()
             call(name)()
             compile_seconds[name] = time.perf_counter() - began
-    seconds = round_robin({name: call(name) for name in built}, args.repeats)
+    seconds = round_robin({name: call(name) for name in timed}, args.repeats)
     plans = {name: call(name)() for name in ("scale0", "unguided", "scale0-winograd", "scale0-winograd-compiled")}
     rows = {
         name: {
@@ -107,7 +139,13 @@ def main() -> None:
     for name in ("scale0-winograd", "scale0-winograd-compiled"):
         pairs = zip(plans["scale0"], plans[name], strict=True)
         rows[name]["max_candidate_difference"] = max(float(np.abs(a.candidates - b.candidates).max()) for a, b in pairs)
+    rows["shrinking"] = shrinking(built, obs, args.repeats)
     for name, row in rows.items():
+        if name == "shrinking":
+            for label, sizes in row.items():
+                print(f"shrinking {label:24s} " + "   ".join(f"{n} ep: {s['ms_per_episode']:6.1f} ms/ep "
+                      f"(first call {s['first_call_seconds']:.1f} s)" for n, s in sizes.items()))  # fmt: skip
+            continue
         print(
             f"{name:26s} {row['ms_per_step']:9.1f} ms   x{row['speedup_over_guided']:.2f} of guided   "
             f"x{row['speedup_over_scale0']:.2f} of scale0"

@@ -264,3 +264,32 @@ def test_compiled_denoiser_matches_eager_and_keeps_its_state_dict():
     compiled = diffusion.sample(conditions, torch.Generator().manual_seed(0), sampler="ddim", steps=3).trajectories
     torch.testing.assert_close(compiled, eager, atol=1e-5, rtol=1e-5)
     assert list(diffusion.state_dict()) == keys
+
+
+def test_planning_compilation_compiles_twice_as_the_batch_shrinks():
+    # dynamic=None: the first batch compiles statically, the first change once more with a symbolic batch; the
+    # later sizes (episodes ending one by one) reuse that graph instead of compiling each (dynamic=False would)
+    from rediffuser.hardware import compile_module
+
+    graphs = []
+
+    def counting_backend(graph, example_inputs):
+        graphs.append(graph)
+        return graph.forward
+
+    def graphs_after_each_batch(dynamic):
+        torch._dynamo.reset()
+        graphs.clear()
+        diffusion = _tiny()
+        compile_module(diffusion.model, backend=counting_backend, dynamic=dynamic)
+        counts = []
+        for batch in (6, 5, 4, 2):
+            diffusion.sample(_conditions(batch), torch.Generator().manual_seed(0), sampler="ddim", steps=2)
+            counts.append(len(graphs))
+        torch._dynamo.reset()
+        return counts
+
+    first, second, *later = graphs_after_each_batch(None)
+    assert second == 2 * first and later == [second, second]  # compiled at 6 and at 5, never again
+    static = graphs_after_each_batch(False)
+    assert static == [first * k for k in (1, 2, 3, 4)]  # training's setting: every batch size compiles

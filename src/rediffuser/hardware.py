@@ -141,10 +141,15 @@ def autocast(precision: str, device: torch.device) -> Iterator[None]:
         yield
 
 
-def compile_module(module: torch.nn.Module, backend: str = "inductor") -> torch.nn.Module:
+def compile_module(module: torch.nn.Module, backend: str = "inductor", dynamic: bool | None = False) -> torch.nn.Module:
     """Compile ``module``'s forward in place with ``torch.compile`` (its parameters and state-dict keys unchanged,
-    so checkpoints and EMA copies are unaffected). The first call pays the compilation (about a minute on a CPU)."""
-    module.forward = torch.compile(module.forward, dynamic=False, backend=backend)  # type: ignore[method-assign]
+    so checkpoints and EMA copies are unaffected). The first call pays the compilation (about a minute on a CPU).
+
+    ``dynamic=False`` (training: one batch shape) specializes every shape, so a new shape compiles again;
+    ``None`` (planning) compiles the first shape statically and, at the first change, once more with only the
+    changed sizes symbolic (the batch as episodes end, the horizon in adaptive-horizon planning): two compilations
+    at most. (``True`` makes every size symbolic, which measured no faster than eager on the hopper step.)"""
+    module.forward = torch.compile(module.forward, dynamic=dynamic, backend=backend)  # type: ignore[method-assign]
     return module
 
 

@@ -77,10 +77,10 @@ def build_planner(
     _require_task(meta, task, env_name, checkpoint)
     options = options.resolved(task, meta["dataset"]["name"], confidence_planner=planner == "rediffuser")
     guide = None if options.value is None else value_guide(options.value, meta, options, device)
-    if options.compile:
-        compile_module(diffusion.model)
+    if options.compile:  # the batch shrinks as episodes end: static first, then one dynamic-batch graph
+        compile_module(diffusion.model, dynamic=None)
         if guide is not None:
-            compile_module(guide.value.model)  # type: ignore[union-attr]
+            compile_module(guide.value.model, dynamic=None)  # type: ignore[union-attr]
     diffuser = DiffuserPlanner(
         diffusion,
         normalizer_from_dict(meta["normalizer"]),

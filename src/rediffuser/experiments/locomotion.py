@@ -89,7 +89,11 @@ class LocomotionExperimentConfig:
         "the denoiser's kernel-5 convolutions: direct, winograd (F(4, 5), equal up to float32 rounding) or auto "
         "(winograd on CPUs)",
     )
-    compile: bool = doc(False, "torch.compile the denoiser and value network (recompiles when episodes end)")
+    compile: bool = doc(
+        False,
+        "torch.compile the denoiser and value network (two compilations: the first batch, then a dynamic batch as "
+        "episodes end); recorded in each seed's result, not matched: a seed stored without it is reused",
+    )
     guide_scale: float | None = doc(
         None,
         "value-guidance step of both planners and of the decisions (None: the dataset's published one; 0: no "
@@ -309,8 +313,6 @@ def seed_settings(config: LocomotionExperimentConfig, models: DatasetModels) -> 
         settings["guide_scale"] = config.guide_scale
     if models.diffuser.conv != "direct":  # direct convolutions keep the settings earlier results were stored with
         settings["conv"] = models.diffuser.conv
-    if config.compile:
-        settings["compile"] = True
     settings["rediffuser"] = {k: models.rediffuser.describe()[k] for k in ("beta", "top_k", "selection")}
     if config.decision_states != "reset":  # reset states keep the settings earlier results were stored with
         settings["decision_states"] = config.decision_states
@@ -348,7 +350,14 @@ def run_seed(
 
         bar = f"{name} seed {seed} {label}" if progress else None
         variants[label], _, _ = rollout_shard(planner, task, env, config.episodes, seed, make_batch=batch, progress=bar)
-    return {"dataset": name, "env": env, "seed": seed, "episodes": config.episodes, "variants": variants}
+    return {
+        "dataset": name,
+        "env": env,
+        "seed": seed,
+        "episodes": config.episodes,
+        "compiled": config.compile,  # float rounding only, like the convolutions: recorded, not in the settings
+        "variants": variants,
+    }
 
 
 def figure5_traces(name: str, models: DatasetModels) -> dict[str, Any]:
@@ -433,8 +442,8 @@ def summarize(results: list[dict[str, Any]], bc_dir: Path | None = None) -> dict
 
 def row_config(config: dict[str, Any]) -> dict[str, Any]:
     """What makes rows of different runs comparable: the experiment config (as stored in JSON) without the
-    datasets and seeds it ran."""
-    return {k: v for k, v in json.loads(json.dumps(config)).items() if k not in ("datasets", "seeds")}
+    datasets and seeds it ran, and without ``compile`` (it changes float rounding only)."""
+    return {k: v for k, v in json.loads(json.dumps(config)).items() if k not in ("datasets", "seeds", "compile")}
 
 
 def with_earlier_datasets(
