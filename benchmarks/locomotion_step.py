@@ -79,7 +79,11 @@ def planners(sampler: str, steps: int, candidates: int) -> dict[str, object]:
 
 def shrinking(built: dict[str, object], obs: np.ndarray, repeats: int) -> dict[str, dict[str, dict[str, float]]]:
     """Eager against compiled Winograd at the batch sizes of an evaluation whose episodes end (all, one fewer,
-    half): each size's first call (compilations included) and then its best call, per episode."""
+    half): each size's first call (compilations included) and then its best call, per episode. Dynamo's caches
+    are reset first: compiled graphs are shared across instances of one module class, so the compiled planner timed
+    before would otherwise hand this one its first graph (inductor's on-disk cache may still make a second run's
+    compilations faster)."""
+    torch._dynamo.reset()
     sizes = dict.fromkeys((len(obs), len(obs) - 1, max(1, len(obs) // 2)))
     measured: dict[str, dict[str, dict[str, float]]] = {}
     for name in ("scale0-winograd", "scale0-winograd-compiled-shrinking"):

@@ -283,10 +283,12 @@ def test_planning_compilation_compiles_twice_as_the_batch_shrinks():
         diffusion = _tiny()
         compile_module(diffusion.model, backend=counting_backend, dynamic=dynamic)
         counts = []
-        for batch in (6, 5, 4, 2):
-            diffusion.sample(_conditions(batch), torch.Generator().manual_seed(0), sampler="ddim", steps=2)
-            counts.append(len(graphs))
-        torch._dynamo.reset()
+        try:
+            for batch in (6, 5, 4, 2):
+                diffusion.sample(_conditions(batch), torch.Generator().manual_seed(0), sampler="ddim", steps=2)
+                counts.append(len(graphs))
+        finally:
+            torch._dynamo.reset()
         return counts
 
     first, second, *later = graphs_after_each_batch(None)

@@ -57,6 +57,20 @@ def test_tiny_locomotion_experiment_pairs_planners_and_resumes(tmp_path, monkeyp
     assert "training" not in printed and "Figure 5" not in printed  # every model, seed and figure reused
     assert again == summary
 
+    seed_path = out / "hopper-medium-v2" / "seed0.json"
+    original = seed_path.read_text()
+    seed = json.loads(original)
+    assert "compile" not in seed["settings"] and seed["compiled"] is False  # recorded, not matched
+    assert summary["hopper-medium-v2"]["compiled_seeds"] == 0 and "compiled)" not in (out / "tables.md").read_text()
+    seed["settings"]["compile"] = True  # a compiled seed stored before ``compiled`` replaced the settings key
+    del seed["compiled"]
+    seed_path.write_text(json.dumps(seed))
+    mixed = run_experiment("tiny", out, runs, "cpu", progress=False, bc_dir=None)
+    assert "seed 0" not in capsys.readouterr().out  # reused: compilation changes rounding, not what is planned
+    assert mixed["hopper-medium-v2"]["compiled_seeds"] == 1
+    assert "(1 of 2 seeds compiled) |" in (out / "tables.md").read_text()
+    seed_path.write_text(original)
+
     flat = with_changes(experiment_preset("tiny"), {"guide_scale": 0.0, "seeds": None})  # --guide-scale 0 is kept
     assert flat.guide_scale == 0.0 and flat.seeds == (0, 1)
     run_experiment("tiny", out, runs, "cpu", flat, progress=False, bc_dir=None)

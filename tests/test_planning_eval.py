@@ -18,6 +18,7 @@ from rediffuser.errors import ConfigError
 from rediffuser.evaluation.loading import build_planner
 from rediffuser.evaluation.maze2d import evaluate_maze2d
 from rediffuser.evaluation.results import strip_timing, summarize_seeds
+from rediffuser.planning.options import PlannerOptions
 from rediffuser.presets import diffuser_preset
 from rediffuser.training.runs import prepare_diffuser_run
 
@@ -85,6 +86,41 @@ def test_harness_is_deterministic_and_scores_with_d4rl_constants(umaze_run):
     crossing = [flag for seed in a["per_seed"] for flag in seed["plan_crosses_wall"]]  # every followed plan checked
     assert len(crossing) == 8 and a["overall"]["plans_crossing_walls"] == pytest.approx(np.mean(crossing))
     assert normalized_score("maze2d-umaze-v1", 161.86) == pytest.approx(100.0)
+
+
+def test_a_compiled_planner_compiles_once_more_as_the_batch_shrinks(umaze_run, monkeypatch):
+    """``--compile`` planning through build_planner: the first batch compiles statically, the first smaller one
+    once more with a symbolic batch, and later sizes reuse it; the plans equal the eager planner's."""
+    graphs, dynamic_arguments = [], []
+    real_compile = torch.compile
+
+    def counting_backend(graph, example_inputs):
+        graphs.append(graph)
+        return graph.forward
+
+    def recording_compile(function, *, dynamic, backend):
+        dynamic_arguments.append(dynamic)
+        return real_compile(function, dynamic=dynamic, backend=counting_backend)
+
+    monkeypatch.setattr(torch, "compile", recording_compile)
+    cpu = torch.device("cpu")
+    eager = build_planner("diffuser", umaze_run / "run", "maze2d-umaze-v1", cpu)
+    compiled = build_planner("diffuser", umaze_run / "run", "maze2d-umaze-v1", cpu, PlannerOptions(compile=True))
+    assert dynamic_arguments == [None]  # the denoiser (no value model), planned with a batch left free to change
+    starts = np.array([[3.0, 1.0, 0.5, -0.5], [1.0, 3.0, 0.0, 0.0], [3.0, 3.0, -1.0, 0.2], [2.0, 1.0, 0.0, 0.3]])
+    goals = np.array([[1.0, 1.0, 0.0, 0.0]] * 4)
+    counts = []
+    torch._dynamo.reset()
+    try:
+        for n in (4, 3, 2):
+            plans = compiled.plan(starts[:n], goals[:n], torch.Generator().manual_seed(0))
+            expected = eager.plan(starts[:n], goals[:n], torch.Generator().manual_seed(0))
+            for plan, reference in zip(plans, expected, strict=True):
+                np.testing.assert_allclose(plan.observations, reference.observations, atol=1e-4)
+            counts.append(len(graphs))
+    finally:
+        torch._dynamo.reset()
+    assert counts[0] >= 1 and counts[1:] == [2 * counts[0]] * 2
 
 
 def test_multi_task_draws_different_targets(umaze_run):
@@ -165,7 +201,6 @@ def test_the_committed_umaze_ddim16_result_reproduces_with_the_shipped_checkpoin
     from pathlib import Path
 
     from rediffuser.assets import shipped_checkpoint
-    from rediffuser.planning.options import PlannerOptions
 
     committed = json.loads(
         (Path(__file__).parents[1] / "results" / "maze2d" / "diffuser-quick-umaze-single-ddim16.json").read_text()

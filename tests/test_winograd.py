@@ -130,6 +130,34 @@ def test_a_compiled_winograd_unet_is_one_graph_that_follows_weight_updates():
         assert len(networks._winograd_cache) == len(winograd_layers)  # rebuilt in place, not added
 
 
+def test_a_compiled_winograd_unet_takes_a_symbolic_batch_and_matches_eager():
+    """Planning compiles with ``dynamic=None``: the first batch statically, then one graph with a symbolic batch
+    through the Winograd operator (its fake implementation), which every later batch size reuses."""
+    from rediffuser.hardware import compile_module
+
+    graphs = []
+
+    def counting_backend(graph, example_inputs):
+        graphs.append(graph)
+        return graph.forward
+
+    torch.manual_seed(0)
+    net = set_conv_algorithm(TemporalUnet(6, dim=32, dim_mults=(1, 4)).eval(), "winograd")
+    inputs = {batch: (torch.randn(batch, 16, 6), torch.arange(batch) % 10) for batch in (5, 4, 3, 2)}
+    counts = []
+    with torch.no_grad():
+        eager = {batch: net(x, t) for batch, (x, t) in inputs.items()}
+        torch._dynamo.reset()
+        compile_module(net, backend=counting_backend, dynamic=None)
+        try:
+            for batch, (x, t) in inputs.items():
+                torch.testing.assert_close(net(x, t), eager[batch], rtol=1e-5, atol=1e-6)
+                counts.append(len(graphs))
+        finally:
+            torch._dynamo.reset()
+    assert counts[0] >= 1 and counts[1:] == [2 * counts[0]] * 3  # compiled at 5 and at 4, never again
+
+
 def test_the_winograd_operator_passes_pytorchs_operator_checks():
     torch.manual_seed(0)
     x, weight, bias = torch.randn(2, 64, 12), torch.randn(64, 64, 5), torch.randn(64)

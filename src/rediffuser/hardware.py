@@ -147,8 +147,10 @@ def compile_module(module: torch.nn.Module, backend: str = "inductor", dynamic: 
 
     ``dynamic=False`` (training: one batch shape) specializes every shape, so a new shape compiles again;
     ``None`` (planning) compiles the first shape statically and, at the first change, once more with only the
-    changed sizes symbolic (the batch as episodes end, the horizon in adaptive-horizon planning): two compilations
-    at most. (``True`` makes every size symbolic, which measured no faster than eager on the hopper step.)"""
+    changed sizes symbolic (the batch as episodes end, the horizon in adaptive-horizon planning): one more
+    compilation per dimension that changes, and one for a batch of 1 (sizes 0 and 1 are always specialized; a
+    locomotion step plans 64 candidates per episode, so its batch never is). (``True`` makes every size symbolic,
+    which measured no faster than eager on the hopper step.)"""
     module.forward = torch.compile(module.forward, dynamic=dynamic, backend=backend)  # type: ignore[method-assign]
     return module
 

@@ -109,7 +109,8 @@ def locomotion(
         bool | None,
         typer.Option(
             "--compile/--no-compile",
-            help="torch.compile the denoiser and value network (recompiles as episodes end). Default: off.",
+            help="torch.compile the denoiser and value network (compiled twice: the first batch, then a dynamic "
+            "batch as episodes end); recorded in each seed's result, not matched. Default: off.",
         ),
     ] = None,
     decision_states: Annotated[

@@ -37,12 +37,14 @@ def write_summary(out: Path, preset: str, config: Any, summary: dict[str, Any]) 
     write_json_atomic(out / "summary.json", payload)
 
 
-def stored_result(path: Path, settings: dict[str, Any]) -> dict[str, Any] | None:
-    """The result stored at ``path`` if it was computed with ``settings`` (else None: compute it again)."""
+def stored_result(path: Path, settings: dict[str, Any], ignore: tuple[str, ...] = ()) -> dict[str, Any] | None:
+    """The result stored at ``path`` if it was computed with ``settings`` (else None: compute it again); keys in
+    ``ignore`` of the stored settings (ones that no longer decide reuse) are left out of the comparison."""
     if not path.exists():
         return None
     stored = json.loads(path.read_text())
-    return stored if stored.get("settings") == settings else None
+    kept = {k: v for k, v in stored.get("settings", {}).items() if k not in ignore}
+    return stored if "settings" in stored and kept == settings else None
 
 
 def store_result(path: Path, result: dict[str, Any], settings: dict[str, Any]) -> dict[str, Any]:

@@ -92,7 +92,7 @@ class LocomotionExperimentConfig:
     compile: bool = doc(
         False,
         "torch.compile the denoiser and value network (two compilations: the first batch, then a dynamic batch as "
-        "episodes end); recorded in each seed's result, not matched: a seed stored without it is reused",
+        "episodes end); recorded in each seed's result, not matched: a seed stored with or without it is reused",
     )
     guide_scale: float | None = doc(
         None,
@@ -127,8 +127,9 @@ def experiment_preset(preset: str) -> LocomotionExperimentConfig:
     zero scale skips the value gradients (3.45x cheaper per decision).
 
     It plans with Winograd convolutions on CPUs (``conv="auto"``): 1.14x per hopper decision step, 1.34x with
-    ``compile`` (``benchmarks/locomotion_step.py``; compiling is left off: the batch shrinks as episodes end, and every
-    new size recompiles)."""
+    ``compile`` (``benchmarks/locomotion_step.py``). Compiling is left off by default until it is measured on a quiet
+    core with its compile time and a shrinking batch (two compilations of a few minutes each on one AMD core, then
+    about 1.3x per decision on a shared core: ``DEVELOPMENT.md``)."""
     if preset == "quick":
         return LocomotionExperimentConfig(sampler="dpm++2m", sampling_steps=5, guide_scale=0.0, conv="auto")
     if preset == "paper":
@@ -355,7 +356,10 @@ def run_seed(
         "env": env,
         "seed": seed,
         "episodes": config.episodes,
-        "compiled": config.compile,  # float rounding only, like the convolutions: recorded, not in the settings
+        # recorded, not matched, so that a folder's seeds may be planned compiled beside eager ones (float rounding
+        # and time per decision differ; the summary counts compiled seeds). The convolution algorithm, which also
+        # changes rounding only, stays matched: every seed of a folder plans with the same one.
+        "compiled": config.compile,
         "variants": variants,
     }
 
@@ -420,6 +424,7 @@ def summarize(results: list[dict[str, Any]], bc_dir: Path | None = None) -> dict
         task = task_of_dataset(name)
         level = dataset_level(name) or ""
         entry: dict[str, Any] = {"published": dict(task.published.get(level, {})), "seeds": [r["seed"] for r in rows]}
+        entry["compiled_seeds"] = sum(map(was_compiled, rows))
         for label in ("diffuser", "rediffuser"):
             seeds = [r["variants"][label] for r in rows]
             stats = summarize_seeds([s["normalized_scores"] for s in seeds])
@@ -438,6 +443,12 @@ def summarize(results: list[dict[str, Any]], bc_dir: Path | None = None) -> dict
             entry["bc"] = json.loads(bc_path.read_text())["overall"]
         summary[name] = entry
     return summary
+
+
+def was_compiled(result: dict[str, Any]) -> bool:
+    """Whether a stored seed planned compiled: its ``compiled`` flag, or ``compile`` in the settings of a seed
+    stored before that flag."""
+    return bool(result.get("compiled", result.get("settings", {}).get("compile", False)))
 
 
 def row_config(config: dict[str, Any]) -> dict[str, Any]:
@@ -493,10 +504,13 @@ def table_markdown(summary: dict[str, Any], preset: str, config: LocomotionExper
             return f"{stats['mean']:.1f} ± {stats['std_across_seeds']:.1f}"
 
         seeds = entry["diffuser"]["seeds"]
+        compiled = entry.get("compiled_seeds", 0)
         lines.append(
             f"| {name} | {seeds} x {entry['diffuser']['episodes'] // seeds} | {bc} | {cell(entry['diffuser'])} | "
             f"{cell(entry['rediffuser'])} | {paper} | "
-            f"{entry['diffuser']['ms_per_decision']:.0f} / {entry['rediffuser']['ms_per_decision']:.0f} |"
+            f"{entry['diffuser']['ms_per_decision']:.0f} / {entry['rediffuser']['ms_per_decision']:.0f}"
+            + (f" ({compiled} of {seeds} seeds compiled)" if compiled else "")
+            + " |"
         )
     return "\n".join(lines) + "\n"
 
@@ -532,8 +546,8 @@ def run_experiment(
         settings = seed_settings(config, models)
         for seed in config.seeds:
             path = out / name / f"seed{seed}.json"
-            result = stored_result(path, settings)
-            if result is None:
+            result = stored_result(path, settings, ignore=("compile",))  # matched by seeds stored before it was
+            if result is None:  # recorded as ``compiled`` instead (twelfth session)
                 report(f"[{name}] seed {seed}: {config.episodes} paired episodes")
                 result = store_result(path, run_seed(name, seed, config, models, progress), settings)
             results.append(result)
