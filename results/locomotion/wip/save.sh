@@ -22,6 +22,10 @@ for run in runs/*-quick-*/; do
     cp "$meta" "$run/checkpoint/weights.safetensors" "$tmp/checkpoint/"
     [ -f "$run/metrics.jsonl" ] && cp "$run/metrics.jsonl" "$tmp/"
     state=finished
+    if [ "$(stat -c %s "$tmp/checkpoint/weights.safetensors")" -gt 20000000 ]; then  # over the repo's file limit
+      rm "$tmp/checkpoint/weights.safetensors"  # the experiment retrains it (single-process, from the saved data)
+      state="finished, weights over 20 MB left out"
+    fi
   else
     cp -r "$run/." "$tmp/"
     state="unfinished, step $(python3 -c 'import json, sys; print(json.load(open(sys.argv[1]))["step"])' "$meta")"
