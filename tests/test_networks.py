@@ -4,10 +4,15 @@ from __future__ import annotations
 
 import pytest
 import torch
+from torch import nn
 
+from rediffuser.diffusion import networks
 from rediffuser.diffusion.factory import build_diffusion, build_value
 from rediffuser.diffusion.networks import (
+    LinearAttention,
     Mish,
+    ShortSequenceConv1d,
+    ShortSequenceConvTranspose1d,
     TemporalUnet,
     ValueNetwork,
     check_horizon,
@@ -132,3 +137,114 @@ def test_fast_kernels_equal_the_reference_numerics(attention):
         assert torch.allclose(fast_grad, reference_grad, atol=1e-4, rtol=1e-4)
         use_reference_kernels(network, False)
     assert all(not m.reference for m in model.modules() if isinstance(m, Mish))
+
+
+@pytest.mark.parametrize("length", [1, 2, 3, 6])
+@pytest.mark.parametrize(("kernel", "stride", "padding"), [(1, 1, 0), (3, 1, 1), (3, 2, 1), (5, 1, 2)])
+def test_short_sequence_conv_is_the_convolution_with_its_gradients(length, kernel, stride, padding):
+    torch.manual_seed(length * 10 + kernel)
+    conv = ShortSequenceConv1d(5, 7, kernel, stride=stride, padding=padding).double()
+    conv.short_max_length = 8
+    x = torch.randn(3, 5, length, dtype=torch.float64, requires_grad=True)
+    short = conv(x)
+    direct = nn.functional.conv1d(x, conv.weight, conv.bias, stride, padding)
+    assert short.shape == direct.shape
+    torch.testing.assert_close(short, direct, atol=1e-12, rtol=0)
+    cotangent = torch.randn_like(direct)
+    grads_short = torch.autograd.grad(short, (x, conv.weight, conv.bias), cotangent)
+    grads_direct = torch.autograd.grad(direct, (x, conv.weight, conv.bias), cotangent)
+    for a, b in zip(grads_short, grads_direct, strict=True):
+        torch.testing.assert_close(a, b, atol=1e-12, rtol=0)
+
+
+@pytest.mark.parametrize("length", [1, 2, 3])
+def test_short_sequence_transposed_conv_is_the_transposed_convolution(length):
+    torch.manual_seed(length)
+    conv = ShortSequenceConvTranspose1d(6, 4, 4, stride=2, padding=1).double()
+    conv.short_max_length = 4
+    x = torch.randn(2, 6, length, dtype=torch.float64, requires_grad=True)
+    short = conv(x)
+    direct = nn.functional.conv_transpose1d(x, conv.weight, conv.bias, 2, 1)
+    assert short.shape == (2, 4, 2 * length)
+    torch.testing.assert_close(short, direct, atol=1e-12, rtol=0)
+    cotangent = torch.randn_like(direct)
+    for a, b in zip(
+        torch.autograd.grad(short, (x, conv.weight), cotangent),
+        torch.autograd.grad(direct, (x, conv.weight), cotangent),
+        strict=True,
+    ):
+        torch.testing.assert_close(a, b, atol=1e-12, rtol=0)
+
+
+def _count_short_calls(monkeypatch) -> list[tuple[int, ...]]:
+    """Record the input shape of every :func:`short_sequence_conv1d` call from now on."""
+    calls, original = [], networks.short_sequence_conv1d
+
+    def counted(x, *args, **kwargs):
+        calls.append(tuple(x.shape))
+        return original(x, *args, **kwargs)
+
+    monkeypatch.setattr(networks, "short_sequence_conv1d", counted)
+    return calls
+
+
+def test_short_sequence_conv_takes_the_direct_path_beyond_its_length(monkeypatch):
+    conv = ShortSequenceConv1d(4, 4, 3, padding=1)
+    conv.short_max_length = 2
+    calls = _count_short_calls(monkeypatch)
+    for length in (1, 2, 3, 8):
+        conv(torch.randn(1, 4, length))
+    conv.reference = True
+    conv(torch.randn(1, 4, 1))
+    assert [shape[-1] for shape in calls] == [1, 2]
+
+
+@pytest.mark.parametrize("length", [1, 2, 3, 4])
+def test_short_linear_attention_equals_the_reference_order(length):
+    torch.manual_seed(length)
+    attention = LinearAttention(8).double()
+    attention.short_max_length = 4
+    x = torch.randn(3, 8, length, dtype=torch.float64, requires_grad=True)
+    short = attention(x)
+    attention.reference = True
+    reference = attention(x)
+    torch.testing.assert_close(short, reference, atol=1e-12, rtol=0)
+    attention.reference = False
+    cotangent = torch.randn_like(reference)
+    (grad_short,) = torch.autograd.grad(attention(x), x, cotangent)
+    attention.reference = True
+    (grad_reference,) = torch.autograd.grad(attention(x), x, cotangent)
+    torch.testing.assert_close(grad_short, grad_reference, atol=1e-12, rtol=0)
+
+
+def test_halfcheetah_unet_with_short_kernels_is_the_reference_function(monkeypatch):
+    torch.manual_seed(0)
+    network = TemporalUnet(23, dim=16, dim_mults=(1, 4, 8), attention=True).double()
+    x, t = torch.randn(5, 4, 23, dtype=torch.float64, requires_grad=True), torch.tensor([0, 3, 5, 9, 19])
+    calls = _count_short_calls(monkeypatch)
+    fast = network(x, t)
+    assert len(calls) > 10  # the inner levels (1 and 2 steps) and the attention projections took the short form
+    (fast_grad,) = torch.autograd.grad(fast.square().sum(), x)
+    use_reference_kernels(network)
+    reference = network(x, t)
+    (reference_grad,) = torch.autograd.grad(reference.square().sum(), x)
+    torch.testing.assert_close(fast, reference, atol=1e-10, rtol=0)
+    torch.testing.assert_close(fast_grad, reference_grad, atol=1e-9, rtol=0)
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_only_short_horizon_denoisers_take_the_short_kernels(task, monkeypatch):
+    """Maze2D, hopper, walker2d and KUKA models (horizon >= 32) and every value network run exactly as before the
+    short kernels existed, so committed results of those tasks are unchanged bit for bit."""
+    dims = task_dims(task)
+    calls = _count_short_calls(monkeypatch)
+    for preset in ("quick", "paper"):
+        config = diffuser_preset(task, preset)
+        horizon = config.diffusion.horizon
+        x, t = torch.randn(1, horizon, sum(dims)), torch.zeros(1, dtype=torch.long)
+        with torch.inference_mode():
+            build_value(value_preset(task, preset), *dims).model(x, t)
+            assert not calls, f"{task} {preset}: the value network took the short kernels"
+            build_diffusion(config, *dims).model(x, t)
+        assert bool(calls) == (horizon < 32), f"{task} {preset} (horizon {horizon})"
+        calls.clear()

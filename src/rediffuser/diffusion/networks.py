@@ -15,6 +15,14 @@ Convolutions: every kernel-5 convolution of the residual blocks is a :class:`Tem
 weights and state-dict keys) that can run as Winograd's minimal filtering F(4, 5) (:func:`winograd_conv1d`), 2.5x
 fewer multiplications than the direct form; :func:`set_conv_algorithm` chooses ``direct`` (oneDNN) or
 ``winograd`` for a model. Both give the same function up to float32 rounding (tested against float64).
+
+Short sequences: HalfCheetah's U-Net plans 4 steps, so its inner levels convolve sequences of 1 or 2 steps, where
+oneDNN's convolutions and PyTorch's softmax over a last axis of a few elements spend most of their time outside the
+arithmetic. Every convolution of a :class:`TemporalUnet` on at most :data:`SHORT_CONV_MAX_LENGTH` steps (attention
+projections: :data:`SHORT_ATTENTION_MAX_LENGTH`) runs as one matrix product with the convolution's matrix
+(:func:`short_sequence_conv1d`), and :class:`LinearAttention` on at most :data:`SHORT_ATTENTION_MAX_LENGTH` steps
+contracts in the order that is cheap there. Same functions up to float32 rounding (tested in float64), in training
+too; value networks keep oneDNN's convolutions. :func:`use_reference_kernels` switches all of this off.
 """
 
 from __future__ import annotations
@@ -98,8 +106,133 @@ def use_reference_kernels(model: nn.Module, enabled: bool = True) -> nn.Module:
     """Run ``model`` with PyTorch's own Mish and out-of-place sums (the reference numerics), or back to the fast
     kernels; weights and outputs are unchanged up to float rounding. Returns ``model``."""
     for module in model.modules():
-        if isinstance(module, Mish | ResidualTemporalBlock):
+        if isinstance(
+            module, Mish | ResidualTemporalBlock | ShortSequenceConv1d | ShortSequenceConvTranspose1d | LinearAttention
+        ):
             module.reference = enabled
+    return model
+
+
+SHORT_CONV_MAX_LENGTH = 2  # a denoiser convolution on at most this many steps runs as one matrix product
+SHORT_ATTENTION_MAX_LENGTH = 4  # attention (and its projections) on at most this many steps takes the short form
+
+
+def _tap_index(in_length: int, out_length: int, kernel: int, stride: int, padding: int, transposed: bool):
+    """``[out_length, in_length]`` index of the kernel tap that joins input step ``s`` to output step ``t`` (``kernel``,
+    a zero slot, where none does): ``k = s - t stride + padding`` for a convolution, ``k = t - s stride + padding``
+    for a transposed one."""
+    t = torch.arange(out_length)[:, None]
+    s = torch.arange(in_length)[None, :]
+    k = t - s * stride + padding if transposed else s - t * stride + padding
+    return torch.where((k >= 0) & (k < kernel), k, kernel)
+
+
+def short_sequence_matrix(
+    weight: torch.Tensor,
+    in_length: int,
+    stride: int = 1,
+    padding: int = 0,
+    transposed: bool = False,
+    output_padding: int = 0,
+) -> torch.Tensor:
+    """The ``[C_out L_out, C_in L_in]`` matrix of a 1-D convolution (or transposed convolution) on ``in_length`` steps:
+    ``y[o, t] = sum_{c, s} M[(o, t), (c, s)] x[c, s]`` with ``M[(o, t), (c, s)] = w[o, c, k(t, s)]`` (see
+    :func:`_tap_index`; zero where no tap joins them). Differentiable in ``weight``."""
+    if transposed:
+        in_channels, out_channels, kernel = weight.shape
+        out_length = (in_length - 1) * stride - 2 * padding + kernel + output_padding
+    else:
+        out_channels, in_channels, kernel = weight.shape
+        out_length = (in_length + 2 * padding - kernel) // stride + 1
+    index = _tap_index(in_length, out_length, kernel, stride, padding, transposed).to(weight.device)
+    taps = nn.functional.pad(weight, (0, 1))[:, :, index]  # [C_a, C_b, L_out, L_in], the zero slot last
+    layout = (1, 2, 0, 3) if transposed else (0, 2, 1, 3)  # -> [C_out, L_out, C_in, L_in]
+    return taps.permute(*layout).reshape(out_channels * out_length, in_channels * in_length)
+
+
+def short_sequence_conv1d(
+    x: torch.Tensor,
+    weight: torch.Tensor,
+    bias: torch.Tensor | None,
+    stride: int = 1,
+    padding: int = 0,
+    transposed: bool = False,
+    output_padding: int = 0,
+) -> torch.Tensor:
+    """``conv1d`` (or ``conv_transpose1d``) of ``x`` ``[B, C_in, L]`` as one matrix product
+    ``[B, C_in L] x [C_in L, C_out L_out]`` with :func:`short_sequence_matrix`: on a sequence of one or two steps
+    every entry of that matrix is a tap that sees data, so the product does the direct form's arithmetic in one
+    GEMM instead of oneDNN's per-call set-up (a ``[640, 128, 1]`` kernel-5 layer: 11 ms -> 0.6 ms on an AVX2 core)."""
+    batch, _, length = x.shape
+    matrix = short_sequence_matrix(weight, length, stride, padding, transposed, output_padding)
+    out_length = matrix.shape[0] // (weight.shape[1] if transposed else weight.shape[0])
+    flat = x.reshape(batch, -1)
+    y = flat @ matrix.T if bias is None else torch.addmm(bias.repeat_interleave(out_length), flat, matrix.T)
+    return y.view(batch, -1, out_length)
+
+
+class ShortSequenceConv1d(nn.Conv1d):
+    """``nn.Conv1d`` (same weights and state-dict keys) that runs as :func:`short_sequence_conv1d` on sequences of at
+    most ``short_max_length`` steps (0, the default, never; :class:`TemporalUnet` sets it), unless ``reference``."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.short_max_length = 0
+        self.reference = False
+
+    def _short_applies(self, x: torch.Tensor) -> bool:
+        return (
+            not self.reference
+            and x.dim() == 3
+            and x.shape[-1] <= self.short_max_length
+            and self.groups == 1
+            and self.dilation == (1,)
+            and self.padding_mode == "zeros"
+            and isinstance(self.padding, tuple)
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self._short_applies(x):
+            return short_sequence_conv1d(x, self.weight, self.bias, self.stride[0], self.padding[0])
+        return super().forward(x)
+
+
+class ShortSequenceConvTranspose1d(nn.ConvTranspose1d):
+    """``nn.ConvTranspose1d`` that runs as :func:`short_sequence_conv1d` on at most ``short_max_length`` input steps,
+    as :class:`ShortSequenceConv1d`."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.short_max_length = 0
+        self.reference = False
+
+    def forward(self, x: torch.Tensor, output_size: list[int] | None = None) -> torch.Tensor:
+        if (
+            not self.reference
+            and output_size is None
+            and x.dim() == 3
+            and x.shape[-1] <= self.short_max_length
+            and self.groups == 1
+            and self.dilation == (1,)
+        ):
+            return short_sequence_conv1d(
+                x, self.weight, self.bias, self.stride[0], self.padding[0], True, self.output_padding[0]
+            )
+        return super().forward(x, output_size)
+
+
+def set_short_sequence_lengths(
+    model: nn.Module, conv: int = SHORT_CONV_MAX_LENGTH, attention: int = SHORT_ATTENTION_MAX_LENGTH
+) -> nn.Module:
+    """Let every convolution of ``model`` run as one matrix product on at most ``conv`` steps, and its attention
+    (with its projections) take the short form on at most ``attention`` steps; 0 switches either off. Returns
+    ``model``."""
+    for module in model.modules():
+        if isinstance(module, ShortSequenceConv1d | ShortSequenceConvTranspose1d):
+            module.short_max_length = conv
+    for module in model.modules():
+        if isinstance(module, LinearAttention):
+            module.short_max_length = module.to_qkv.short_max_length = module.to_out.short_max_length = attention
     return model
 
 
@@ -188,7 +321,7 @@ def cached_winograd_weights(weight: torch.Tensor) -> torch.Tensor:
     return entry[2]
 
 
-class TemporalConv(nn.Conv1d):
+class TemporalConv(ShortSequenceConv1d):
     """``Conv1d(kernel k, padding k // 2)`` over time that runs as :func:`winograd_conv1d` when
     ``algorithm == "winograd"`` and the call allows it (no gradient recorded, kernel 5, float32 outside autocast,
     horizon a multiple of 4, at least :data:`WINOGRAD_MIN_CHANNELS` channels in and out); otherwise PyTorch's
@@ -217,11 +350,13 @@ class TemporalConv(nn.Conv1d):
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self._short_applies(x):
+            return short_sequence_conv1d(x, self.weight, self.bias, 1, self.padding[0])
         if self._winograd_applies(x):
             if torch.compiler.is_compiling():  # one opaque node: the graph stays whole around it
                 return torch.ops.rediffuser.winograd_conv1d(x, self.weight, self.bias)
             return winograd_conv1d(x, self.weight, self.bias, cached_winograd_weights(self.weight))
-        return super().forward(x)
+        return nn.Conv1d.forward(self, x)
 
 
 @torch.library.custom_op("rediffuser::winograd_conv1d", mutates_args=())
@@ -298,7 +433,9 @@ class ResidualTemporalBlock(nn.Module):
         self.block1 = Conv1dBlock(in_channels, out_channels, kernel_size)
         self.block2 = Conv1dBlock(out_channels, out_channels, kernel_size)
         self.time_projection = nn.Sequential(Mish(), nn.Linear(embed_dim, out_channels))
-        self.residual = nn.Conv1d(in_channels, out_channels, 1) if in_channels != out_channels else nn.Identity()
+        self.residual = (
+            ShortSequenceConv1d(in_channels, out_channels, 1) if in_channels != out_channels else nn.Identity()
+        )
         self.reference = False
 
     def forward(self, x: torch.Tensor, time_embedding: torch.Tensor) -> torch.Tensor:
@@ -325,24 +462,45 @@ class ChannelLayerNorm(nn.Module):
 
 
 class LinearAttention(nn.Module):
-    """Residual, pre-normalized linear attention over time (4 heads of 32), as used for HalfCheetah."""
+    """Residual, pre-normalized linear attention over time (4 heads of 32), as used for HalfCheetah:
+    ``out = (v softmax_n(k)^T) q / sqrt(d)`` per head, summed into ``x`` after a 1x1 projection.
+
+    On at most ``short_max_length`` steps (0 by default; :class:`TemporalUnet` sets it, ``reference`` switches it
+    off) the same product is contracted the other way, ``v (softmax_n(k)^T q)``, through an ``[n, n]`` matrix instead
+    of a ``[d, d]`` one, with the softmax taken over a transposed view (PyTorch's softmax over a last axis of 2-4
+    elements is slow) and skipped at ``n = 1``, where it is exactly 1.
+    """
 
     def __init__(self, channels: int, heads: int = 4, head_dim: int = 32) -> None:
         super().__init__()
         self.heads, self.scale = heads, head_dim**-0.5
         hidden = heads * head_dim
         self.norm = ChannelLayerNorm(channels)
-        self.to_qkv = nn.Conv1d(channels, hidden * 3, 1, bias=False)
-        self.to_out = nn.Conv1d(hidden, channels, 1)
+        self.to_qkv = ShortSequenceConv1d(channels, hidden * 3, 1, bias=False)
+        self.to_out = ShortSequenceConv1d(hidden, channels, 1)
+        self.short_max_length = 0
+        self.reference = False
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         batch, _, length = x.shape
         q, k, v = self.to_qkv(self.norm(x)).reshape(batch, 3, self.heads, -1, length).unbind(dim=1)
         q = q * self.scale
-        k = k.softmax(dim=-1)
-        context = torch.einsum("bhdn,bhen->bhde", k, v)
-        out = torch.einsum("bhde,bhdn->bhen", context, q).reshape(batch, -1, length)
-        return x + self.to_out(out)
+        if not self.reference and length <= self.short_max_length:
+            out = _short_linear_attention(q, k, v)
+        else:
+            k = k.softmax(dim=-1)
+            context = torch.einsum("bhdn,bhen->bhde", k, v)
+            out = torch.einsum("bhde,bhdn->bhen", context, q)
+        return x + self.to_out(out.reshape(batch, -1, length))
+
+
+def _short_linear_attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """``(v softmax_n(k)^T) q`` of ``[B, heads, d, n]`` tensors as ``v (softmax_n(k)^T q)``: equal by associativity,
+    cheaper for ``n < d``. At ``n = 1`` the softmax is 1 and the product is ``v * sum_d q``."""
+    if k.shape[-1] == 1:
+        return v * q.sum(dim=-2, keepdim=True)
+    weights = k.transpose(-1, -2).softmax(dim=-2)  # [B, h, n, d], normalised over n
+    return v @ (weights @ q)  # [B, h, e, n] @ ([B, h, n, d] @ [B, h, d, n])
 
 
 def check_horizon(horizon: int, dim_mults: tuple[int, ...]) -> None:
@@ -386,7 +544,7 @@ class TemporalUnet(nn.Module):
                         ResidualTemporalBlock(c_in, c_out, dim),
                         ResidualTemporalBlock(c_out, c_out, dim),
                         attend(c_out),
-                        nn.Identity() if last else nn.Conv1d(c_out, c_out, 3, stride=2, padding=1),
+                        nn.Identity() if last else ShortSequenceConv1d(c_out, c_out, 3, stride=2, padding=1),
                     ]
                 )
             )
@@ -402,11 +560,12 @@ class TemporalUnet(nn.Module):
                         ResidualTemporalBlock(c_out * 2, c_in, dim),
                         ResidualTemporalBlock(c_in, c_in, dim),
                         attend(c_in),
-                        nn.ConvTranspose1d(c_in, c_in, 4, stride=2, padding=1),
+                        ShortSequenceConvTranspose1d(c_in, c_in, 4, stride=2, padding=1),
                     ]
                 )
             )
-        self.final = nn.Sequential(Conv1dBlock(dim, dim, 5), nn.Conv1d(dim, transition_dim, 1))
+        self.final = nn.Sequential(Conv1dBlock(dim, dim, 5), ShortSequenceConv1d(dim, transition_dim, 1))
+        set_short_sequence_lengths(self)
 
     def forward(self, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         check_horizon(x.shape[1], self.dim_mults)

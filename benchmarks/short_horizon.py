@@ -1,0 +1,143 @@
+"""HalfCheetah's short-horizon U-Net: the short-sequence kernels against the reference numerics, in one process.
+
+HalfCheetah plans 4 steps with a (1, 4, 8) U-Net and linear attention, so its inner levels convolve sequences of 1
+and 2 steps. Timed round-robin (every path once per round, best of ``--repeats`` rounds), per width (the quick
+preset's 16, the paper's 32):
+
+* ``reference``: the reference numerics (``use_reference_kernels``: PyTorch's Mish, oneDNN's convolutions, the
+  einsum attention), the baseline;
+* ``no-short``: this project's other kernels (one-exponential Mish, in-place sums, Winograd where it applies) with
+  the short-sequence kernels off (``set_short_sequence_lengths(model, 0, 0)``): what planned HalfCheetah before;
+* ``short``: everything on, what ``rediffuser`` runs now.
+
+Rows: one denoiser call on 640 rows (a lockstep locomotion decision: 10 episodes x 64 candidates) and one training
+step (forward, backward, the Trainer's Adam) at the preset's batch (quick 128, paper 32). Each row reports ms,
+the speed-up over ``reference`` and the largest difference of its output from the reference's.
+
+    OMP_NUM_THREADS=1 taskset -c 0 python benchmarks/short_horizon.py --threads 1 \
+        --out benchmarks/results/short_horizon.json
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+
+from _common import write_result
+from diffuser_speed import round_robin
+from rediffuser.config import DiffuserConfig
+from rediffuser.diffusion.factory import build_diffusion
+from rediffuser.diffusion.networks import set_conv_algorithm, set_short_sequence_lengths, use_reference_kernels
+from rediffuser.hardware import machine
+from rediffuser.presets import diffuser_preset, task_dims
+from rediffuser.training.trainer import make_adam
+
+ROWS = 640  # 10 episodes x 64 candidates
+BATCH = {"quick": 128, "paper": 32}
+PATHS = ("reference", "no-short", "short")
+
+
+def configure(model: torch.nn.Module, path: str, conv: str) -> None:
+    """Put ``model`` on ``path`` (:data:`PATHS`)."""
+    use_reference_kernels(model, path == "reference")
+    set_conv_algorithm(model, "direct" if path == "reference" else conv)
+    set_short_sequence_lengths(model, *((0, 0) if path == "no-short" else ()))
+
+
+def diffusion_of(preset: str) -> tuple[torch.nn.Module, DiffuserConfig]:
+    config = diffuser_preset("halfcheetah", preset)
+    torch.manual_seed(0)
+    return build_diffusion(config, *task_dims("halfcheetah")), config
+
+
+def denoiser_row(preset: str, repeats: int) -> dict:
+    diffusion, config = diffusion_of(preset)
+    model = diffusion.model.eval()
+    x = torch.randn(ROWS, config.diffusion.horizon, sum(task_dims("halfcheetah")))
+    t = torch.full((ROWS,), config.diffusion.n_diffusion_steps // 2)
+    outputs: dict[str, torch.Tensor] = {}
+
+    def call(path: str) -> Callable[[], None]:
+        def run() -> None:
+            configure(model, path, "auto")
+            with torch.inference_mode():
+                outputs[path] = model(x, t)
+
+        return run
+
+    seconds = round_robin({path: call(path) for path in PATHS}, repeats)
+    return rows_of(seconds, outputs)
+
+
+def training_row(preset: str, repeats: int) -> dict:
+    diffusion, config = diffusion_of(preset)
+    diffusion.train()
+    adam = make_adam(diffusion.parameters(), config.train.learning_rate, torch.device("cpu"))
+    batch = BATCH[preset]
+    obs_dim, act_dim = task_dims("halfcheetah")
+    x0 = torch.randn(batch, config.diffusion.horizon, obs_dim + act_dim)
+    conditions = {0: x0[:, 0, act_dim:]}
+    outputs: dict[str, torch.Tensor] = {}
+
+    def step(path: str) -> Callable[[], None]:
+        def run() -> None:
+            configure(diffusion.model, path, "direct")
+            loss = diffusion.loss(x0, conditions, torch.Generator().manual_seed(0))
+            adam.zero_grad()
+            loss.backward()
+            outputs[path] = loss.detach()
+            # no optimizer step: every path must see the same weights (Adam's cost is the same for all)
+
+        return run
+
+    seconds = round_robin({path: step(path) for path in PATHS}, repeats)
+    row = rows_of(seconds, outputs)
+    row["batch"] = batch
+    return row
+
+
+def rows_of(seconds: dict[str, float], outputs: dict[str, torch.Tensor]) -> dict:
+    reference = outputs["reference"]
+    return {
+        path: {
+            "ms": round(1e3 * seconds[path], 2),
+            "speedup_over_reference": round(seconds["reference"] / seconds[path], 2),
+            "max_abs_difference": float((outputs[path] - reference).abs().max()),
+        }
+        for path in PATHS
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/short_horizon.json"))
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--presets", nargs="+", default=["quick", "paper"], choices=list(BATCH))
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    results = {}
+    for preset in args.presets:
+        results[preset] = {
+            f"denoiser_{ROWS}_rows": denoiser_row(preset, args.repeats),
+            "training_step": training_row(preset, args.repeats),
+        }
+        for what, row in results[preset].items():
+            cells = ", ".join(f"{path} {row[path]['ms']} ms ({row[path]['speedup_over_reference']}x)" for path in PATHS)
+            print(f"{preset:6s} {what:20s} {cells}")
+    write_result(
+        args.out,
+        {
+            "command": "python benchmarks/short_horizon.py --threads 1",
+            "machine": machine(),
+            "threads": args.threads,
+            "results": results,
+        },
+    )
+
+
+if __name__ == "__main__":
+    main()
