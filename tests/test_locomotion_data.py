@@ -331,3 +331,23 @@ def test_minari_export_and_load_round_trip(tmp_path, monkeypatch):
         export_minari(data, "rediffuser/hopper/tiny-v0", "Hopper-v4")
     with pytest.raises(DatasetError, match="is not on this machine"):
         load_minari("rediffuser/hopper/missing-v0")
+
+
+def test_known_mujoco_model_notices_are_dropped_and_others_pass_through(capfd):
+    import mujoco
+
+    from rediffuser.envs.locomotion import known_model_notices_dropped, make_locomotion_env
+
+    make_locomotion_env("halfcheetah").close()  # Gymnasium's half_cheetah.xml sets the deprecated settotalmass
+    assert "settotalmass" not in "".join(capfd.readouterr())
+    received = []
+    mujoco.set_mju_user_warning(received.append)
+    try:
+        with known_model_notices_dropped():
+            handler = mujoco.get_mju_user_warning()
+            handler("compiler attribute 'settotalmass' is deprecated and will be removed")
+            handler("a notice of another kind")
+        assert mujoco.get_mju_user_warning() == received.append  # the earlier handler is back
+    finally:
+        mujoco.set_mju_user_warning(None)
+    assert received == ["a notice of another kind"]

@@ -8,8 +8,10 @@ numbers across versions, so scores measured here are "D4RL-normalized on Gymnasi
 
 from __future__ import annotations
 
+import contextlib
+import sys
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -54,10 +56,39 @@ def normalized_score(name: str, episode_return: float | np.ndarray) -> float | n
     return 100.0 * (np.asarray(episode_return) - spec.random_score) / (spec.expert_score - spec.random_score)
 
 
+# MuJoCo's notices about Gymnasium's own model files, printed from C at every ``make`` (dozens per halfcheetah seed):
+# harmless, and not ours to fix (half_cheetah.xml sets ``settotalmass``)
+KNOWN_MODEL_NOTICES = ("compiler attribute 'settotalmass' is deprecated",)
+
+
+@contextlib.contextmanager
+def known_model_notices_dropped() -> Iterator[None]:
+    """Drop MuJoCo's :data:`KNOWN_MODEL_NOTICES` while models compile; every other MuJoCo warning goes to the handler
+    that was installed before (or, as MuJoCo prints it, to standard error)."""
+    import mujoco
+
+    previous = mujoco.get_mju_user_warning()
+
+    def handler(message: str) -> None:
+        if any(notice in message for notice in KNOWN_MODEL_NOTICES):
+            return
+        if previous is not None:
+            previous(message)
+        else:
+            print(f"WARNING: {message}", file=sys.stderr)
+
+    mujoco.set_mju_user_warning(handler)
+    try:
+        yield
+    finally:
+        mujoco.set_mju_user_warning(previous)
+
+
 def make_locomotion_env(name: str, **kwargs) -> gym.Env:
-    """``gymnasium.make`` of the ``*-v4`` id, with its 1000-step time limit (deprecation notices silenced)."""
+    """``gymnasium.make`` of the ``*-v4`` id, with its 1000-step time limit (Python deprecation notices and
+    :data:`KNOWN_MODEL_NOTICES` silenced)."""
     spec = locomotion_spec(name)
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), known_model_notices_dropped():
         warnings.simplefilter("ignore")
         return gym.make(spec.env_id, max_episode_steps=MAX_EPISODE_STEPS, **kwargs)
 
