@@ -162,8 +162,16 @@ def short_sequence_conv1d(
     """``conv1d`` (or ``conv_transpose1d``) of ``x`` ``[B, C_in, L]`` as one matrix product
     ``[B, C_in L] x [C_in L, C_out L_out]`` with :func:`short_sequence_matrix`: on a sequence of one or two steps
     every entry of that matrix is a tap that sees data, so the product does the direct form's arithmetic in one
-    GEMM instead of oneDNN's per-call set-up (a ``[640, 128, 1]`` kernel-5 layer: 11 ms -> 0.6 ms on an AVX2 core)."""
+    GEMM instead of oneDNN's per-call set-up (a ``[640, 128, 1]`` kernel-5 layer: 11 ms -> 0.6 ms on an AVX2 core).
+    A pointwise convolution (kernel 1), whose matrix would be block-diagonal, is ``[B L, C_in] x [C_in, C_out]``
+    instead, returned as a transposed view (6% of a HalfCheetah denoiser call)."""
     batch, _, length = x.shape
+    if weight.shape[-1] == 1 and stride == 1 and padding == 0 and not transposed:
+        # pointwise: one product over every (row, step), [B L, C_in] x [C_in, C_out]; the result is a transposed view
+        rows = x.transpose(1, 2).reshape(-1, x.shape[1])
+        kernel = weight[:, :, 0].T
+        y = rows @ kernel if bias is None else torch.addmm(bias, rows, kernel)
+        return y.view(batch, length, -1).transpose(1, 2)
     matrix = short_sequence_matrix(weight, length, stride, padding, transposed, output_padding)
     out_length = matrix.shape[0] // (weight.shape[1] if transposed else weight.shape[0])
     flat = x.reshape(batch, -1)
