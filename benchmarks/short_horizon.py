@@ -8,7 +8,9 @@ preset's 16, the paper's 32):
   einsum attention), the baseline;
 * ``no-short``: this project's other kernels (one-exponential Mish, in-place sums, Winograd where it applies) with
   the short-sequence kernels off (``set_short_sequence_lengths(model, 0, 0)``): what planned HalfCheetah before;
-* ``short``: everything on, what ``rediffuser`` runs now.
+* ``short``: everything on, what ``rediffuser`` runs now;
+* ``short-compiled`` (with ``--compile``, denoiser rows only): ``short`` under ``torch.compile(dynamic=None)``, as
+  ``--compile`` plans; its first call, which compiles, is timed apart as ``compile_seconds``.
 
 Rows: one denoiser call on 640 rows (a lockstep locomotion decision: 10 episodes x 64 candidates) and one training
 step (forward, backward, the Trainer's Adam) at the preset's batch (quick 128, paper 32). Each row reports ms,
@@ -21,6 +23,7 @@ the speed-up over ``reference`` and the largest difference of its output from th
 from __future__ import annotations
 
 import argparse
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -53,7 +56,7 @@ def diffusion_of(preset: str) -> tuple[torch.nn.Module, DiffuserConfig]:
     return build_diffusion(config, *task_dims("halfcheetah")), config
 
 
-def denoiser_row(preset: str, repeats: int) -> dict:
+def denoiser_row(preset: str, repeats: int, compiled: bool) -> dict:
     diffusion, config = diffusion_of(preset)
     model = diffusion.model.eval()
     x = torch.randn(ROWS, config.diffusion.horizon, sum(task_dims("halfcheetah")))
@@ -68,8 +71,25 @@ def denoiser_row(preset: str, repeats: int) -> dict:
 
         return run
 
-    seconds = round_robin({path: call(path) for path in PATHS}, repeats)
-    return rows_of(seconds, outputs)
+    paths = {path: call(path) for path in PATHS}
+    compile_seconds = None
+    if compiled:
+        configure(model, "short", "auto")
+        compiled_model = torch.compile(model, dynamic=None)
+        start = time.perf_counter()
+        with torch.inference_mode():
+            compiled_model(x, t)
+        compile_seconds = time.perf_counter() - start
+
+        def run_compiled() -> None:
+            with torch.inference_mode():
+                outputs["short-compiled"] = compiled_model(x, t)
+
+        paths["short-compiled"] = run_compiled
+    row = rows_of(round_robin(paths, repeats), outputs)
+    if compile_seconds is not None:
+        row["short-compiled"]["compile_seconds"] = round(compile_seconds, 1)
+    return row
 
 
 def training_row(preset: str, repeats: int) -> dict:
@@ -107,7 +127,7 @@ def rows_of(seconds: dict[str, float], outputs: dict[str, torch.Tensor]) -> dict
             "speedup_over_reference": round(seconds["reference"] / seconds[path], 2),
             "max_abs_difference": float((outputs[path] - reference).abs().max()),
         }
-        for path in PATHS
+        for path in seconds
     }
 
 
@@ -117,12 +137,13 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--presets", nargs="+", default=["quick", "paper"], choices=list(BATCH))
+    parser.add_argument("--compile", action="store_true", help="also time the compiled short path (minutes)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     results = {}
     for preset in args.presets:
         results[preset] = {
-            f"denoiser_{ROWS}_rows": denoiser_row(preset, args.repeats),
+            f"denoiser_{ROWS}_rows": denoiser_row(preset, args.repeats, args.compile),
             "training_step": training_row(preset, args.repeats),
         }
         for what, row in results[preset].items():
