@@ -61,6 +61,7 @@ def test_tiny_locomotion_experiment_pairs_planners_and_resumes(tmp_path, monkeyp
     original = seed_path.read_text()
     seed = json.loads(original)
     assert "compile" not in seed["settings"] and seed["compiled"] is False  # recorded, not matched
+    assert "short_kernels" not in seed  # the tiny hopper U-Net's innermost level has 4 steps: oneDNN's path
     assert summary["hopper-medium-v2"]["compiled_seeds"] == 0 and "compiled)" not in (out / "tables.md").read_text()
     seed["settings"]["compile"] = True  # a compiled seed stored before ``compiled`` replaced the settings key
     del seed["compiled"]

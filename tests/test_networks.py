@@ -248,3 +248,12 @@ def test_only_short_horizon_denoisers_take_the_short_kernels(task, monkeypatch):
             build_diffusion(config, *dims).model(x, t)
         assert bool(calls) == (horizon < 32), f"{task} {preset} (horizon {horizon})"
         calls.clear()
+
+
+def test_a_unet_says_whether_it_takes_the_short_kernels():
+    cheetah = TemporalUnet(23, dim=16, dim_mults=(1, 4, 8), attention=True)
+    hopper = TemporalUnet(14, dim=16, dim_mults=(1, 2, 4, 8))
+    assert cheetah.takes_short_kernels(4) and cheetah.takes_short_kernels(16)  # its attention, on 4 steps
+    assert not cheetah.takes_short_kernels(32)
+    assert not hopper.takes_short_kernels(32) and hopper.takes_short_kernels(16)
+    assert not use_reference_kernels(cheetah).takes_short_kernels(4)

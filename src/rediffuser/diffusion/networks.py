@@ -575,6 +575,17 @@ class TemporalUnet(nn.Module):
         self.final = nn.Sequential(Conv1dBlock(dim, dim, 5), ShortSequenceConv1d(dim, transition_dim, 1))
         set_short_sequence_lengths(self)
 
+    def takes_short_kernels(self, horizon: int) -> bool:
+        """Whether a call on ``horizon`` steps runs any layer (its innermost level first) on the short-sequence kernels (see
+        :func:`set_short_sequence_lengths`): float rounding differs from the oneDNN path there."""
+        innermost = horizon // 2 ** (len(self.dim_mults) - 1)
+        lengths = [
+            m.short_max_length
+            for m in self.modules()
+            if isinstance(m, ShortSequenceConv1d | ShortSequenceConvTranspose1d) and not m.reference
+        ]
+        return innermost <= max(lengths, default=0)
+
     def forward(self, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         check_horizon(x.shape[1], self.dim_mults)
         x = x.transpose(1, 2)

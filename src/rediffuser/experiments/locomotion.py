@@ -360,8 +360,17 @@ def run_seed(
         # and time per decision differ; the summary counts compiled seeds). The convolution algorithm, which also
         # changes rounding only, stays matched: every seed of a folder plans with the same one.
         "compiled": config.compile,
+        **({"short_kernels": True} if _takes_short_kernels(models) else {}),  # recorded as compiled is
         "variants": variants,
     }
+
+
+def _takes_short_kernels(models: DatasetModels) -> bool:
+    """Whether the Diffuser plans on the short-sequence kernels (HalfCheetah's 4-step U-Net since the fifteenth
+    session; seeds stored before planned on oneDNN's convolutions, a difference of float rounding only)."""
+    diffusion = models.diffuser.diffusion
+    takes = getattr(diffusion.model, "takes_short_kernels", None)
+    return bool(takes and takes(diffusion.horizon))
 
 
 def figure5_traces(name: str, models: DatasetModels) -> dict[str, Any]:
