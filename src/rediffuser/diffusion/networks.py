@@ -576,8 +576,8 @@ class TemporalUnet(nn.Module):
         set_short_sequence_lengths(self)
 
     def takes_short_kernels(self, horizon: int) -> bool:
-        """Whether a call on ``horizon`` steps runs any layer (its innermost level first) on the short-sequence kernels (see
-        :func:`set_short_sequence_lengths`): float rounding differs from the oneDNN path there."""
+        """Whether a call on ``horizon`` steps runs any layer (its innermost level first) on the short-sequence
+        kernels (see :func:`set_short_sequence_lengths`): float rounding differs from the oneDNN path there."""
         innermost = horizon // 2 ** (len(self.dim_mults) - 1)
         lengths = [
             m.short_max_length
