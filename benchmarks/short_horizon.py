@@ -82,6 +82,7 @@ def denoiser_row(preset: str, repeats: int, compiled: bool) -> dict:
         compile_seconds = time.perf_counter() - start
 
         def run_compiled() -> None:
+            configure(model, "short", "auto")  # the attributes the graph was compiled for (no recompilation)
             with torch.inference_mode():
                 outputs["short-compiled"] = compiled_model(x, t)
 

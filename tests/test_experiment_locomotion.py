@@ -65,11 +65,12 @@ def test_tiny_locomotion_experiment_pairs_planners_and_resumes(tmp_path, monkeyp
     assert summary["hopper-medium-v2"]["compiled_seeds"] == 0 and "compiled)" not in (out / "tables.md").read_text()
     seed["settings"]["compile"] = True  # a compiled seed stored before ``compiled`` replaced the settings key
     del seed["compiled"]
+    seed["short_kernels"] = True  # as a HalfCheetah seed planned on the short-sequence kernels records
     seed_path.write_text(json.dumps(seed))
     mixed = run_experiment("tiny", out, runs, "cpu", progress=False, bc_dir=None)
     assert "seed 0" not in capsys.readouterr().out  # reused: compilation changes rounding, not what is planned
-    assert mixed["hopper-medium-v2"]["compiled_seeds"] == 1
-    assert "(1 of 2 seeds compiled) |" in (out / "tables.md").read_text()
+    assert mixed["hopper-medium-v2"]["compiled_seeds"] == 1 and mixed["hopper-medium-v2"]["short_kernel_seeds"] == 1
+    assert "(1 of 2 seeds compiled) (1 of 2 seeds on the short kernels) |" in (out / "tables.md").read_text()
     seed_path.write_text(original)
 
     flat = with_changes(experiment_preset("tiny"), {"guide_scale": 0.0, "seeds": None})  # --guide-scale 0 is kept

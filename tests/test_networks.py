@@ -17,6 +17,7 @@ from rediffuser.diffusion.networks import (
     ValueNetwork,
     check_horizon,
     parameter_count,
+    set_short_sequence_lengths,
     use_reference_kernels,
 )
 from rediffuser.errors import ConfigError
@@ -141,12 +142,14 @@ def test_fast_kernels_equal_the_reference_numerics(attention):
 
 @pytest.mark.parametrize("length", [1, 2, 3, 6])
 @pytest.mark.parametrize(("kernel", "stride", "padding"), [(1, 1, 0), (3, 1, 1), (3, 2, 1), (5, 1, 2)])
-def test_short_sequence_conv_is_the_convolution_with_its_gradients(length, kernel, stride, padding):
+def test_short_sequence_conv_is_the_convolution_with_its_gradients(length, kernel, stride, padding, monkeypatch):
     torch.manual_seed(length * 10 + kernel)
     conv = ShortSequenceConv1d(5, 7, kernel, stride=stride, padding=padding).double()
     conv.short_max_length = 8
     x = torch.randn(3, 5, length, dtype=torch.float64, requires_grad=True)
+    calls = _count_short_calls(monkeypatch)
     short = conv(x)
+    assert calls == [(3, 5, length)]  # the short path ran
     direct = nn.functional.conv1d(x, conv.weight, conv.bias, stride, padding)
     assert short.shape == direct.shape
     torch.testing.assert_close(short, direct, atol=1e-12, rtol=0)
@@ -158,14 +161,19 @@ def test_short_sequence_conv_is_the_convolution_with_its_gradients(length, kerne
 
 
 @pytest.mark.parametrize("length", [1, 2, 3])
-def test_short_sequence_transposed_conv_is_the_transposed_convolution(length):
+@pytest.mark.parametrize(("kernel", "stride", "padding", "output_padding"), [(4, 2, 1, 0), (3, 3, 1, 2), (5, 1, 2, 0)])
+def test_short_sequence_transposed_conv_is_the_transposed_convolution(
+    length, kernel, stride, padding, output_padding, monkeypatch
+):
     torch.manual_seed(length)
-    conv = ShortSequenceConvTranspose1d(6, 4, 4, stride=2, padding=1).double()
+    conv = ShortSequenceConvTranspose1d(6, 4, kernel, stride, padding, output_padding).double()
     conv.short_max_length = 4
     x = torch.randn(2, 6, length, dtype=torch.float64, requires_grad=True)
+    calls = _count_short_calls(monkeypatch)
     short = conv(x)
-    direct = nn.functional.conv_transpose1d(x, conv.weight, conv.bias, 2, 1)
-    assert short.shape == (2, 4, 2 * length)
+    assert calls == [(2, 6, length)]
+    direct = nn.functional.conv_transpose1d(x, conv.weight, conv.bias, stride, padding, output_padding)
+    assert short.shape == direct.shape
     torch.testing.assert_close(short, direct, atol=1e-12, rtol=0)
     cotangent = torch.randn_like(direct)
     for a, b in zip(
@@ -174,6 +182,18 @@ def test_short_sequence_transposed_conv_is_the_transposed_convolution(length):
         strict=True,
     ):
         torch.testing.assert_close(a, b, atol=1e-12, rtol=0)
+
+
+def _count_short_attention_calls(monkeypatch) -> list[int]:
+    """Record the sequence length of every short-form attention from now on."""
+    calls, original = [], networks._short_linear_attention
+
+    def counted(q, k, v):
+        calls.append(q.shape[-1])
+        return original(q, k, v)
+
+    monkeypatch.setattr(networks, "_short_linear_attention", counted)
+    return calls
 
 
 def _count_short_calls(monkeypatch) -> list[tuple[int, ...]]:
@@ -200,12 +220,14 @@ def test_short_sequence_conv_takes_the_direct_path_beyond_its_length(monkeypatch
 
 
 @pytest.mark.parametrize("length", [1, 2, 3, 4])
-def test_short_linear_attention_equals_the_reference_order(length):
+def test_short_linear_attention_equals_the_reference_order(length, monkeypatch):
     torch.manual_seed(length)
     attention = LinearAttention(8).double()
     attention.short_max_length = 4
     x = torch.randn(3, 8, length, dtype=torch.float64, requires_grad=True)
+    calls = _count_short_attention_calls(monkeypatch)
     short = attention(x)
+    assert calls == [length]
     attention.reference = True
     reference = attention(x)
     torch.testing.assert_close(short, reference, atol=1e-12, rtol=0)
@@ -234,10 +256,13 @@ def test_halfcheetah_unet_with_short_kernels_is_the_reference_function(monkeypat
 
 @pytest.mark.parametrize("task", TASKS)
 def test_only_short_horizon_denoisers_take_the_short_kernels(task, monkeypatch):
-    """Maze2D, hopper, walker2d and KUKA models (horizon >= 32) and every value network run exactly as before the
-    short kernels existed, so committed results of those tasks are unchanged bit for bit."""
+    """Maze2D, hopper, walker2d and KUKA models (horizon >= 32, no attention) and every value network run exactly as
+    before the short kernels existed, so committed results of those tasks are unchanged bit for bit."""
+    import copy
+
     dims = task_dims(task)
     calls = _count_short_calls(monkeypatch)
+    attention_calls = _count_short_attention_calls(monkeypatch)
     for preset in ("quick", "paper"):
         config = diffuser_preset(task, preset)
         horizon = config.diffusion.horizon
@@ -245,9 +270,14 @@ def test_only_short_horizon_denoisers_take_the_short_kernels(task, monkeypatch):
         with torch.inference_mode():
             build_value(value_preset(task, preset), *dims).model(x, t)
             assert not calls, f"{task} {preset}: the value network took the short kernels"
-            build_diffusion(config, *dims).model(x, t)
+            model = build_diffusion(config, *dims).model
+            output = model(x, t)
+            without = set_short_sequence_lengths(copy.deepcopy(model), 0, 0)(x, t)
         assert bool(calls) == (horizon < 32), f"{task} {preset} (horizon {horizon})"
+        assert bool(attention_calls) == (horizon < 32 and config.model.attention)
+        assert torch.equal(output, without) == (horizon >= 32)  # bit for bit where the short kernels do not apply
         calls.clear()
+        attention_calls.clear()
 
 
 def test_a_unet_says_whether_it_takes_the_short_kernels():

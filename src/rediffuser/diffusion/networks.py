@@ -22,7 +22,9 @@ arithmetic. Every convolution of a :class:`TemporalUnet` on at most :data:`SHORT
 projections: :data:`SHORT_ATTENTION_MAX_LENGTH`) runs as one matrix product with the convolution's matrix
 (:func:`short_sequence_conv1d`), and :class:`LinearAttention` on at most :data:`SHORT_ATTENTION_MAX_LENGTH` steps
 contracts in the order that is cheap there. Same functions up to float32 rounding (tested in float64), in training
-too; value networks keep oneDNN's convolutions. :func:`use_reference_kernels` switches all of this off.
+too; value networks keep oneDNN's convolutions. Which models this reaches follows from their shapes, not their
+task: a U-Net whose innermost level has at most 2 steps, or with attention on at most 4 (of the presets only
+HalfCheetah's). :func:`use_reference_kernels` switches all of this off.
 """
 
 from __future__ import annotations
@@ -103,8 +105,9 @@ class Mish(nn.Module):
 
 
 def use_reference_kernels(model: nn.Module, enabled: bool = True) -> nn.Module:
-    """Run ``model`` with PyTorch's own Mish and out-of-place sums (the reference numerics), or back to the fast
-    kernels; weights and outputs are unchanged up to float rounding. Returns ``model``."""
+    """Run ``model`` with PyTorch's own Mish, out-of-place sums, oneDNN's convolutions on short sequences and the
+    einsum attention (the reference numerics), or back to the fast kernels; weights and outputs are unchanged up to
+    float rounding. Returns ``model``."""
     for module in model.modules():
         if isinstance(
             module, Mish | ResidualTemporalBlock | ShortSequenceConv1d | ShortSequenceConvTranspose1d | LinearAttention
@@ -117,12 +120,14 @@ SHORT_CONV_MAX_LENGTH = 2  # a denoiser convolution on at most this many steps r
 SHORT_ATTENTION_MAX_LENGTH = 4  # attention (and its projections) on at most this many steps takes the short form
 
 
-def _tap_index(in_length: int, out_length: int, kernel: int, stride: int, padding: int, transposed: bool):
+def _tap_index(
+    in_length: int, out_length: int, kernel: int, stride: int, padding: int, transposed: bool, device: torch.device
+) -> torch.Tensor:
     """``[out_length, in_length]`` index of the kernel tap that joins input step ``s`` to output step ``t`` (``kernel``,
     a zero slot, where none does): ``k = s - t stride + padding`` for a convolution, ``k = t - s stride + padding``
-    for a transposed one."""
-    t = torch.arange(out_length)[:, None]
-    s = torch.arange(in_length)[None, :]
+    for a transposed one. Built on ``device`` (no host-to-device copy per call)."""
+    t = torch.arange(out_length, device=device)[:, None]
+    s = torch.arange(in_length, device=device)[None, :]
     k = t - s * stride + padding if transposed else s - t * stride + padding
     return torch.where((k >= 0) & (k < kernel), k, kernel)
 
@@ -144,7 +149,7 @@ def short_sequence_matrix(
     else:
         out_channels, in_channels, kernel = weight.shape
         out_length = (in_length + 2 * padding - kernel) // stride + 1
-    index = _tap_index(in_length, out_length, kernel, stride, padding, transposed).to(weight.device)
+    index = _tap_index(in_length, out_length, kernel, stride, padding, transposed, weight.device)
     taps = nn.functional.pad(weight, (0, 1))[:, :, index]  # [C_a, C_b, L_out, L_in], the zero slot last
     layout = (1, 2, 0, 3) if transposed else (0, 2, 1, 3)  # -> [C_out, L_out, C_in, L_in]
     return taps.permute(*layout).reshape(out_channels * out_length, in_channels * in_length)
@@ -161,22 +166,24 @@ def short_sequence_conv1d(
 ) -> torch.Tensor:
     """``conv1d`` (or ``conv_transpose1d``) of ``x`` ``[B, C_in, L]`` as one matrix product
     ``[B, C_in L] x [C_in L, C_out L_out]`` with :func:`short_sequence_matrix`: on a sequence of one or two steps
-    every entry of that matrix is a tap that sees data, so the product does the direct form's arithmetic in one
-    GEMM instead of oneDNN's per-call set-up (a ``[640, 128, 1]`` kernel-5 layer: 11 ms -> 0.6 ms on an AVX2 core).
+    (nearly) every entry of that matrix is a tap that sees data, so the product does about the direct form's
+    arithmetic in one GEMM instead of oneDNN's per-call set-up (a ``[640, 128, 1]`` kernel-5 layer: 11 ms -> 0.6 ms
+    on an AVX2 core).
     A pointwise convolution (kernel 1), whose matrix would be block-diagonal, is ``[B L, C_in] x [C_in, C_out]``
     instead, returned as a transposed view (6% of a HalfCheetah denoiser call)."""
-    batch, _, length = x.shape
+    batch, in_channels, length = x.shape
+    out_channels = weight.shape[1] if transposed else weight.shape[0]
     if weight.shape[-1] == 1 and stride == 1 and padding == 0 and not transposed:
         # pointwise: one product over every (row, step), [B L, C_in] x [C_in, C_out]; the result is a transposed view
-        rows = x.transpose(1, 2).reshape(-1, x.shape[1])
+        rows = x.transpose(1, 2).reshape(batch * length, in_channels)
         kernel = weight[:, :, 0].T
         y = rows @ kernel if bias is None else torch.addmm(bias, rows, kernel)
-        return y.view(batch, length, -1).transpose(1, 2)
+        return y.view(batch, length, out_channels).transpose(1, 2)
     matrix = short_sequence_matrix(weight, length, stride, padding, transposed, output_padding)
-    out_length = matrix.shape[0] // (weight.shape[1] if transposed else weight.shape[0])
-    flat = x.reshape(batch, -1)
+    out_length = matrix.shape[0] // out_channels
+    flat = x.reshape(batch, in_channels * length)
     y = flat @ matrix.T if bias is None else torch.addmm(bias.repeat_interleave(out_length), flat, matrix.T)
-    return y.view(batch, -1, out_length)
+    return y.view(batch, out_channels, out_length)
 
 
 class ShortSequenceConv1d(nn.Conv1d):

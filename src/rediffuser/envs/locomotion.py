@@ -64,7 +64,9 @@ KNOWN_MODEL_NOTICES = ("compiler attribute 'settotalmass' is deprecated",)
 @contextlib.contextmanager
 def known_model_notices_dropped() -> Iterator[None]:
     """Drop MuJoCo's :data:`KNOWN_MODEL_NOTICES` while models compile; every other MuJoCo warning goes to the handler
-    that was installed before (or, as MuJoCo prints it, to standard error)."""
+    that was installed before (without one, to standard error: MuJoCo's own default also appends to
+    ``MUJOCO_LOG.TXT``). MuJoCo's hook is global to the process: environments are made one at a time here (episode
+    batches in a loop, KUKA's workers in processes of their own), which this relies on."""
     import mujoco
 
     previous = mujoco.get_mju_user_warning()

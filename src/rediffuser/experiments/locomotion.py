@@ -434,6 +434,9 @@ def summarize(results: list[dict[str, Any]], bc_dir: Path | None = None) -> dict
         level = dataset_level(name) or ""
         entry: dict[str, Any] = {"published": dict(task.published.get(level, {})), "seeds": [r["seed"] for r in rows]}
         entry["compiled_seeds"] = sum(map(was_compiled, rows))
+        short = sum(bool(r.get("short_kernels")) for r in rows)
+        if short:  # only HalfCheetah's seeds since the fifteenth session: earlier rows stay as they were written
+            entry["short_kernel_seeds"] = short
         for label in ("diffuser", "rediffuser"):
             seeds = [r["variants"][label] for r in rows]
             stats = summarize_seeds([s["normalized_scores"] for s in seeds])
@@ -513,12 +516,17 @@ def table_markdown(summary: dict[str, Any], preset: str, config: LocomotionExper
             return f"{stats['mean']:.1f} ± {stats['std_across_seeds']:.1f}"
 
         seeds = entry["diffuser"]["seeds"]
-        compiled = entry.get("compiled_seeds", 0)
+        compiled, short = entry.get("compiled_seeds", 0), entry.get("short_kernel_seeds", 0)
         lines.append(
             f"| {name} | {seeds} x {entry['diffuser']['episodes'] // seeds} | {bc} | {cell(entry['diffuser'])} | "
             f"{cell(entry['rediffuser'])} | {paper} | "
             f"{entry['diffuser']['ms_per_decision']:.0f} / {entry['rediffuser']['ms_per_decision']:.0f}"
             + (f" ({compiled} of {seeds} seeds compiled)" if compiled else "")
+            + (
+                f" ({short} of {seeds} seeds on the short kernels)"
+                if (short := entry.get("short_kernel_seeds"))
+                else ""
+            )
             + " |"
         )
     return "\n".join(lines) + "\n"
