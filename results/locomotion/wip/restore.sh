@@ -7,6 +7,12 @@ mkdir -p runs
 for run in results/locomotion/wip/*-quick-*/; do
   name=$(basename "$run")
   [ -e "runs/$name" ] || cp -r "$run" "runs/$name"
+  parts=(runs/"$name"/checkpoint/weights.safetensors.part-*)
+  if [ -e "${parts[0]}" ]; then  # weights that save.sh split (over the repo's 20 MB file limit)
+    cat "${parts[@]}" > "runs/$name/checkpoint/.weights.tmp"
+    mv "runs/$name/checkpoint/.weights.tmp" "runs/$name/checkpoint/weights.safetensors"
+    rm "${parts[@]}"
+  fi
 done
 for file in results/locomotion/wip/*-decisions.safetensors; do
   [ -e "$file" ] || continue

@@ -3,7 +3,9 @@
 # decisions from the experiment folder) into this folder, so that the next session can resume them after runs/ is
 # lost. A finished run keeps only checkpoint/meta.json, checkpoint/weights.safetensors and metrics.jsonl (the seeds'
 # settings name the SHA-256 of those weights); an unfinished one keeps its whole folder, trainer state included, and
-# resumes from its last saved step. Run it before a session ends, then commit this folder.
+# resumes from its last saved step; weights over 20 MB are split into parts (restore.sh joins them). Run it when a
+# model finishes and before a session ends, then commit this folder. Every commit of a changed model adds its
+# whole size to the session's submission (capped: see DEVELOPMENT.md), so save an unfinished run once, at the end.
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
 wip=results/locomotion/wip
@@ -23,8 +25,10 @@ for run in runs/*-quick-*/; do
     [ -f "$run/metrics.jsonl" ] && cp "$run/metrics.jsonl" "$tmp/"
     state=finished
     if [ "$(stat -c %s "$tmp/checkpoint/weights.safetensors")" -gt 20000000 ]; then  # over the repo's file limit
-      rm "$tmp/checkpoint/weights.safetensors"  # the experiment retrains it (single-process, from the saved data)
-      state="finished, weights over 20 MB left out"
+      # kept byte for byte in parts of 15 MB (restore.sh joins them): the seeds' settings name the file's SHA-256
+      split -b 15000000 -d "$tmp/checkpoint/weights.safetensors" "$tmp/checkpoint/weights.safetensors.part-"
+      rm "$tmp/checkpoint/weights.safetensors"
+      state="finished, weights in $(ls "$tmp"/checkpoint/weights.safetensors.part-* | wc -l) parts"
     fi
   else
     cp -r "$run/." "$tmp/"
