@@ -148,7 +148,11 @@ def main() -> None:
             "training_step": training_row(preset, args.repeats),
         }
         for what, row in results[preset].items():
-            cells = ", ".join(f"{path} {row[path]['ms']} ms ({row[path]['speedup_over_reference']}x)" for path in PATHS)
+            cells = ", ".join(
+                f"{path} {cell['ms']} ms ({cell['speedup_over_reference']}x)"
+                for path, cell in row.items()
+                if isinstance(cell, dict)
+            )
             print(f"{preset:6s} {what:20s} {cells}")
     write_result(
         args.out,
