@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 
 import pytest
@@ -56,6 +57,13 @@ def test_tiny_locomotion_experiment_pairs_planners_and_resumes(tmp_path, monkeyp
     printed = capsys.readouterr().out
     assert "training" not in printed and "Figure 5" not in printed  # every model, seed and figure reused
     assert again == summary
+    weights = runs / "hopper-medium-v2-3000-tiny-confidence" / "checkpoint" / "weights.safetensors"
+    digest = hashlib.sha256(weights.read_bytes()).hexdigest()
+    weights.unlink()  # as results/locomotion/wip/ kept a large confidence model's meta only
+    assert run_experiment("tiny", out, runs, "cpu", progress=False, bc_dir=None) == summary
+    printed = capsys.readouterr().out
+    assert "training the confidence model" in printed and "seed 0" not in printed  # retrained the same: seeds reused
+    assert hashlib.sha256(weights.read_bytes()).hexdigest() == digest
 
     seed_path = out / "hopper-medium-v2" / "seed0.json"
     original = seed_path.read_text()

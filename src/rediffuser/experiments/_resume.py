@@ -100,7 +100,8 @@ def ensure_confidence(
     name: str, decisions: DecisionSet, preset: str, folder: Path, device: torch.device, progress: bool
 ) -> None:
     """Train the confidence model on ``decisions`` in ``folder`` unless a finished run of the same decisions and
-    preset is there (a run of other settings there is the experiment's own: it is replaced)."""
+    preset is there, weights included (a run of other settings there is the experiment's own: it is replaced; a
+    meta without its weights is trained again, deterministically, in place)."""
     meta_path = folder / CHECKPOINT_DIR / "meta.json"
     stored = json.loads(meta_path.read_text()) if meta_path.exists() else {}
     trained_on = stored.get("info", {}).get("decisions", {})
@@ -108,9 +109,10 @@ def ensure_confidence(
     same = trained_on.get("fingerprint") == decisions.fingerprint() and same_run_setting(
         stored.get("config"), json.loads(json.dumps(to_dict(wanted)))
     )
-    if same and stored.get("step") in (None, stored.get("train_steps")):
+    weights = (folder / CHECKPOINT_DIR / "weights.safetensors").exists()  # wip/ may keep a large model's meta only
+    if same and weights and stored.get("step") in (None, stored.get("train_steps")):
         return
-    if not same:  # a run of other settings there is the experiment's own: start it afresh
+    if not same or not weights:  # a run of other settings there is the experiment's own: start it afresh
         if is_writer() and folder.exists():
             shutil.rmtree(folder)
         sync(f"removing {folder}")
