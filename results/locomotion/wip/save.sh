@@ -12,7 +12,9 @@ wip=results/locomotion/wip
 finished() {  # whether the run's checkpoint reached its training steps
   python3 -c 'import json, sys; m = json.load(open(sys.argv[1])); sys.exit(m["step"] < m["train_steps"])' "$1"
 }
-for run in runs/*-quick-*/; do
+# usage: save.sh [RUN ...]  (the names of runs/ folders to save; default: every runs/*-quick-* folder)
+if [ "$#" -gt 0 ]; then runs=("${@/#/runs/}"); else runs=(runs/*-quick-*/); fi
+for run in "${runs[@]}"; do
   run=${run%/}
   name=$(basename "$run")
   meta=$run/checkpoint/meta.json
