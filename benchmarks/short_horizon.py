@@ -13,7 +13,8 @@ preset's 16, the paper's 32):
   ``--compile`` plans; its first call, which compiles, is timed apart as ``compile_seconds``.
 
 Rows: one denoiser call on 640 rows (a lockstep locomotion decision: 10 episodes x 64 candidates) and one training
-step (forward, backward, the Trainer's Adam) at the preset's batch (quick 128, paper 32). Each row reports ms,
+step (forward and backward; Adam, the same for all paths, is left out) at the preset's batch (quick 128, paper 32);
+the same two for the value network (``value_*``: its call ranks a decision's candidates). Each row reports ms,
 the speed-up over ``reference`` and the largest difference of its output from the reference's.
 
     OMP_NUM_THREADS=1 taskset -c 0 python benchmarks/short_horizon.py --threads 1 \
@@ -32,10 +33,10 @@ import torch
 from _common import write_result
 from diffuser_speed import round_robin
 from rediffuser.config import DiffuserConfig
-from rediffuser.diffusion.factory import build_diffusion
+from rediffuser.diffusion.factory import build_diffusion, build_value
 from rediffuser.diffusion.networks import set_conv_algorithm, set_short_sequence_lengths, use_reference_kernels
 from rediffuser.hardware import machine
-from rediffuser.presets import diffuser_preset, task_dims
+from rediffuser.presets import diffuser_preset, task_dims, value_preset
 from rediffuser.training.trainer import make_adam
 
 ROWS = 640  # 10 episodes x 64 candidates
@@ -120,6 +121,40 @@ def training_row(preset: str, repeats: int) -> dict:
     return row
 
 
+def value_row(preset: str, repeats: int) -> dict:
+    """The value network of the preset: one call on 640 rows (ranking a lockstep decision's candidates) and one
+    training step (forward and backward of the squared error) at the preset's batch."""
+    config = value_preset("halfcheetah", preset)
+    torch.manual_seed(0)
+    network = build_value(config, *task_dims("halfcheetah")).model
+    dims, horizon, batch = sum(task_dims("halfcheetah")), config.diffusion.horizon, BATCH[preset]
+    x, t = torch.randn(ROWS, horizon, dims), torch.full((ROWS,), config.diffusion.n_diffusion_steps // 2)
+    xb, tb, target = x[:batch], torch.arange(batch) % config.diffusion.n_diffusion_steps, torch.randn(batch, 1)
+    outputs: dict[str, torch.Tensor] = {}
+
+    def call(path: str) -> Callable[[], None]:
+        def run() -> None:
+            configure(network, path, "direct")
+            with torch.inference_mode():
+                outputs[path] = network(x, t)
+
+        return run
+
+    def step(path: str) -> Callable[[], None]:
+        def run() -> None:
+            configure(network, path, "direct")
+            network.zero_grad()
+            loss = (network(xb, tb) - target).square().mean()
+            loss.backward()
+            outputs[path] = loss.detach()
+
+        return run
+
+    row = {f"call_{ROWS}_rows": rows_of(round_robin({p: call(p) for p in PATHS}, repeats), outputs)}
+    row["training_step"] = rows_of(round_robin({p: step(p) for p in PATHS}, repeats), outputs)
+    return row
+
+
 def rows_of(seconds: dict[str, float], outputs: dict[str, torch.Tensor]) -> dict:
     reference = outputs["reference"]
     return {
@@ -147,6 +182,8 @@ def main() -> None:
             f"denoiser_{ROWS}_rows": denoiser_row(preset, args.repeats, args.compile),
             "training_step": training_row(preset, args.repeats),
         }
+        for what, row in value_row(preset, args.repeats).items():
+            results[preset][f"value_{what}"] = row
         for what, row in results[preset].items():
             cells = ", ".join(
                 f"{path} {cell['ms']} ms ({cell['speedup_over_reference']}x)"

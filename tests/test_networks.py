@@ -239,6 +239,20 @@ def test_short_linear_attention_equals_the_reference_order(length, monkeypatch):
     torch.testing.assert_close(grad_short, grad_reference, atol=1e-12, rtol=0)
 
 
+def test_halfcheetah_value_network_with_short_kernels_is_the_reference_function(monkeypatch):
+    torch.manual_seed(0)
+    network = ValueNetwork(23, horizon=4, dim=16, dim_mults=(1, 4, 8)).double()
+    x, t = torch.randn(5, 4, 23, dtype=torch.float64, requires_grad=True), torch.tensor([0, 3, 5, 9, 19])
+    calls = _count_short_calls(monkeypatch)
+    fast = network(x, t)
+    assert len(calls) > 5
+    (fast_grad,) = torch.autograd.grad(fast.sum(), x)
+    reference = use_reference_kernels(network)(x, t)
+    (reference_grad,) = torch.autograd.grad(reference.sum(), x)
+    torch.testing.assert_close(fast, reference, atol=1e-10, rtol=0)
+    torch.testing.assert_close(fast_grad, reference_grad, atol=1e-10, rtol=0)
+
+
 def test_halfcheetah_unet_with_short_kernels_is_the_reference_function(monkeypatch):
     torch.manual_seed(0)
     network = TemporalUnet(23, dim=16, dim_mults=(1, 4, 8), attention=True).double()
@@ -256,7 +270,7 @@ def test_halfcheetah_unet_with_short_kernels_is_the_reference_function(monkeypat
 
 @pytest.mark.parametrize("task", TASKS)
 def test_only_short_horizon_denoisers_take_the_short_kernels(task, monkeypatch):
-    """Maze2D, hopper, walker2d and KUKA models (horizon >= 32, no attention) and every value network run exactly as
+    """Maze2D, hopper, walker2d and KUKA models (horizon >= 32, no attention) and their value networks run exactly as
     before the short kernels existed, so committed results of those tasks are unchanged bit for bit."""
     import copy
 
@@ -268,8 +282,11 @@ def test_only_short_horizon_denoisers_take_the_short_kernels(task, monkeypatch):
         horizon = config.diffusion.horizon
         x, t = torch.randn(1, horizon, sum(dims)), torch.zeros(1, dtype=torch.long)
         with torch.inference_mode():
-            build_value(value_preset(task, preset), *dims).model(x, t)
-            assert not calls, f"{task} {preset}: the value network took the short kernels"
+            value = build_value(value_preset(task, preset), *dims).model
+            value_output = value(x, t)
+            assert bool(calls) == (horizon < 32), f"{task} {preset}: the value network (horizon {horizon})"
+            assert torch.equal(value_output, set_short_sequence_lengths(value, 0, 0)(x, t)) == (horizon >= 32)
+            calls.clear()
             model = build_diffusion(config, *dims).model
             output = model(x, t)
             without = set_short_sequence_lengths(copy.deepcopy(model), 0, 0)(x, t)
