@@ -188,7 +188,8 @@ def short_sequence_conv1d(
 
 class ShortSequenceConv1d(nn.Conv1d):
     """``nn.Conv1d`` (same weights and state-dict keys) that runs as :func:`short_sequence_conv1d` on sequences of at
-    most ``short_max_length`` steps (0, the default, never; :class:`TemporalUnet` sets it), unless ``reference``."""
+    most ``short_max_length`` steps (0, the default, never; :func:`set_short_sequence_lengths` sets it), unless
+    ``reference``."""
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
