@@ -24,6 +24,7 @@ the speed-up over ``reference`` and the largest difference of its output from th
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -37,7 +38,6 @@ from rediffuser.diffusion.factory import build_diffusion, build_value
 from rediffuser.diffusion.networks import set_conv_algorithm, set_short_sequence_lengths, use_reference_kernels
 from rediffuser.hardware import machine
 from rediffuser.presets import diffuser_preset, task_dims, value_preset
-from rediffuser.training.trainer import make_adam
 
 ROWS = 640  # 10 episodes x 64 candidates
 BATCH = {"quick": 128, "paper": 32}
@@ -49,6 +49,23 @@ def configure(model: torch.nn.Module, path: str, conv: str) -> None:
     use_reference_kernels(model, path == "reference")
     set_conv_algorithm(model, "direct" if path == "reference" else conv)
     set_short_sequence_lengths(model, *((0, 0) if path == "no-short" else ()))
+
+
+def inference_calls(
+    model: torch.nn.Module, conv: str, outputs: dict[str, torch.Tensor], *inputs: torch.Tensor
+) -> dict[str, Callable[[], None]]:
+    """One timed callable per path of :data:`PATHS`: ``model(*inputs)`` under ``inference_mode`` on that path,
+    its output kept in ``outputs[path]`` (to check against the reference's)."""
+
+    def call(path: str) -> Callable[[], None]:
+        def run() -> None:
+            configure(model, path, conv)
+            with torch.inference_mode():
+                outputs[path] = model(*inputs)
+
+        return run
+
+    return {path: call(path) for path in PATHS}
 
 
 def diffusion_of(preset: str) -> tuple[torch.nn.Module, DiffuserConfig]:
@@ -63,16 +80,7 @@ def denoiser_row(preset: str, repeats: int, compiled: bool) -> dict:
     x = torch.randn(ROWS, config.diffusion.horizon, sum(task_dims("halfcheetah")))
     t = torch.full((ROWS,), config.diffusion.n_diffusion_steps // 2)
     outputs: dict[str, torch.Tensor] = {}
-
-    def call(path: str) -> Callable[[], None]:
-        def run() -> None:
-            configure(model, path, "auto")
-            with torch.inference_mode():
-                outputs[path] = model(x, t)
-
-        return run
-
-    paths = {path: call(path) for path in PATHS}
+    paths = inference_calls(model, "auto", outputs, x, t)
     compile_seconds = None
     if compiled:
         configure(model, "short", "auto")
@@ -97,7 +105,6 @@ def denoiser_row(preset: str, repeats: int, compiled: bool) -> dict:
 def training_row(preset: str, repeats: int) -> dict:
     diffusion, config = diffusion_of(preset)
     diffusion.train()
-    adam = make_adam(diffusion.parameters(), config.train.learning_rate, torch.device("cpu"))
     batch = BATCH[preset]
     obs_dim, act_dim = task_dims("halfcheetah")
     x0 = torch.randn(batch, config.diffusion.horizon, obs_dim + act_dim)
@@ -108,7 +115,7 @@ def training_row(preset: str, repeats: int) -> dict:
         def run() -> None:
             configure(diffusion.model, path, "direct")
             loss = diffusion.loss(x0, conditions, torch.Generator().manual_seed(0))
-            adam.zero_grad()
+            diffusion.zero_grad()
             loss.backward()
             outputs[path] = loss.detach()
             # no optimizer step: every path must see the same weights (Adam's cost is the same for all)
@@ -132,14 +139,6 @@ def value_row(preset: str, repeats: int) -> dict:
     xb, tb, target = x[:batch], torch.arange(batch) % config.diffusion.n_diffusion_steps, torch.randn(batch, 1)
     outputs: dict[str, torch.Tensor] = {}
 
-    def call(path: str) -> Callable[[], None]:
-        def run() -> None:
-            configure(network, path, "direct")
-            with torch.inference_mode():
-                outputs[path] = network(x, t)
-
-        return run
-
     def step(path: str) -> Callable[[], None]:
         def run() -> None:
             configure(network, path, "direct")
@@ -150,7 +149,8 @@ def value_row(preset: str, repeats: int) -> dict:
 
         return run
 
-    row = {f"call_{ROWS}_rows": rows_of(round_robin({p: call(p) for p in PATHS}, repeats), outputs)}
+    calls = inference_calls(network, "direct", outputs, x, t)
+    row = {f"call_{ROWS}_rows": rows_of(round_robin(calls, repeats), outputs)}
     row["training_step"] = rows_of(round_robin({p: step(p) for p in PATHS}, repeats), outputs)
     return row
 
@@ -194,7 +194,7 @@ def main() -> None:
     write_result(
         args.out,
         {
-            "command": "python benchmarks/short_horizon.py --threads 1",
+            "command": " ".join(["python", *sys.argv]),
             "machine": machine(),
             "threads": args.threads,
             "results": results,

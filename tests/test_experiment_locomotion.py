@@ -179,3 +179,24 @@ def test_the_quick_experiment_plans_with_the_shipped_models_that_match_its_prese
     assert shipped_if_preset(own, diffuser, "hopper-medium-quick-diffuser") == own
     quick = experiment_preset("quick")
     assert (quick.guide_scale, quick.conv, quick.compile) == (0.0, "auto", False)  # ranked by value, Winograd
+
+
+def test_a_seed_records_the_short_kernels_of_a_halfcheetah_diffuser():
+    """Seeds record ``short_kernels`` when the Diffuser's U-Net takes them (HalfCheetah's H 4, the quick preset), not
+    when its reference numerics are switched on, and never for a horizon-32 Diffuser."""
+    from types import SimpleNamespace
+
+    from rediffuser.diffusion.factory import build_diffusion
+    from rediffuser.diffusion.networks import use_reference_kernels
+    from rediffuser.experiments.locomotion import _takes_short_kernels
+    from rediffuser.presets import diffuser_preset, task_dims
+
+    def models_of(task: str) -> SimpleNamespace:
+        diffusion = build_diffusion(diffuser_preset(task, "quick"), *task_dims(task))
+        return SimpleNamespace(diffuser=SimpleNamespace(diffusion=diffusion))
+
+    cheetah = models_of("halfcheetah")
+    assert _takes_short_kernels(cheetah)
+    use_reference_kernels(cheetah.diffuser.diffusion.model, True)
+    assert not _takes_short_kernels(cheetah)
+    assert not _takes_short_kernels(models_of("hopper"))

@@ -50,7 +50,7 @@ def test_tiny_experiment_writes_tables_figures_and_resumes(tmp_path, capsys, mon
 
 
 def test_a_confidence_model_of_other_settings_is_retrained(tmp_path, monkeypatch):
-    import rediffuser.experiments.maze2d as experiment
+    import rediffuser.experiments._resume as resume
 
     out, runs = tmp_path / "results", tmp_path / "runs"
     argv = ["experiment", "maze2d", "--preset", "tiny", "--out", str(out), "--runs", str(runs), "--no-progress",
@@ -61,8 +61,8 @@ def test_a_confidence_model_of_other_settings_is_retrained(tmp_path, monkeypatch
     meta["config"]["train"] = {**meta["config"]["train"], "epochs": 999}
     meta_path.write_text(json.dumps(meta))
     trained = []
-    original = experiment.train_confidence
-    monkeypatch.setattr(experiment, "train_confidence", lambda *a, **k: trained.append(1) or original(*a, **k))
+    original = resume.train_confidence
+    monkeypatch.setattr(resume, "train_confidence", lambda *a, **k: trained.append(1) or original(*a, **k))
     main(argv)
     assert trained == [1]
 

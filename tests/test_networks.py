@@ -177,11 +177,30 @@ def test_short_sequence_transposed_conv_is_the_transposed_convolution(
     torch.testing.assert_close(short, direct, atol=1e-12, rtol=0)
     cotangent = torch.randn_like(direct)
     for a, b in zip(
-        torch.autograd.grad(short, (x, conv.weight), cotangent),
-        torch.autograd.grad(direct, (x, conv.weight), cotangent),
+        torch.autograd.grad(short, (x, conv.weight, conv.bias), cotangent),
+        torch.autograd.grad(direct, (x, conv.weight, conv.bias), cotangent),
         strict=True,
     ):
         torch.testing.assert_close(a, b, atol=1e-12, rtol=0)
+
+
+@pytest.mark.parametrize(
+    ("conv", "length", "message"),
+    [
+        (lambda: ShortSequenceConv1d(4, 4, 5), 2, "Kernel size can't be greater than actual input size"),
+        (lambda: ShortSequenceConv1d(4, 4, 3, padding=1), 0, "Kernel size can't be greater than actual input size"),
+        (lambda: ShortSequenceConvTranspose1d(4, 4, 1, padding=1), 1, "Output size is too small"),
+    ],
+    ids=["kernel-longer-than-input", "empty-sequence", "transposed-empty-output"],
+)
+def test_impossible_short_convolutions_fail_as_pytorch_does(conv, length, message, monkeypatch):
+    """Shapes that PyTorch's convolutions refuse take PyTorch's path and its error, never a short-path result."""
+    layer = conv()
+    layer.short_max_length = 4
+    calls = _count_short_calls(monkeypatch)
+    with pytest.raises(RuntimeError, match=message):
+        layer(torch.randn(2, 4, length))
+    assert calls == []
 
 
 def _count_short_attention_calls(monkeypatch) -> list[int]:
@@ -268,6 +287,14 @@ def test_halfcheetah_unet_with_short_kernels_is_the_reference_function(monkeypat
     torch.testing.assert_close(fast_grad, reference_grad, atol=1e-9, rtol=0)
 
 
+def _assert_same_unless_short(output: torch.Tensor, without: torch.Tensor, horizon: int) -> None:
+    """Bit for bit where the short kernels do not apply (horizon >= 32), float32 rounding apart where they do."""
+    if horizon >= 32:
+        assert torch.equal(output, without)
+    else:
+        torch.testing.assert_close(output, without, atol=1e-4, rtol=1e-4)
+
+
 @pytest.mark.parametrize("task", TASKS)
 def test_only_short_horizon_denoisers_take_the_short_kernels(task, monkeypatch):
     """Maze2D, hopper, walker2d and KUKA models (horizon >= 32, no attention) and their value networks run exactly as
@@ -285,14 +312,14 @@ def test_only_short_horizon_denoisers_take_the_short_kernels(task, monkeypatch):
             value = build_value(value_preset(task, preset), *dims).model
             value_output = value(x, t)
             assert bool(calls) == (horizon < 32), f"{task} {preset}: the value network (horizon {horizon})"
-            assert torch.equal(value_output, set_short_sequence_lengths(value, 0, 0)(x, t)) == (horizon >= 32)
+            _assert_same_unless_short(value_output, set_short_sequence_lengths(value, 0, 0)(x, t), horizon)
             calls.clear()
             model = build_diffusion(config, *dims).model
             output = model(x, t)
             without = set_short_sequence_lengths(copy.deepcopy(model), 0, 0)(x, t)
         assert bool(calls) == (horizon < 32), f"{task} {preset} (horizon {horizon})"
         assert bool(attention_calls) == (horizon < 32 and config.model.attention)
-        assert torch.equal(output, without) == (horizon >= 32)  # bit for bit where the short kernels do not apply
+        _assert_same_unless_short(output, without, horizon)
         calls.clear()
         attention_calls.clear()
 

@@ -23,8 +23,8 @@ projections: :data:`SHORT_ATTENTION_MAX_LENGTH`) runs as one matrix product with
 (:func:`short_sequence_conv1d`), and :class:`LinearAttention` on at most :data:`SHORT_ATTENTION_MAX_LENGTH` steps
 contracts in the order that is cheap there. Same functions up to float32 rounding (tested in float64), in training
 too. Which models this reaches follows from their shapes, not their task: a U-Net whose innermost level has at
-most 2 steps, or with attention on at most 4, and a value network where the U-Net of its shape would (of the
-presets only HalfCheetah's). :func:`use_reference_kernels` switches all of this off.
+most 2 steps, or with attention on at most 4, and a value network whose innermost level has at most 2 steps (of
+the presets only HalfCheetah's). :func:`use_reference_kernels` switches all of this off.
 """
 
 from __future__ import annotations
@@ -200,11 +200,12 @@ class ShortSequenceConv1d(nn.Conv1d):
         return (
             not self.reference
             and x.dim() == 3
-            and x.shape[-1] <= self.short_max_length
+            and 1 <= x.shape[-1] <= self.short_max_length
             and self.groups == 1
             and self.dilation == (1,)
             and self.padding_mode == "zeros"
             and isinstance(self.padding, tuple)
+            and x.shape[-1] + 2 * self.padding[0] >= self.kernel_size[0]  # else nn.Conv1d's own error
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -222,15 +223,20 @@ class ShortSequenceConvTranspose1d(nn.ConvTranspose1d):
         self.short_max_length = 0
         self.reference = False
 
-    def forward(self, x: torch.Tensor, output_size: list[int] | None = None) -> torch.Tensor:
-        if (
+    def _short_applies(self, x: torch.Tensor, output_size: list[int] | None) -> bool:
+        return (
             not self.reference
             and output_size is None
             and x.dim() == 3
-            and x.shape[-1] <= self.short_max_length
+            and 1 <= x.shape[-1] <= self.short_max_length
             and self.groups == 1
             and self.dilation == (1,)
-        ):
+            # an output of at least one step, else nn.ConvTranspose1d's own error
+            and (x.shape[-1] - 1) * self.stride[0] + self.kernel_size[0] + self.output_padding[0] > 2 * self.padding[0]
+        )
+
+    def forward(self, x: torch.Tensor, output_size: list[int] | None = None) -> torch.Tensor:
+        if self._short_applies(x, output_size):
             return short_sequence_conv1d(
                 x, self.weight, self.bias, self.stride[0], self.padding[0], True, self.output_padding[0]
             )
@@ -366,13 +372,11 @@ class TemporalConv(ShortSequenceConv1d):
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if self._short_applies(x):
-            return short_sequence_conv1d(x, self.weight, self.bias, 1, self.padding[0])
-        if self._winograd_applies(x):
+        if not self._short_applies(x) and self._winograd_applies(x):
             if torch.compiler.is_compiling():  # one opaque node: the graph stays whole around it
                 return torch.ops.rediffuser.winograd_conv1d(x, self.weight, self.bias)
             return winograd_conv1d(x, self.weight, self.bias, cached_winograd_weights(self.weight))
-        return nn.Conv1d.forward(self, x)
+        return super().forward(x)  # the short-sequence GEMM where it applies, else PyTorch's convolution
 
 
 @torch.library.custom_op("rediffuser::winograd_conv1d", mutates_args=())
@@ -614,9 +618,10 @@ class ValueNetwork(nn.Module):
     """Value of a noisy trajectory: the U-Net's down path, two width-halving blocks, then an MLP on [flat, t].
 
     The flattened size is computed from the real shapes (the reference computes it wrongly for long horizons).
-    It takes the short-sequence kernels exactly where the U-Net of its horizon and ``dim_mults`` does (innermost
-    level of at most :data:`SHORT_CONV_MAX_LENGTH` steps: HalfCheetah's H 4, not the H 32 tasks, whose value
-    networks run as before bit for bit): a HalfCheetah value training step 1.5x, a 640-row call 2.1x on an AVX2 core.
+    It takes the short-sequence kernels where its innermost level has at most :data:`SHORT_CONV_MAX_LENGTH` steps
+    (HalfCheetah's H 4; not the H 32 tasks, whose value networks run as before bit for bit): a HalfCheetah value
+    training step 2.0x (quick width) / 1.8x (paper), a 640-row call 3.0x / 4.7x on an AVX2 core
+    (``benchmarks/results/short_horizon.json``).
     """
 
     def __init__(

@@ -100,8 +100,9 @@ def ensure_confidence(
     name: str, decisions: DecisionSet, preset: str, folder: Path, device: torch.device, progress: bool
 ) -> None:
     """Train the confidence model on ``decisions`` in ``folder`` unless a finished run of the same decisions and
-    preset is there, weights included (a run of other settings there is the experiment's own: it is replaced; a
-    meta without its weights is trained again, deterministically, in place)."""
+    preset is there, weights included; an unfinished one resumes. A run of other settings there is the experiment's
+    own: it is replaced; so is a meta without its weights (``wip/`` may keep a large model's meta only), trained
+    again from the decisions (on the same CPU kind and thread count: the same weights)."""
     meta_path = folder / CHECKPOINT_DIR / "meta.json"
     stored = json.loads(meta_path.read_text()) if meta_path.exists() else {}
     trained_on = stored.get("info", {}).get("decisions", {})
@@ -109,14 +110,16 @@ def ensure_confidence(
     same = trained_on.get("fingerprint") == decisions.fingerprint() and same_run_setting(
         stored.get("config"), json.loads(json.dumps(to_dict(wanted)))
     )
-    weights = (folder / CHECKPOINT_DIR / "weights.safetensors").exists()  # wip/ may keep a large model's meta only
+    weights = (folder / CHECKPOINT_DIR / "weights.safetensors").exists()
     if same and weights and stored.get("step") in (None, stored.get("train_steps")):
         return
-    if not same or not weights:  # a run of other settings there is the experiment's own: start it afresh
+    if same and weights:
+        log(f"[{name}] resuming the confidence model in {folder}")
+    else:  # other settings, or a meta without weights: start afresh
         if is_writer() and folder.exists():
             shutil.rmtree(folder)
         sync(f"removing {folder}")
-    log(f"[{name}] training the confidence model in {folder}")
+        log(f"[{name}] training the confidence model in {folder}")
     train_confidence(decisions, wanted, folder, device, progress)
 
 

@@ -522,11 +522,7 @@ def table_markdown(summary: dict[str, Any], preset: str, config: LocomotionExper
             f"{cell(entry['rediffuser'])} | {paper} | "
             f"{entry['diffuser']['ms_per_decision']:.0f} / {entry['rediffuser']['ms_per_decision']:.0f}"
             + (f" ({compiled} of {seeds} seeds compiled)" if compiled else "")
-            + (
-                f" ({short} of {seeds} seeds on the short kernels)"
-                if (short := entry.get("short_kernel_seeds"))
-                else ""
-            )
+            + (f" ({short} of {seeds} seeds on the short kernels)" if short else "")
             + " |"
         )
     return "\n".join(lines) + "\n"

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -31,7 +30,7 @@ import numpy as np
 import torch
 
 from rediffuser._io import atomic_path
-from rediffuser.confidence import DecisionSet, collect_decisions, confidence_preset, train_confidence
+from rediffuser.confidence import DecisionSet, collect_decisions
 from rediffuser.confidence.identity import diffuser_identity
 from rediffuser.config import apply_overrides, doc, to_dict
 from rediffuser.data.hdf5 import load_d4rl
@@ -44,7 +43,7 @@ from rediffuser.evaluation.harness import episode_shard, gather_shards
 from rediffuser.evaluation.loading import build_planner
 from rediffuser.evaluation.maze2d import execute_plans, goal_states, make_episodes
 from rediffuser.evaluation.results import paired_gain, summarize_seeds
-from rediffuser.experiments._ranks import is_writer, log, sync
+from rediffuser.experiments._ranks import is_writer, log
 from rediffuser.experiments._resume import (
     PRECISION_DOC,
     ensure_decisions,
@@ -54,6 +53,7 @@ from rediffuser.experiments._resume import (
     with_precision,
     write_summary,
 )
+from rediffuser.experiments._resume import ensure_confidence as ensure_confidence_run
 from rediffuser.planning.base import Plan
 from rediffuser.planning.diffuser import DiffuserPlanner
 from rediffuser.planning.fallback import ConfidenceFallback
@@ -198,21 +198,7 @@ def ensure_confidence(
         f"{wanted} historical decisions",
     )  # fmt: skip
     confidence_dir = runs / f"maze2d-{maze}-{preset}-confidence"
-    meta_path = confidence_dir / CHECKPOINT_DIR / "meta.json"
-    stored = json.loads(meta_path.read_text()) if meta_path.exists() else {}
-    trained_on = stored.get("info", {}).get("decisions", {})
-    wanted_config = json.loads(json.dumps(to_dict(confidence_preset(config.confidence_preset))))
-    finished = stored.get("step") is None or stored.get("step") == stored.get("train_steps")
-    same_settings = same_run_setting(stored.get("config"), wanted_config)
-    if trained_on.get("fingerprint") != decisions.fingerprint() or not same_settings:
-        if is_writer() and confidence_dir.exists():  # the experiment's own run of other settings: start afresh
-            shutil.rmtree(confidence_dir)
-        sync(f"removing {confidence_dir}")
-        log(f"[{maze}] training the confidence model in {confidence_dir}")
-        train_confidence(decisions, confidence_preset(config.confidence_preset), confidence_dir, device, progress)
-    elif not finished:
-        log(f"[{maze}] resuming the confidence model in {confidence_dir}")
-        train_confidence(decisions, confidence_preset(config.confidence_preset), confidence_dir, device, progress)
+    ensure_confidence_run(maze, decisions, config.confidence_preset, confidence_dir, device, progress)
     planner = load_rediffuser_planner(
         _diffuser_planner(diffuser_dir, maze, config, device),
         confidence_dir / CHECKPOINT_DIR,
