@@ -523,6 +523,11 @@ def _short_linear_attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -
     return v @ (weights @ q)  # [B, h, e, n] @ ([B, h, n, d] @ [B, h, d, n])
 
 
+def innermost_length(horizon: int, dim_mults: tuple[int, ...]) -> int:
+    """Steps at a U-Net's innermost level: ``horizon`` halved at every level but the last."""
+    return horizon // 2 ** (len(dim_mults) - 1)
+
+
 def check_horizon(horizon: int, dim_mults: tuple[int, ...]) -> None:
     """Raise a clear error unless ``horizon`` is divisible by ``2 ** (len(dim_mults) - 1)``."""
     factor = 2 ** (len(dim_mults) - 1)
@@ -590,7 +595,7 @@ class TemporalUnet(nn.Module):
     def takes_short_kernels(self, horizon: int) -> bool:
         """Whether a call on ``horizon`` steps runs any layer (its innermost level first) on the short-sequence
         kernels (see :func:`set_short_sequence_lengths`): float rounding differs from the oneDNN path there."""
-        innermost = horizon // 2 ** (len(self.dim_mults) - 1)
+        innermost = innermost_length(horizon, self.dim_mults)
         lengths = [
             m.short_max_length
             for m in self.modules()
@@ -651,7 +656,7 @@ class ValueNetwork(nn.Module):
         flat = (mid // 4) * length
         self.horizon = horizon
         self.head = nn.Sequential(nn.Linear(flat + dim, flat // 2), Mish(), nn.Linear(flat // 2, 1))
-        if horizon // 2 ** (len(dim_mults) - 1) <= SHORT_CONV_MAX_LENGTH:  # as the U-Net of this shape
+        if innermost_length(horizon, dim_mults) <= SHORT_CONV_MAX_LENGTH:  # as the U-Net of this shape
             set_short_sequence_lengths(self)
 
     def forward(self, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:

@@ -19,7 +19,7 @@ from rediffuser.errors import ConfigError
 from rediffuser.experiments._ranks import is_writer, log, sync
 from rediffuser.hardware import machine
 from rediffuser.outputs import EXPERIMENT, claim_output
-from rediffuser.training.checkpoint import CHECKPOINT_DIR, load_checkpoint
+from rediffuser.training.checkpoint import CHECKPOINT_DIR, WEIGHTS_FILE, load_checkpoint
 from rediffuser.training.trainer import same_run_setting
 
 
@@ -110,7 +110,7 @@ def ensure_confidence(
     same = trained_on.get("fingerprint") == decisions.fingerprint() and same_run_setting(
         stored.get("config"), json.loads(json.dumps(to_dict(wanted)))
     )
-    weights = (folder / CHECKPOINT_DIR / "weights.safetensors").exists()
+    weights = (folder / CHECKPOINT_DIR / WEIGHTS_FILE).exists()
     if same and weights and stored.get("step") in (None, stored.get("train_steps")):
         return
     if same and weights:

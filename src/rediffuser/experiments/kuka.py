@@ -55,7 +55,7 @@ from rediffuser.planning.diffuser import DiffuserPlanner
 from rediffuser.planning.options import PlannerOptions
 from rediffuser.planning.rediffuser import ReDiffuserPlanner, load_rediffuser_planner
 from rediffuser.tasks import get_task
-from rediffuser.training.checkpoint import CHECKPOINT_DIR, load_checkpoint
+from rediffuser.training.checkpoint import CHECKPOINT_DIR, WEIGHTS_FILE, load_checkpoint
 from rediffuser.training.runs import prepare_diffuser_run
 
 ENV = "kuka-stacking-v0"
@@ -175,7 +175,7 @@ def seed_settings(config: KukaExperimentConfig, models: KukaModels) -> dict[str,
     settings = with_precision(settings, models.diffuser.precision)
     settings["decisions"] = models.decisions.fingerprint()
     for role, folder in (("diffuser", models.diffuser_dir / CHECKPOINT_DIR), ("confidence", models.confidence_dir)):
-        settings[role] = hashlib.sha256((folder / "weights.safetensors").read_bytes()).hexdigest()[:16]
+        settings[role] = hashlib.sha256((folder / WEIGHTS_FILE).read_bytes()).hexdigest()[:16]
     return json.loads(json.dumps(settings))
 
 

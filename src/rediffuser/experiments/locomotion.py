@@ -63,6 +63,7 @@ from rediffuser.tasks import Task, dataset_level, task_of_dataset
 from rediffuser.tasks.locomotion import ENVIRONMENTS, LEVELS
 from rediffuser.training.checkpoint import (
     CHECKPOINT_DIR,
+    WEIGHTS_FILE,
     load_checkpoint,
     require_same_data,
     resolve_checkpoint_dir,
@@ -326,7 +327,7 @@ def seed_settings(config: LocomotionExperimentConfig, models: DatasetModels) -> 
 
 def weights_digest(folder: Path) -> str:
     """SHA-256 of a checkpoint's weights (a run folder or a checkpoint folder)."""
-    return hashlib.sha256((resolve_checkpoint_dir(folder) / "weights.safetensors").read_bytes()).hexdigest()
+    return hashlib.sha256((resolve_checkpoint_dir(folder) / WEIGHTS_FILE).read_bytes()).hexdigest()
 
 
 def paired_planners(models: DatasetModels) -> dict[str, ReDiffuserPlanner]:

@@ -63,7 +63,7 @@ from rediffuser.presets import diffuser_preset
 from rediffuser.randomness import EpisodeStreams, StreamView
 from rediffuser.tasks import get_task
 from rediffuser.tasks.maze2d import MAZES
-from rediffuser.training.checkpoint import CHECKPOINT_DIR, load_checkpoint
+from rediffuser.training.checkpoint import CHECKPOINT_DIR, WEIGHTS_FILE, load_checkpoint
 from rediffuser.training.runs import load_diffusion_model, prepare_diffuser_run
 from rediffuser.training.trainer import same_run_setting
 
@@ -235,7 +235,7 @@ def seed_settings(config: Maze2DExperimentConfig, models: MazeModels) -> dict[st
     settings: dict[str, Any] = {key: getattr(config, key) for key in keys}
     settings = with_precision(settings, models.rediffuser.diffuser.precision)
     settings["decisions"] = models.decisions.fingerprint()
-    weights = (models.confidence_dir / "weights.safetensors").read_bytes()
+    weights = (models.confidence_dir / WEIGHTS_FILE).read_bytes()
     settings["confidence"] = hashlib.sha256(weights).hexdigest()[:16]
     return json.loads(json.dumps(settings))
 

@@ -35,6 +35,7 @@ from rediffuser.errors import CheckpointError
 FORMAT = "rediffuser-checkpoint"
 FORMAT_VERSION = 1
 CHECKPOINT_DIR = "checkpoint"
+WEIGHTS_FILE = "weights.safetensors"
 
 
 def git_commit() -> str | None:
@@ -99,7 +100,7 @@ def save_checkpoint(
     }
     tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".tmp", dir=folder.parent))
     try:
-        save_file({k: v.detach().contiguous().cpu() for k, v in weights.items()}, str(tmp / "weights.safetensors"))
+        save_file({k: v.detach().contiguous().cpu() for k, v in weights.items()}, str(tmp / WEIGHTS_FILE))
         write_json_atomic(tmp / "meta.json", meta)
         if trainer_tensors is not None:
             save_file({k: v.contiguous().cpu() for k, v in trainer_tensors.items()}, str(tmp / "trainer.safetensors"))
@@ -151,7 +152,7 @@ def load_checkpoint(path: str | os.PathLike[str], with_trainer: bool = False) ->
     except (OSError, json.JSONDecodeError) as error:
         raise CheckpointError(f"{folder / 'meta.json'} is unreadable ({error}); the checkpoint is corrupt") from None
     validate_meta(meta, folder)
-    weights = _load_tensors(folder / "weights.safetensors")
+    weights = _load_tensors(folder / WEIGHTS_FILE)
     checkpoint = Checkpoint(path=folder, meta=meta, weights=weights)
     if with_trainer and (folder / "trainer.safetensors").exists():
         checkpoint.trainer_tensors = _load_tensors(folder / "trainer.safetensors")
