@@ -108,7 +108,7 @@ def test_user_errors_are_one_line_and_exit_2(tmp_path, dataset, capsys, args, me
 def test_unknown_task_name_in_the_dataset_is_explained(tmp_path, capsys):
     path = save_d4rl(tmp_path / "mystery.hdf5", locomotion_like())
     assert _exit_code(["train", "diffuser", "--dataset", str(path)]) == 2
-    assert "pass --task" in capsys.readouterr().err
+    assert "for a file with --task one of" in capsys.readouterr().err
 
 
 def test_console_script_help_lists_every_option():

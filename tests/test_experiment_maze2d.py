@@ -71,3 +71,22 @@ def test_bad_experiment_options(tmp_path, capsys):
     with pytest.raises(SystemExit) as info:
         main(["experiment", "maze2d", "--preset", "tiny", "--mazes", "moon", "--out", str(tmp_path)])
     assert info.value.code == 2 and "unknown maze 'moon'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["maze2d", "--episodes", "0"], "--episodes must be at least 1, got 0"),
+        (["maze2d", "--sampler", "euler"], "unknown sampler 'euler'"),
+        (["locomotion", "--datasets", "hopper-medium-v2", "--candidates", "0"], "--candidates must be at least 1"),
+        (["locomotion", "--datasets", "hopper-medium-v2", "--sampling-steps", "0"], "--sampling-steps must be at"),
+        (["kuka", "--decisions", "0"], "--decisions must be at least 1, got 0"),
+    ],
+)
+def test_impossible_experiment_settings_are_refused_before_any_training(tmp_path, capsys, argv, message):
+    out, runs = tmp_path / "results", tmp_path / "runs"
+    with pytest.raises(SystemExit) as info:
+        main(["experiment", *argv, "--preset", "tiny", "--out", str(out), "--runs", str(runs), "--no-progress"])
+    err = capsys.readouterr().err.strip()
+    assert info.value.code == 2 and message in err and len(err.splitlines()) == 1
+    assert not out.exists() and not runs.exists()  # nothing trained, nothing written

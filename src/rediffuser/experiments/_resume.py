@@ -19,12 +19,43 @@ from rediffuser.errors import ConfigError
 from rediffuser.experiments._ranks import is_writer, log, sync
 from rediffuser.hardware import machine
 from rediffuser.outputs import EXPERIMENT, claim_output
+from rediffuser.planning.options import PlannerOptions
 from rediffuser.training.checkpoint import CHECKPOINT_DIR, WEIGHTS_FILE, load_checkpoint
 from rediffuser.training.trainer import same_run_setting
 
+COUNTS = ("episodes", "candidates", "decisions", "keep", "max_episode_steps", "top_k", "samples_per_horizon",
+          "samples_per_condition", "dataset_size")  # fmt: skip
+"""An experiment config's fields (those it has) that must be at least 1 where set."""
+
+
+def check_experiment_settings(config: Any) -> None:
+    """Refuse impossible seeds, counts, planner settings or confidence preset of an experiment ``config`` before any
+    model is trained: the experiment would otherwise meet them only after its models and decisions, hours later."""
+    seeds = tuple(config.seeds)
+    if not seeds or min(seeds) < 0 or len(set(seeds)) < len(seeds):
+        raise ConfigError(f"--seeds must be distinct integers >= 0, got {' '.join(map(str, seeds)) or 'none'}")
+    for name in COUNTS:
+        value = getattr(config, name, None)
+        if value is not None and value < 1:
+            raise ConfigError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
+    candidates = getattr(config, "candidates", None)
+    for name in ("keep", "top_k"):
+        value = getattr(config, name, None)
+        if candidates is not None and value is not None and value > candidates:
+            raise ConfigError(f"--{name.replace('_', '-')} {value} exceeds --candidates {candidates}; lower it")
+    PlannerOptions(
+        sampler=config.sampler,
+        steps=config.sampling_steps,
+        precision=config.precision,
+        conv=getattr(config, "conv", "direct"),
+    )
+    confidence_preset(config.confidence_preset)
+
 
 def open_experiment(out: Path, preset: str, config: Any) -> None:
-    """Check ``out`` may hold this experiment and mark it (``experiment.json``) as the experiment's output."""
+    """Check the settings (:func:`check_experiment_settings`) and that ``out`` may hold this experiment, then mark it
+    (``experiment.json``) as the experiment's output."""
+    check_experiment_settings(config)
     claim_output(out, EXPERIMENT, quiet=True)
     sync("checking the output folder")  # every rank checked it before rank 0 writes into it
     if is_writer() and not (out / "experiment.json").exists():

@@ -232,8 +232,8 @@ class Task:
         if (observation_dim, action_dim) != (self.observation_dim, self.action_dim):
             raise ConfigError(
                 f"{what} has {observation_dim}-wide observations and {action_dim}-wide actions, but {self.name} "
-                f"needs {self.observation_dim} and {self.action_dim}; use a dataset of this task or pass the right "
-                "--task"
+                f"needs {self.observation_dim} and {self.action_dim}; use data or a checkpoint made for {self.name} "
+                "(a dataset file whose name misleads takes `train ... --task`)"
             )
 
 
@@ -268,13 +268,17 @@ def get_task(name: str | Task) -> Task:
 
 
 def task_of_dataset(dataset: str | Path) -> Task:
-    """The task of a dataset name or file path (``maze2d-umaze-v1``, ``hopper_medium-v2.hdf5``, ...)."""
-    name = Path(str(dataset)).name.lower().replace("_", "-")
+    """The task of a dataset name, file path or scheme-prefixed id (``maze2d-umaze-v1``, ``hopper_medium-v2.hdf5``,
+    ``minari:mujoco/hopper/medium-v0``, ...)."""
+    text = str(dataset)
+    scheme = re.match(r"[a-z]+:(?![\\/])", text)  # ``minari:...``, not a drive letter ``C:\``
+    name = (text[scheme.end() :].replace("/", "-") if scheme else Path(text).name).lower().replace("_", "-")
     for task in _REGISTRY.values():
         if re.search(task.dataset_pattern, name):
             return task
     raise ConfigError(
-        f"cannot tell the task of dataset '{dataset}' from its name; pass --task with one of {', '.join(_REGISTRY)}"
+        f"cannot tell the task of dataset '{dataset}': its name holds no task's name; pass a dataset that "
+        f"`rediffuser data generate` names or a file, and for a file with --task one of {', '.join(_REGISTRY)}"
     )
 
 

@@ -150,7 +150,9 @@ def load_checkpoint(path: str | os.PathLike[str], with_trainer: bool = False) ->
     try:
         meta = json.loads((folder / "meta.json").read_text())
     except (OSError, json.JSONDecodeError) as error:
-        raise CheckpointError(f"{folder / 'meta.json'} is unreadable ({error}); the checkpoint is corrupt") from None
+        raise CheckpointError(
+            f"{folder / 'meta.json'} is unreadable ({error}); the checkpoint is corrupt: re-train or copy it again"
+        ) from None
     validate_meta(meta, folder)
     weights = _load_tensors(folder / WEIGHTS_FILE)
     checkpoint = Checkpoint(path=folder, meta=meta, weights=weights)
