@@ -9,7 +9,7 @@ import pytest
 
 from rediffuser.cli.experiment import with_changes
 from rediffuser.errors import CheckpointError, ConfigError
-from rediffuser.experiments.locomotion import experiment_preset, run_experiment
+from rediffuser.experiments.locomotion import experiment_preset, run_experiment, table3_totals, totals_row
 
 
 def test_tiny_locomotion_experiment_pairs_planners_and_resumes(tmp_path, monkeypatch, capsys):
@@ -43,6 +43,8 @@ def test_tiny_locomotion_experiment_pairs_planners_and_resumes(tmp_path, monkeyp
     kept = run_experiment("tiny", out, runs, "cpu", progress=False, bc_dir=None)
     assert list(kept) == ["hopper-medium-v2", "walker2d-medium-v2"] and kept["walker2d-medium-v2"] == earlier_row
     assert "| walker2d-medium-v2 | 2 x 2 |" in (out / "tables.md").read_text()
+    assert "| **average of 2** (Diffuser > BC on 0 of 0;" in (out / "tables.md").read_text()  # no BC rows here
+    assert json.loads((out / "summary.json").read_text())["totals"]["datasets"] == 2
     legacy = {k: v for k, v in earlier_row.items() if k != "config"}  # written before rows carried their config
     stored["summary"]["walker2d-medium-v2"] = legacy
     (out / "summary.json").write_text(json.dumps(stored))
@@ -200,3 +202,38 @@ def test_a_seed_records_the_short_kernels_of_a_halfcheetah_diffuser():
     use_reference_kernels(cheetah.diffuser.diffusion.model, True)
     assert not _takes_short_kernels(cheetah)
     assert not _takes_short_kernels(models_of("hopper"))
+
+
+def test_table3_totals_count_the_targets_over_the_datasets_held():
+    def row(diffuser, d_spread, rediffuser, r_spread, bc, published):
+        return {
+            "diffuser": {"mean": diffuser, "std_across_seeds": d_spread},
+            "rediffuser": {"mean": rediffuser, "std_across_seeds": r_spread},
+            "bc": {"mean": bc},
+            "published": published,
+        }
+
+    paper = {"bc": 50.0, "diffuser": 80.0, "rediffuser": 90.0}
+    summary = {
+        "a": row(60.0, 4.0, 70.0, 2.0, 50.0, paper),  # beats BC; ReDiffuser better, smaller spread
+        "b": row(30.0, 1.0, 30.0, 3.0, 40.0, {**paper, "bc": 30.0}),  # below BC; a tie counts as "at least"
+        "c": row(45.0, 2.0, 40.0, 2.0, 44.0, paper),  # beats BC; ReDiffuser worse, same spread (not smaller)
+    }
+    totals = table3_totals(summary)
+    assert totals["datasets"] == 3 and totals["datasets_with_bc"] == 3
+    assert totals["diffuser_mean"] == pytest.approx(45.0) and totals["rediffuser_mean"] == pytest.approx(140 / 3)
+    assert totals["bc_mean"] == pytest.approx(134 / 3)
+    assert totals["published"] == pytest.approx({"bc": 130 / 3, "diffuser": 80.0, "rediffuser": 90.0})
+    counts = ("diffuser_beats_bc", "rediffuser_at_least_diffuser", "rediffuser_smaller_spread")
+    assert [totals[k] for k in counts] == [2, 2, 1]
+    assert totals["diffuser_mean_spread"] == pytest.approx(7 / 3) and totals["rediffuser_mean_spread"] == pytest.approx(
+        7 / 3
+    )
+    assert totals_row(totals).startswith(
+        "| **average of 3** (Diffuser > BC on 2 of 3; ReDiffuser >= Diffuser on 2 of 3"
+    )
+    del summary["b"]["bc"]  # a dataset without BC: no BC average, the BC count over the others
+    totals = table3_totals(summary)
+    assert (
+        totals["bc_mean"] is None and totals["datasets_with_bc"] == 2 and "| - | - | 45.0 ± 2.3 |" in totals_row(totals)
+    )

@@ -62,9 +62,10 @@ def open_experiment(out: Path, preset: str, config: Any) -> None:
         write_json_atomic(out / "experiment.json", {"preset": preset, "config": config.__dict__})
 
 
-def write_summary(out: Path, preset: str, config: Any, summary: dict[str, Any]) -> None:
-    """``summary.json``: the preset, config, summary and the machine it was measured on (its timings' CPU)."""
-    payload = {"preset": preset, "config": config.__dict__, "summary": summary, "machine": machine()}
+def write_summary(out: Path, preset: str, config: Any, summary: dict[str, Any], **extra: Any) -> None:
+    """``summary.json``: the preset, config, summary, any ``extra`` sections (e.g. the locomotion ``totals``) and
+    the machine it was measured on (its timings' CPU)."""
+    payload = {"preset": preset, "config": config.__dict__, "summary": summary, **extra, "machine": machine()}
     write_json_atomic(out / "summary.json", payload)
 
 

@@ -458,6 +458,43 @@ def summarize(results: list[dict[str, Any]], bc_dir: Path | None = None) -> dict
     return summary
 
 
+def table3_totals(summary: dict[str, Any]) -> dict[str, Any]:
+    """Table 3's bottom line over the datasets that ``summary`` holds: the average score of each planner (and of BC
+    and the published columns over the same datasets), how many datasets the Diffuser beats BC on, on how many
+    ReDiffuser scores at least the Diffuser and has the smaller spread across seeds (the paper's reliability claim),
+    and the average spreads."""
+    names = list(summary)
+    with_bc = [n for n in names if "bc" in summary[n]]
+
+    def average(values: list[float]) -> float | None:
+        return float(np.mean(values)) if values else None
+
+    def spread(name: str, label: str) -> float:
+        return summary[name][label]["std_across_seeds"]
+
+    published = {
+        label: average([summary[n]["published"][label] for n in names])
+        if all(label in summary[n]["published"] for n in names)
+        else None
+        for label in ("bc", "diffuser", "rediffuser")
+    }
+    return {
+        "datasets": len(names),
+        "diffuser_mean": average([summary[n]["diffuser"]["mean"] for n in names]),
+        "rediffuser_mean": average([summary[n]["rediffuser"]["mean"] for n in names]),
+        "bc_mean": average([summary[n]["bc"]["mean"] for n in with_bc]) if len(with_bc) == len(names) else None,
+        "published": published,
+        "diffuser_beats_bc": sum(summary[n]["diffuser"]["mean"] > summary[n]["bc"]["mean"] for n in with_bc),
+        "datasets_with_bc": len(with_bc),
+        "rediffuser_at_least_diffuser": sum(
+            summary[n]["rediffuser"]["mean"] >= summary[n]["diffuser"]["mean"] for n in names
+        ),
+        "rediffuser_smaller_spread": sum(spread(n, "rediffuser") < spread(n, "diffuser") for n in names),
+        "diffuser_mean_spread": average([spread(n, "diffuser") for n in names]),
+        "rediffuser_mean_spread": average([spread(n, "rediffuser") for n in names]),
+    }
+
+
 def was_compiled(result: dict[str, Any]) -> bool:
     """Whether a stored seed planned compiled: its ``compiled`` flag, or ``compile`` in the settings of a seed
     stored before that flag."""
@@ -526,7 +563,26 @@ def table_markdown(summary: dict[str, Any], preset: str, config: LocomotionExper
             + (f" ({short} of {seeds} seeds on the short kernels)" if short else "")
             + " |"
         )
+    if len(summary) > 1:
+        lines.append(totals_row(table3_totals(summary)))
     return "\n".join(lines) + "\n"
+
+
+def totals_row(totals: dict[str, Any]) -> str:
+    """The bottom row of Table 3: averages over the datasets, and the counts that the issue's targets name."""
+
+    def number(value: float | None) -> str:
+        return "-" if value is None else f"{value:.1f}"
+
+    n = totals["datasets"]
+    paper = " / ".join(number(totals["published"][k]) for k in ("bc", "diffuser", "rediffuser"))
+    return (
+        f"| **average of {n}** (Diffuser > BC on {totals['diffuser_beats_bc']} of {totals['datasets_with_bc']}; "
+        f"ReDiffuser >= Diffuser on {totals['rediffuser_at_least_diffuser']} of {n}, smaller spread on "
+        f"{totals['rediffuser_smaller_spread']} of {n}) | - | {number(totals['bc_mean'])} | "
+        f"{number(totals['diffuser_mean'])} ± {number(totals['diffuser_mean_spread'])} | "
+        f"{number(totals['rediffuser_mean'])} ± {number(totals['rediffuser_mean_spread'])} | {paper} | - |"
+    )
 
 
 def run_experiment(
@@ -570,7 +626,7 @@ def run_experiment(
     summary = with_earlier_datasets(summarize(results, bc_dir), out, preset, config)
     if not is_writer():
         return summary
-    write_summary(out, preset, config, summary)
+    write_summary(out, preset, config, summary, totals=table3_totals(summary))
     with atomic_path(out / "tables.md") as tmp:
         tmp.write_text(table_markdown(summary, preset, config))
     plot_table3(summary, out / "table3.png")
