@@ -232,6 +232,10 @@ def test_table3_totals_count_the_targets_over_the_datasets_held():
     assert totals_row(totals).startswith(
         "| **average of 3** (Diffuser > BC on 2 of 3; ReDiffuser >= Diffuser on 2 of 3"
     )
+    summary["a"]["diffuser"]["seeds"] = 1  # one seed has no spread: counted over the others
+    assert table3_totals(summary)["datasets_with_several_seeds"] == 2
+    assert table3_totals(summary)["rediffuser_smaller_spread"] == 0
+    del summary["a"]["diffuser"]["seeds"]
     del summary["b"]["bc"]  # a dataset without BC: no BC average, the BC count over the others
     totals = table3_totals(summary)
     assert (

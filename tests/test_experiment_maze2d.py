@@ -7,6 +7,7 @@ import json
 import pytest
 
 from rediffuser.cli import main
+from rediffuser.errors import ConfigError
 
 
 def test_tiny_experiment_writes_tables_figures_and_resumes(tmp_path, capsys, monkeypatch):
@@ -81,6 +82,7 @@ def test_bad_experiment_options(tmp_path, capsys):
         (["locomotion", "--datasets", "hopper-medium-v2", "--candidates", "0"], "--candidates must be at least 1"),
         (["locomotion", "--datasets", "hopper-medium-v2", "--sampling-steps", "0"], "--sampling-steps must be at"),
         (["kuka", "--decisions", "0"], "--decisions must be at least 1, got 0"),
+        (["maze2d", "--decisions", "30"], "--decisions 30 is not a multiple of the 4 decisions kept"),
     ],
 )
 def test_impossible_experiment_settings_are_refused_before_any_training(tmp_path, capsys, argv, message):
@@ -90,3 +92,21 @@ def test_impossible_experiment_settings_are_refused_before_any_training(tmp_path
     err = capsys.readouterr().err.strip()
     assert info.value.code == 2 and message in err and len(err.splitlines()) == 1
     assert not out.exists() and not runs.exists()  # nothing trained, nothing written
+
+
+def test_every_preset_passes_the_settings_check_and_bad_ones_name_their_fix():
+    import dataclasses
+
+    from rediffuser.experiments import kuka, locomotion, maze2d
+    from rediffuser.experiments._resume import check_experiment_settings
+
+    for module in (maze2d, kuka, locomotion):
+        for preset in ("tiny", "quick", "paper"):
+            check_experiment_settings(module.experiment_preset(preset))
+    tiny = locomotion.experiment_preset("tiny")  # 8 decisions, the top 2 of 4 candidates kept per state
+    with pytest.raises(ConfigError, match=r"--decisions 9 is not a multiple of the 2 decisions kept .*; use 8"):
+        check_experiment_settings(dataclasses.replace(tiny, decisions=9))
+    with pytest.raises(ConfigError, match="--keep 5 exceeds --candidates 4"):
+        check_experiment_settings(dataclasses.replace(tiny, keep=5, decisions=10))
+    with pytest.raises(ConfigError, match="--datasets names nothing"):
+        check_experiment_settings(dataclasses.replace(tiny, datasets=()))

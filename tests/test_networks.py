@@ -185,21 +185,33 @@ def test_short_sequence_transposed_conv_is_the_transposed_convolution(
 
 
 @pytest.mark.parametrize(
-    ("conv", "length", "message"),
+    ("conv", "length"),
     [
-        (lambda: ShortSequenceConv1d(4, 4, 5), 2, "Kernel size can't be greater than actual input size"),
-        (lambda: ShortSequenceConv1d(4, 4, 3, padding=1), 0, "Kernel size can't be greater than actual input size"),
-        (lambda: ShortSequenceConvTranspose1d(4, 4, 1, padding=1), 1, "Output size is too small"),
+        (lambda: ShortSequenceConv1d(4, 4, 5), 2),
+        (lambda: ShortSequenceConv1d(4, 4, 3, padding=1), 0),
+        (lambda: ShortSequenceConv1d(4, 4, 3, padding=2), 0),
+        (lambda: ShortSequenceConvTranspose1d(4, 4, 1, padding=1), 1),
     ],
-    ids=["kernel-longer-than-input", "empty-sequence", "transposed-empty-output"],
+    ids=["kernel-longer-than-input", "empty-sequence", "empty-sequence-padded", "transposed-empty-output"],
 )
-def test_impossible_short_convolutions_fail_as_pytorch_does(conv, length, message, monkeypatch):
-    """Shapes that PyTorch's convolutions refuse take PyTorch's path and its error, never a short-path result."""
+def test_impossible_short_convolutions_behave_as_pytorch_does(conv, length, monkeypatch):
+    """Shapes outside the short path's reach (an empty sequence, a kernel longer than the padded input, an empty
+    output) take PyTorch's own path: its error, word for word under the same threads, or its result."""
     layer = conv()
     layer.short_max_length = 4
+    x = torch.randn(2, 4, length)
+    pytorch_forward = type(layer).__mro__[1].forward  # nn.Conv1d's or nn.ConvTranspose1d's
+    try:
+        expected, error = pytorch_forward(layer, x), None
+    except RuntimeError as raised:
+        expected, error = None, str(raised)
     calls = _count_short_calls(monkeypatch)
-    with pytest.raises(RuntimeError, match=message):
-        layer(torch.randn(2, 4, length))
+    if error is None:
+        torch.testing.assert_close(layer(x), expected, atol=0, rtol=0)
+    else:
+        with pytest.raises(RuntimeError) as ours:
+            layer(x)
+        assert str(ours.value) == error
     assert calls == []
 
 

@@ -73,7 +73,8 @@ def test_dataset_names_resolve_and_unknown_names_are_refused():
     assert task_of_dataset("/data/hopper_medium-v2.hdf5").name == "hopper"
     assert task_of_dataset("maze2d-large-v1").name == "maze2d-large"
     assert task_of_dataset("minari:mujoco/walker2d/medium-replay-v0").name == "walker2d"  # the id's middle part
-    assert task_of_dataset("C:\\d4rl\\halfcheetah_medium-v2.hdf5").name == "halfcheetah"  # a drive, not a scheme
+    assert task_of_dataset(r"c:\hopper_runs\halfcheetah_medium-v2.hdf5").name == "halfcheetah"  # the file, not a folder
+    assert task_of_dataset("exp:hopper/walker2d_medium-v2.hdf5").name == "walker2d"  # a colon is not a scheme
     with pytest.raises(ConfigError, match=r"cannot tell the task of dataset 'pong\.hdf5'"):
         task_of_dataset("pong.hdf5")
     with pytest.raises(ConfigError, match="unknown environment 'Pong-v5'"):

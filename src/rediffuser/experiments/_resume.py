@@ -38,6 +38,16 @@ def check_experiment_settings(config: Any) -> None:
         value = getattr(config, name, None)
         if value is not None and value < 1:
             raise ConfigError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
+    for name in ("datasets", "mazes", "modes"):
+        if hasattr(config, name) and not tuple(getattr(config, name)):
+            raise ConfigError(f"--{name} names nothing; list at least one")
+    decisions = getattr(config, "decisions", None)
+    kept = getattr(config, "keep", None) or getattr(config, "samples_per_condition", None)  # per start state
+    if decisions is not None and kept is not None and decisions % kept:
+        raise ConfigError(
+            f"--decisions {decisions} is not a multiple of the {kept} decisions kept per start state; "
+            f"use {max(kept, decisions - decisions % kept)}"
+        )
     candidates = getattr(config, "candidates", None)
     for name in ("keep", "top_k"):
         value = getattr(config, name, None)

@@ -462,9 +462,10 @@ def table3_totals(summary: dict[str, Any]) -> dict[str, Any]:
     """Table 3's bottom line over the datasets that ``summary`` holds: the average score of each planner (and of BC
     and the published columns over the same datasets), how many datasets the Diffuser beats BC on, on how many
     ReDiffuser scores at least the Diffuser and has the smaller spread across seeds (the paper's reliability claim),
-    and the average spreads."""
+    and the average spreads (the spread counted over the datasets with at least two seeds)."""
     names = list(summary)
     with_bc = [n for n in names if "bc" in summary[n]]
+    several_seeds = [n for n in names if summary[n]["diffuser"].get("seeds", 2) > 1]  # a spread needs two seeds
 
     def average(values: list[float]) -> float | None:
         return float(np.mean(values)) if values else None
@@ -489,7 +490,8 @@ def table3_totals(summary: dict[str, Any]) -> dict[str, Any]:
         "rediffuser_at_least_diffuser": sum(
             summary[n]["rediffuser"]["mean"] >= summary[n]["diffuser"]["mean"] for n in names
         ),
-        "rediffuser_smaller_spread": sum(spread(n, "rediffuser") < spread(n, "diffuser") for n in names),
+        "rediffuser_smaller_spread": sum(spread(n, "rediffuser") < spread(n, "diffuser") for n in several_seeds),
+        "datasets_with_several_seeds": len(several_seeds),
         "diffuser_mean_spread": average([spread(n, "diffuser") for n in names]),
         "rediffuser_mean_spread": average([spread(n, "rediffuser") for n in names]),
     }
@@ -579,7 +581,8 @@ def totals_row(totals: dict[str, Any]) -> str:
     return (
         f"| **average of {n}** (Diffuser > BC on {totals['diffuser_beats_bc']} of {totals['datasets_with_bc']}; "
         f"ReDiffuser >= Diffuser on {totals['rediffuser_at_least_diffuser']} of {n}, smaller spread on "
-        f"{totals['rediffuser_smaller_spread']} of {n}) | - | {number(totals['bc_mean'])} | "
+        f"{totals['rediffuser_smaller_spread']} of {totals['datasets_with_several_seeds']}) | - | "
+        f"{number(totals['bc_mean'])} | "
         f"{number(totals['diffuser_mean'])} ± {number(totals['diffuser_mean_spread'])} | "
         f"{number(totals['rediffuser_mean'])} ± {number(totals['rediffuser_mean_spread'])} | {paper} | - |"
     )

@@ -271,8 +271,11 @@ def task_of_dataset(dataset: str | Path) -> Task:
     """The task of a dataset name, file path or scheme-prefixed id (``maze2d-umaze-v1``, ``hopper_medium-v2.hdf5``,
     ``minari:mujoco/hopper/medium-v0``, ...)."""
     text = str(dataset)
-    scheme = re.match(r"[a-z]+:(?![\\/])", text)  # ``minari:...``, not a drive letter ``C:\``
-    name = (text[scheme.end() :].replace("/", "-") if scheme else Path(text).name).lower().replace("_", "-")
+    # a Minari id as the loader reads it (namespace / name / version), else a name or a path (POSIX or Windows):
+    # its file name only, never a folder's
+    minari = text.startswith("minari:")
+    name = text[len("minari:") :].replace("/", "-") if minari else re.split(r"[\\/]", text)[-1]
+    name = name.lower().replace("_", "-")
     for task in _REGISTRY.values():
         if re.search(task.dataset_pattern, name):
             return task
