@@ -82,6 +82,26 @@ def test_tiny_locomotion_experiment_pairs_planners_and_resumes(tmp_path, monkeyp
     assert mixed["hopper-medium-v2"]["compiled_seeds"] == 1 and mixed["hopper-medium-v2"]["short_kernel_seeds"] == 1
     assert "(1 of 2 seeds compiled) (1 of 2 seeds on the short kernels) |" in (out / "tables.md").read_text()
     seed_path.write_text(original)
+    import fcntl
+
+    import rediffuser.experiments.locomotion as experiment
+
+    held = []  # whether another process could take the summary lock while the summary is written
+
+    def write_summary_checking_the_lock(*args, **kwargs):
+        with open(out / experiment.SUMMARY_LOCK, "a") as other:  # another open file: as another process's
+            try:
+                fcntl.flock(other, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                held.append(False)
+            except BlockingIOError:
+                held.append(True)
+        return original_write_summary(*args, **kwargs)
+
+    original_write_summary = experiment.write_summary
+    monkeypatch.setattr(experiment, "write_summary", write_summary_checking_the_lock)
+    run_experiment("tiny", out, runs, "cpu", progress=False, bc_dir=None)
+    assert held == [True]  # merged with the folder's rows and written under the lock
+    monkeypatch.setattr(experiment, "write_summary", original_write_summary)
 
     flat = with_changes(experiment_preset("tiny"), {"guide_scale": 0.0, "seeds": None})  # --guide-scale 0 is kept
     assert flat.guide_scale == 0.0 and flat.seeds == (0, 1)

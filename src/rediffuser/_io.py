@@ -1,14 +1,29 @@
-"""Atomic file writing: write to a temporary file beside the target, then rename over it."""
+"""Atomic file writing (write to a temporary file beside the target, then rename over it) and advisory locks."""
 
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import json
 import os
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+
+
+@contextlib.contextmanager
+def exclusive_lock(lock_file: str | os.PathLike[str]) -> Iterator[None]:
+    """Hold an exclusive advisory lock (``flock``) on ``lock_file``, created empty if missing, for the block: other
+    processes that take the same lock wait, so that a read-modify-write of a shared file loses no one's update."""
+    path = Path(lock_file)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
 
 
 @contextlib.contextmanager

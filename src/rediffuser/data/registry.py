@@ -12,7 +12,6 @@ files that a killed writer left behind are removed on the next call. A path is r
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import hashlib
 import os
 import sys
@@ -24,6 +23,7 @@ from typing import Any
 import h5py
 import numpy as np
 
+from rediffuser._io import exclusive_lock
 from rediffuser.data.hdf5 import REQUIRED_KEYS, load_d4rl
 from rediffuser.data.kuka_generator import DATASET_NAME as KUKA_DATASET
 from rediffuser.data.kuka_generator import DEFAULT_OPERATIONS as KUKA_OPERATIONS
@@ -239,13 +239,8 @@ def file_sha256(path: Path, chunk: int = 1 << 20) -> str:
 @contextlib.contextmanager
 def _cache_lock(target: Path) -> Iterator[None]:
     """An exclusive lock per cached dataset (a hidden ``.lock`` file beside it), held while checking or writing."""
-    target.parent.mkdir(parents=True, exist_ok=True)
-    with open(target.parent / f".{target.name}.lock", "a") as handle:
-        fcntl.flock(handle, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(handle, fcntl.LOCK_UN)
+    with exclusive_lock(target.parent / f".{target.name}.lock"):
+        yield
 
 
 def _remove_orphans(target: Path) -> None:

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from rediffuser._io import atomic_path
+from rediffuser._io import atomic_path, exclusive_lock
 from rediffuser.confidence import DecisionSet, collect_decisions
 from rediffuser.confidence.decisions import dataset_states
 from rediffuser.confidence.identity import diffuser_identity
@@ -71,6 +71,8 @@ from rediffuser.training.checkpoint import (
 from rediffuser.training.runs import prepare_diffuser_run, prepare_value_run
 
 DATASETS = tuple(f"{env}-{level}-v2" for level in LEVELS for env in ENVIRONMENTS)
+SUMMARY_LOCK = ".summary.lock"
+"""The lock file, in the experiment folder, held while ``summary.json`` is merged with this run's rows and written."""
 
 
 @dataclass
@@ -626,11 +628,12 @@ def run_experiment(
             results.append(result)
         if is_writer():
             write_figure5(name, out / name, models, settings)
-    summary = with_earlier_datasets(summarize(results, bc_dir), out, preset, config)
-    if not is_writer():
-        return summary
-    write_summary(out, preset, config, summary, totals=table3_totals(summary))
-    with atomic_path(out / "tables.md") as tmp:
-        tmp.write_text(table_markdown(summary, preset, config))
-    plot_table3(summary, out / "table3.png")
+    with exclusive_lock(out / SUMMARY_LOCK):  # one process per dataset may share the folder: no row is lost
+        summary = with_earlier_datasets(summarize(results, bc_dir), out, preset, config)
+        if not is_writer():
+            return summary
+        write_summary(out, preset, config, summary, totals=table3_totals(summary))
+        with atomic_path(out / "tables.md") as tmp:
+            tmp.write_text(table_markdown(summary, preset, config))
+        plot_table3(summary, out / "table3.png")
     return summary
