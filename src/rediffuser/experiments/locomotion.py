@@ -603,8 +603,8 @@ def run_experiment(
     """Run (or resume) the experiment and write per-seed JSON, ``summary.json``, ``tables.md``, ``table3.png`` and
     each dataset's Figure 5 (``figure5.json`` / ``.png``)."""
     config = config or experiment_preset(preset)
-    GuideOptions(scale=config.guide_scale)  # a bad scale, convolution or state set is refused before any training
-    PlannerOptions(conv=config.conv)
+    # a bad guide scale or state set is refused before any training (every other setting: open_experiment's check)
+    GuideOptions(scale=config.guide_scale)
     _states_suffix(config)
     if (config.diffuser or config.value) and len(config.datasets) != 1:
         raise ConfigError("--diffuser / --value name the models of one dataset: pass exactly one --datasets")
