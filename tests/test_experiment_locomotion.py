@@ -261,3 +261,48 @@ def test_table3_totals_count_the_targets_over_the_datasets_held():
     assert (
         totals["bc_mean"] is None and totals["datasets_with_bc"] == 2 and "| - | - | 45.0 ± 2.3 |" in totals_row(totals)
     )
+
+
+def test_an_interrupted_seed_resumes_from_the_planner_it_was_running(tmp_path, monkeypatch, capsys):
+    import rediffuser.experiments.locomotion as experiment
+
+    monkeypatch.setenv("REDIFFUSER_DATA", str(tmp_path / "data"))
+    out, runs = tmp_path / "out", tmp_path / "runs"
+    config = with_changes(experiment_preset("tiny"), {"seeds": [0]})
+    run_experiment("tiny", out, runs, "cpu", config, progress=False, bc_dir=None)
+    seed_path = out / "hopper-medium-v2" / "seed0.json"
+    uninterrupted = json.loads(seed_path.read_text())
+    assert not list(seed_path.parent.glob("*.part.json"))  # the halves are gone once the seed is stored
+    seed_path.unlink()
+
+    rollouts, interrupt, original_rollout = [], [2], experiment.rollout_shard
+
+    def interrupted_in_the_second_planner(*args, **kwargs):
+        rollouts.append(args[0])
+        if len(rollouts) in interrupt:
+            raise KeyboardInterrupt
+        return original_rollout(*args, **kwargs)
+
+    monkeypatch.setattr(experiment, "rollout_shard", interrupted_in_the_second_planner)
+    with pytest.raises(KeyboardInterrupt):
+        run_experiment("tiny", out, runs, "cpu", config, progress=False, bc_dir=None)
+    assert not seed_path.exists()
+    assert [p.name for p in seed_path.parent.glob("*.part.json")] == ["seed0.diffuser.part.json"]
+
+    rollouts.clear()
+    interrupt.clear()
+    run_experiment("tiny", out, runs, "cpu", config, progress=False, bc_dir=None)
+    assert len(rollouts) == 1 and rollouts[0].options.beta != 0  # only ReDiffuser's episodes ran again
+    resumed = json.loads(seed_path.read_text())
+    for result in (uninterrupted, resumed):
+        for variant in result["variants"].values():
+            del variant["timing"]
+    assert resumed == uninterrupted  # the kept half and the rerun half are what one run makes
+    assert not list(seed_path.parent.glob("*.part.json"))
+
+    part = seed_path.with_name("seed0.diffuser.part.json")  # a half of other settings is not reused
+    part.write_text(json.dumps({"variant": {"normalized_scores": [1e9]}, "settings": {"episodes": 1}}))
+    seed_path.unlink()
+    rollouts.clear()
+    run_experiment("tiny", out, runs, "cpu", config, progress=False, bc_dir=None)
+    assert len(rollouts) == 2 and not part.exists()

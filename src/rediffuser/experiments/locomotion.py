@@ -12,7 +12,8 @@ same reset states, ``1000 * seed + k``) with
   kept, one drawn with probability ``softmax(-scaling * d)`` (the dataset's published k and scaling unless set).
 
 Each seed's result is written as soon as it exists and reused when the experiment runs again with the same
-settings (an interrupted experiment resumes; so do the training runs it starts). Figures: Table 3 as bars
+settings (an interrupted experiment resumes; so do the training runs it starts); within a seed, each planner's
+half is kept as soon as it exists, so an interruption loses at most one planner's episodes. Figures: Table 3 as bars
 (``table3.png``) and, per dataset, the paper's Figure 5 (the plan made at t = 0 against the visited states, from a
 short episode of each planner: ``figure5.png`` and its data).
 """
@@ -340,20 +341,42 @@ def paired_planners(models: DatasetModels) -> dict[str, ReDiffuserPlanner]:
     return {"diffuser": scored_diffuser, "rediffuser": models.rediffuser}
 
 
+def variant_path(seed_path: Path, label: str) -> Path:
+    """Where one planner's half of a seed is kept until the whole seed is stored (``seed0.diffuser.part.json``)."""
+    return seed_path.with_name(f"{seed_path.stem}.{label}.part.json")
+
+
 def run_seed(
-    name: str, seed: int, config: LocomotionExperimentConfig, models: DatasetModels, progress: bool = False
+    name: str,
+    seed: int,
+    config: LocomotionExperimentConfig,
+    models: DatasetModels,
+    progress: bool = False,
+    keep: tuple[Path, dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
-    """Both planners on the paired episodes of one seed (same reset states, same generator seed)."""
+    """Both planners on the paired episodes of one seed (same reset states, same generator seed).
+
+    With ``keep = (seed path, settings)`` each planner's result is stored beside the seed's path
+    (:func:`variant_path`) as soon as it exists and reused when it was computed with those settings, so that an
+    interrupted seed loses at most the planner it was running (each planner's episodes draw from their own
+    streams: a reused half equals a recomputed one). The caller removes the halves once the seed is stored."""
     task = task_of_dataset(name)
     env = task.env_ids[0]
     variants = {}
     for label, planner in paired_planners(models).items():
+        part = None if keep is None else variant_path(keep[0], label)
+        stored = None if part is None else stored_result(part, keep[1])
+        if stored is not None:
+            variants[label] = stored["variant"]
+            continue
 
         def batch(first: int, count: int) -> LocomotionEpisodes:
             return LocomotionEpisodes(env, count, seed, max_steps=config.max_episode_steps, first=first)
 
         bar = f"{name} seed {seed} {label}" if progress else None
         variants[label], _, _ = rollout_shard(planner, task, env, config.episodes, seed, make_batch=batch, progress=bar)
+        if part is not None:
+            store_result(part, {"variant": variants[label]}, keep[1])
     return {
         "dataset": name,
         "env": env,
@@ -624,7 +647,11 @@ def run_experiment(
             result = stored_result(path, settings, ignore=("compile",))  # matched by seeds stored before it was
             if result is None:  # recorded as ``compiled`` instead (twelfth session)
                 report(f"[{name}] seed {seed}: {config.episodes} paired episodes")
-                result = store_result(path, run_seed(name, seed, config, models, progress), settings)
+                seed_result = run_seed(name, seed, config, models, progress, keep=(path, settings))
+                result = store_result(path, seed_result, settings)
+            if is_writer():  # the halves of an interrupted run, now in the seed's file
+                for part in path.parent.glob(variant_path(path, "*").name):
+                    part.unlink(missing_ok=True)
             results.append(result)
         if is_writer():
             write_figure5(name, out / name, models, settings)
