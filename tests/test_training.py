@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
 
 import pytest
 import torch
@@ -95,6 +97,55 @@ def test_resume_between_log_rows_logs_the_same_losses(tmp_path):
         return [(row["step"], row["loss"]) for row in rows]
 
     assert losses("resumed") == losses("full") and [s for s, _ in losses("full")] == [10, 20, 30, 40]
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_a_stop_signal_saves_the_step_it_came_in_and_resumes_the_same(tmp_path, signum):
+    """SIGTERM (a scheduler's preemption) or Ctrl-C finishes the step, checkpoints it and stops; a second signal
+    stops at once; the run resumed from that step ends as an uninterrupted one."""
+    full = _run(tmp_path, "full", _config(steps=40))
+    full.trainer.fit()
+    stopped = _run(tmp_path, "stopped", _config(steps=40))  # periodic checkpoints at 20 and 40 only
+    stopped.trainer.hooks.append(lambda trainer, metrics: os.kill(os.getpid(), signum) if trainer.step == 10 else None)
+    handlers = [signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)]
+    with pytest.raises(KeyboardInterrupt):
+        stopped.trainer.fit()
+    assert [signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)] == handlers  # given back
+    resumed = _run(tmp_path, "stopped", _config(steps=40))
+    assert resumed.trainer.step == 10  # the step the signal came in, not the last periodic checkpoint (none yet)
+    resumed.trainer.fit()
+    for a, b in zip(full.model.state_dict().values(), resumed.model.state_dict().values(), strict=True):
+        assert torch.equal(a, b)
+
+    def losses(name):
+        return [json.loads(line)["loss"] for line in (tmp_path / name / "metrics.jsonl").read_text().splitlines()]
+
+    assert losses("stopped") == losses("full")
+    twice = _run(tmp_path, "twice", _config(steps=40))
+
+    def two_signals(trainer, metrics):
+        if trainer.step == 10:
+            os.kill(os.getpid(), signum)
+            os.kill(os.getpid(), signum)  # the second one does not wait for the step
+
+    twice.trainer.hooks.append(two_signals)
+    with pytest.raises(KeyboardInterrupt):
+        twice.trainer.fit()
+    assert twice.trainer.step == 10 and not (tmp_path / "twice" / "checkpoint" / "meta.json").exists()
+
+
+def test_a_signal_the_process_ignores_stays_ignored_during_training():
+    from rediffuser.training.trainer import stop_after_the_step
+
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # as a background job's SIGINT
+    try:
+        with stop_after_the_step() as stop_asked:
+            assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+            os.kill(os.getpid(), signal.SIGINT)
+            assert not stop_asked()
+            assert signal.getsignal(signal.SIGTERM) not in (signal.SIG_DFL, signal.SIG_IGN)  # deferred
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def test_training_loss_falls_with_the_trainer(tmp_path):

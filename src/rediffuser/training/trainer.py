@@ -4,6 +4,9 @@ accumulation, EMA, logging, atomic checkpoints, resume.
 Resuming from the last checkpoint restores the weights, the EMA, Adam's moments, both random generators (the
 numpy one that draws windows and the torch one that draws diffusion steps and noise) and the position of a
 stateful batch source, so an interrupted run ends with the same weights as an uninterrupted one with the same seed.
+In one process, Ctrl-C (SIGINT) or SIGTERM (a scheduler's preemption, ``kill``) during training finishes the step
+it interrupted, writes a checkpoint at that step and stops (:func:`stop_after_the_step`): nothing since the last
+periodic checkpoint is lost; a second signal stops at once.
 
 Data parallel (``torchrun --nproc-per-node N -m rediffuser train ...``, :func:`setup_device`): the loss runs inside
 ``DistributedDataParallel`` (gloo on CPU, NCCL on GPUs). Every rank holds the same random generators and draws the
@@ -23,6 +26,8 @@ import datetime
 import json
 import math
 import os
+import signal
+import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -52,6 +57,35 @@ class BatchSource(Protocol):
     def sample(self, batch_size: int, rng: np.random.Generator) -> Batch | Any:
         """A batch (anything with ``.to(device)``) drawn with ``rng``."""
         ...
+
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+@contextlib.contextmanager
+def stop_after_the_step(enabled: bool = True) -> Iterator[Callable[[], bool]]:
+    """Defer SIGINT / SIGTERM while training: the first one only marks a stop, which the loop takes after the step
+    it is running (so a checkpoint of a whole step can be written); a second one raises ``KeyboardInterrupt`` at
+    once. Yields whether a stop was asked for. Off (signals as before) when not ``enabled`` or outside the main
+    thread, where Python cannot install handlers; a signal the process ignores (SIGINT of a background job) stays
+    ignored; the previous handlers come back on exit."""
+    asked: list[int] = []
+    if not enabled or threading.current_thread() is not threading.main_thread():
+        yield lambda: False
+        return
+
+    def defer(signum: int, frame: Any) -> None:
+        if asked:
+            raise KeyboardInterrupt
+        asked.append(signum)
+
+    ignored = [number for number in STOP_SIGNALS if signal.getsignal(number) == signal.SIG_IGN]  # stay ignored
+    previous = {number: signal.signal(number, defer) for number in STOP_SIGNALS if number not in ignored}
+    try:
+        yield lambda: bool(asked)
+    finally:
+        for number, handler in previous.items():
+            signal.signal(number, handler)
 
 
 def distributed_rank() -> tuple[int, int]:
@@ -506,24 +540,29 @@ class Trainer:
         )
         losses = self._pending_losses
         started, started_step = time.perf_counter(), self.step
+        # one process only: ranks that stop at different steps would wait for each other's gradients
         try:
-            while self.step < self.config.steps:
-                losses.append(self.train_step())
-                bar.update(1)
-                if self.step % self.config.log_every == 0 or self.step == self.config.steps:
-                    elapsed = time.perf_counter() - started
-                    metrics = {
-                        "loss": float(np.mean(losses)),
-                        "steps_per_s": (self.step - started_step) / max(elapsed, 1e-9),
-                    }
-                    losses.clear()
-                    for hook in self.hooks:
-                        hook(self, metrics)
-                    bar.set_postfix(loss=f"{metrics['loss']:.4f}")
-                    self._log(metrics)
-                    yield self.step, metrics
-                if self.step % self.config.save_every == 0 or self.step == self.config.steps:
-                    self.save()
+            with stop_after_the_step(self.world_size == 1) as stop_asked:
+                while self.step < self.config.steps:
+                    if stop_asked():
+                        self.save()
+                        raise KeyboardInterrupt
+                    losses.append(self.train_step())
+                    bar.update(1)
+                    if self.step % self.config.log_every == 0 or self.step == self.config.steps:
+                        elapsed = time.perf_counter() - started
+                        metrics = {
+                            "loss": float(np.mean(losses)),
+                            "steps_per_s": (self.step - started_step) / max(elapsed, 1e-9),
+                        }
+                        losses.clear()
+                        for hook in self.hooks:
+                            hook(self, metrics)
+                        bar.set_postfix(loss=f"{metrics['loss']:.4f}")
+                        self._log(metrics)
+                        yield self.step, metrics
+                    if self.step % self.config.save_every == 0 or self.step == self.config.steps:
+                        self.save()
         finally:
             bar.close()
 
