@@ -247,3 +247,66 @@ def test_build_planner_resolves_auto_precision_with_the_tasks_bf16_check(umaze_r
     monkeypatch.setattr(hardware, "cpu_flags", lambda: frozenset({"avx2"}))  # emulated bf16: auto stays fp32
     planner = build_planner("diffuser", umaze_run / "run", "maze2d-umaze-v1", torch.device("cpu"), auto)
     assert planner.describe()["precision"] == "fp32"
+
+
+def test_an_interrupted_eval_resumes_from_its_finished_seeds(umaze_run, tmp_path, monkeypatch):
+    import rediffuser.evaluation.harness as harness
+    from rediffuser.evaluation.seed_files import parts_folder
+
+    def eval_to(out, *extra):
+        main(["eval", "--checkpoint", str(umaze_run / "run"), "--env", "maze2d-umaze-v1", "--episodes", "2",
+              "--seeds", "0", "1", "2", "--out", str(out), "--no-progress", *extra])  # fmt: skip
+        return json.loads(out.read_text())
+
+    uninterrupted = eval_to(tmp_path / "a.json")
+    rolled, stop_at, rollout = [], [2], harness.rollout_shard
+
+    def rollout_until_stopped(*args, **kwargs):
+        rolled.append(args[4])  # the seed
+        if len(rolled) in stop_at:
+            raise KeyboardInterrupt
+        return rollout(*args, **kwargs)
+
+    monkeypatch.setattr(harness, "rollout_shard", rollout_until_stopped)
+    out = tmp_path / "b.json"
+    with pytest.raises(SystemExit) as stopped:
+        eval_to(out)
+    assert stopped.value.code == 130 and not out.exists()
+    parts = parts_folder(out)
+    assert sorted(p.name for p in parts.iterdir()) == ["key.json", "plot.png", "seed0.json"]
+
+    rolled.clear()
+    stop_at.clear()
+    resumed = eval_to(out)
+    assert rolled == [1, 2]  # seed 0 read back
+    assert not parts.exists() and out.with_suffix(".png").stat().st_size > 10_000
+    for payload in (uninterrupted, resumed):
+        del payload["command"]
+    assert strip_timing(resumed) == strip_timing(uninterrupted)
+
+    stop_at.append(2)
+    rolled.clear()
+    with pytest.raises(SystemExit):
+        eval_to(out)
+    (parts / "plot.png").unlink()  # a first seed kept without its plot: its first episodes are planned again
+    out.with_suffix(".png").unlink()
+    stop_at.clear()
+    rolled.clear()
+    planned, rollout_seed = [], harness.rollout_seed
+
+    def counted(*args, **kwargs):
+        planned.append((args[4], args[3]))  # (seed, episodes)
+        return rollout_seed(*args, **kwargs)
+
+    monkeypatch.setattr(harness, "rollout_seed", counted)
+    eval_to(out)
+    assert rolled == [1, 2] and planned == [(1, 2), (2, 2), (0, 2)]
+    assert out.with_suffix(".png").stat().st_size > 10_000
+    stop_at.append(2)
+    rolled.clear()
+    with pytest.raises(SystemExit):
+        eval_to(out)
+    stop_at.clear()
+    rolled.clear()
+    eval_to(out, "--sampling-steps", "4", "--sampler", "ddim")  # other settings: seed 0 is not reused
+    assert rolled == [0, 1, 2] and not parts.exists()

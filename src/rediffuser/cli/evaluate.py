@@ -7,6 +7,7 @@ from typing import Annotated
 
 import typer
 
+from rediffuser import __version__
 from rediffuser._io import write_json_atomic
 from rediffuser.cli._app import app, command_line
 from rediffuser.cli._common import (
@@ -33,11 +34,12 @@ from rediffuser.evaluation.harness import Execution, check_execution
 from rediffuser.evaluation.harness import evaluate as evaluate_planner
 from rediffuser.evaluation.loading import PLANNERS, build_planner
 from rediffuser.evaluation.results import print_table
+from rediffuser.evaluation.seed_files import SeedFiles, parts_folder
 from rediffuser.hardware import machine
 from rediffuser.outputs import PLOT, RESULT_JSON, claim_output
 from rediffuser.planning.options import GuideOptions, PlannerOptions
 from rediffuser.tasks import task_of_env
-from rediffuser.training.checkpoint import resolve_checkpoint_dir
+from rediffuser.training.checkpoint import resolve_checkpoint_dir, weights_digest
 from rediffuser.training.trainer import distributed_rank, setup_device
 
 
@@ -158,13 +160,30 @@ def evaluate(
     out = claim_output(out, RESULT_JSON)
     plot_path = claim_output(out.with_suffix(".png"), PLOT, option="the plot beside --out") if plot else None
     built = build_planner(planner, checkpoint, env, torch_device, options)
+    seed_files = None
+    if distributed_rank()[1] == 1:  # one process: finished seeds are kept, and read back when run again
+        models = {"checkpoint": checkpoint, "value": value, "confidence": confidence}
+        key = {
+            "version": __version__,
+            "planner": built.describe(),
+            "env": env,
+            "episodes": episodes,
+            "multi_task": multi_task,
+            "execution": execution.describe(),
+            "device": torch_device.type,
+            "weights": {role: weights_digest(path) for role, path in models.items() if path is not None},
+        }
+        seed_files = SeedFiles.open(parts_folder(out), key)
     result = evaluate_planner(
-        built, env, episodes, seeds, multi_task, progress, plot_path, task=task, execution=execution
-    )
+        built, env, episodes, seeds, multi_task, progress, plot_path, task=task, execution=execution,
+        seed_files=seed_files,
+    )  # fmt: skip
     result["checkpoint"] = str(resolve_checkpoint_dir(checkpoint))
     result["machine"] = machine()
     result["command"] = command_line()
     write_json_atomic(out, result)
+    if seed_files is not None:
+        seed_files.remove()
     print_table([result], title=f"{planner} on {result['env']}")
     wrote_plot = plot_path is not None and plot_path.exists()
     typer.echo(f"wrote {out}" + (f" and {plot_path}" if wrote_plot else ""))

@@ -20,6 +20,7 @@ other episodes share its calls.
 
 from __future__ import annotations
 
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -30,9 +31,11 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from rediffuser._io import atomic_path
 from rediffuser.envs.batch import EpisodeBatch
 from rediffuser.errors import ConfigError
 from rediffuser.evaluation.results import check_protocol, summarize_seeds
+from rediffuser.evaluation.seed_files import SeedFiles
 from rediffuser.planning.base import Plan, Planner
 from rediffuser.randomness import EpisodeStreams
 from rediffuser.tasks import ControlScheme, Task, task_of_env
@@ -285,29 +288,50 @@ def evaluate(
     n_plot: int = 6,
     task: Task | None = None,
     execution: Execution | None = None,
+    seed_files: SeedFiles | None = None,
 ) -> dict[str, Any]:
     """Evaluate ``planner`` on ``env_name`` over ``seeds`` x ``episodes``: per-seed and overall normalized score
     (mean, standard error and spread across seeds), success rates and time per decision; optionally a plot of
-    the first seed's first decisions (where the environment draws one)."""
+    the first seed's first decisions (where the environment draws one). With ``seed_files`` (one process only)
+    every finished seed is kept there and a seed found there is read back instead of rolled out (resume)."""
     check_protocol(episodes, seeds)
     task = task or task_of_env(env_name)
     rank, world = distributed_rank()
-    per_seed, first_seed = [], None
+    if seed_files is not None and world > 1:
+        raise ConfigError("an evaluation resumes in one process: under torchrun, pass no seed files")
+    plot_target = None if plot_path is None or rank > 0 else (seed_files.plot if seed_files else Path(plot_path))
+    per_seed, canonical_env = [], env_name
     for seed in tqdm(seeds, desc=f"eval {env_name}", disable=not progress or rank > 0):
+        stored = None if seed_files is None else seed_files.load(seed)
+        if stored is not None:
+            result, canonical_env = stored
+            per_seed.append(result)
+            continue
         label = f"seed {seed}" if progress and rank == 0 else None
         result, plans, batch = rollout_shard(
             planner, task, env_name, episodes, seed, multi_task, execution=execution, progress=label
         )
+        canonical_env = batch.env_name
+        if seed == seeds[0] and plot_target is not None:  # made now, so that a resumed evaluation has it
+            _plot_first_decisions(planner, batch, plans, plot_target, n_plot, seed_files)
+        if seed_files is not None:
+            seed_files.store(seed, result, batch.env_name)
         per_seed.append(result)
-        if first_seed is None:
-            first_seed = (plans, batch)
+    if plot_target is not None and seed_files is not None:
+        if not plot_target.exists() and not seed_files.no_plot.exists():  # the first seed read back, unplotted
+            count = min(n_plot, episodes)  # its first episodes again: the same plans (per-episode streams)
+            _, plans, batch = rollout_seed(planner, task, env_name, count, seeds[0], multi_task, execution=execution)
+            _plot_first_decisions(planner, batch, plans, plot_target, n_plot, seed_files)
+        if plot_target.exists():
+            with atomic_path(plot_path, suffix=Path(plot_path).suffix) as tmp:  # type: ignore[arg-type]
+                shutil.copyfile(plot_target, tmp)
     overall = summarize_seeds([r["normalized_scores"] for r in per_seed])
     for rate in ("success_rate", "reached_rate", "plans_crossing_walls"):
         if rate in per_seed[0]:
             overall[rate] = float(np.mean([r[rate] for r in per_seed]))
     overall["raw_return_mean"] = float(np.mean([np.mean(r["raw_returns"]) for r in per_seed]))
     payload = {
-        "env": first_seed[1].env_name if first_seed else env_name,
+        "env": canonical_env,
         "task": task.name,
         "multi_task": multi_task,
         "episodes": episodes,
@@ -324,11 +348,17 @@ def evaluate(
     payload["timing"] |= _pooled_timing([r["timing"] for r in per_seed])
     if world > 1:
         payload["ranks"] = world
-    if plot_path is not None and first_seed is not None and rank == 0:
-        from rediffuser.evaluation.plots import plot_rollout
-
-        plot_rollout(first_seed[1], first_seed[0], plot_path, n_plot, planner.describe()["planner"])
     return payload
+
+
+def _plot_first_decisions(
+    planner: Planner, batch: EpisodeBatch, plans: list[Plan], out: Path, n_plot: int, seed_files: SeedFiles | None
+) -> None:
+    """The plot of the first seed's first decisions (where the task draws one; else the seed files say so)."""
+    from rediffuser.evaluation.plots import plot_rollout
+
+    if plot_rollout(batch, plans, out, n_plot, planner.describe()["planner"]) is None and seed_files is not None:
+        seed_files.no_plot.touch()
 
 
 def rollout_shard(

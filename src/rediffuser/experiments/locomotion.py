@@ -20,7 +20,6 @@ short episode of each planner: ``figure5.png`` and its data).
 
 from __future__ import annotations
 
-import hashlib
 import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -64,10 +63,10 @@ from rediffuser.tasks import Task, dataset_level, task_of_dataset
 from rediffuser.tasks.locomotion import ENVIRONMENTS, LEVELS
 from rediffuser.training.checkpoint import (
     CHECKPOINT_DIR,
-    WEIGHTS_FILE,
     load_checkpoint,
     require_same_data,
     resolve_checkpoint_dir,
+    weights_digest,
 )
 from rediffuser.training.runs import prepare_diffuser_run, prepare_value_run
 
@@ -326,11 +325,6 @@ def seed_settings(config: LocomotionExperimentConfig, models: DatasetModels) -> 
     for role, folder in folders.items():
         settings[role] = weights_digest(folder)[:16]
     return json.loads(json.dumps(settings))
-
-
-def weights_digest(folder: Path) -> str:
-    """SHA-256 of a checkpoint's weights (a run folder or a checkpoint folder)."""
-    return hashlib.sha256((resolve_checkpoint_dir(folder) / WEIGHTS_FILE).read_bytes()).hexdigest()
 
 
 def paired_planners(models: DatasetModels) -> dict[str, ReDiffuserPlanner]:

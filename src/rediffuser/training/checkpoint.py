@@ -13,6 +13,7 @@ The folder is written under a temporary name and renamed into place, so a reader
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -142,6 +143,12 @@ def resolve_checkpoint_dir(path: str | os.PathLike[str]) -> Path:
     if (path / f".{CHECKPOINT_DIR}.old" / "meta.json").exists():
         return path / f".{CHECKPOINT_DIR}.old"
     raise CheckpointError(f"no checkpoint at {path} (no meta.json); pass a run folder written by 'rediffuser train'")
+
+
+def weights_digest(path: str | os.PathLike[str]) -> str:
+    """SHA-256 of a checkpoint's weights file (a run folder, a checkpoint folder or ``shipped:NAME``): what results
+    computed with the checkpoint record to name it."""
+    return hashlib.sha256((resolve_checkpoint_dir(path) / WEIGHTS_FILE).read_bytes()).hexdigest()
 
 
 def load_checkpoint(path: str | os.PathLike[str], with_trainer: bool = False) -> Checkpoint:
