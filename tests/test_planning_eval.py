@@ -273,7 +273,7 @@ def test_an_interrupted_eval_resumes_from_its_finished_seeds(umaze_run, tmp_path
         eval_to(out)
     assert stopped.value.code == 130 and not out.exists()
     parts = parts_folder(out)
-    assert sorted(p.name for p in parts.iterdir()) == ["key.json", "plot.png", "seed0.json"]
+    assert sorted(p.name for p in parts.iterdir()) == ["key.json", "plot-seed0.png", "seed0.json"]
 
     rolled.clear()
     stop_at.clear()
@@ -288,7 +288,7 @@ def test_an_interrupted_eval_resumes_from_its_finished_seeds(umaze_run, tmp_path
     rolled.clear()
     with pytest.raises(SystemExit):
         eval_to(out)
-    (parts / "plot.png").unlink()  # a first seed kept without its plot: its first episodes are planned again
+    (parts / "plot-seed0.png").unlink()  # a first seed kept without its plot: its first episodes are planned again
     out.with_suffix(".png").unlink()
     stop_at.clear()
     rolled.clear()

@@ -299,7 +299,9 @@ def evaluate(
     rank, world = distributed_rank()
     if seed_files is not None and world > 1:
         raise ConfigError("an evaluation resumes in one process: under torchrun, pass no seed files")
-    plot_target = None if plot_path is None or rank > 0 else (seed_files.plot if seed_files else Path(plot_path))
+    plot_target = None
+    if plot_path is not None and rank == 0:  # the first seed's plot: among the seed files when they are kept
+        plot_target = seed_files.plot(seeds[0]) if seed_files is not None else Path(plot_path)
     per_seed, canonical_env = [], env_name
     for seed in tqdm(seeds, desc=f"eval {env_name}", disable=not progress or rank > 0):
         stored = None if seed_files is None else seed_files.load(seed)
@@ -313,6 +315,8 @@ def evaluate(
         )
         canonical_env = batch.env_name
         if seed == seeds[0] and plot_target is not None:  # made now, so that a resumed evaluation has it
+            if seed_files is not None:
+                seed_files.claim()
             _plot_first_decisions(planner, batch, plans, plot_target, n_plot, seed_files)
         if seed_files is not None:
             seed_files.store(seed, result, batch.env_name)

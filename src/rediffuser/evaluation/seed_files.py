@@ -2,10 +2,10 @@
 
 ``rediffuser eval --out R.json`` keeps ``.R.json.parts/`` until ``R.json`` is written: ``key.json`` (everything the
 results depend on: the planner's settings, the environment, episodes, the weights' digests, the package version),
-one ``seed{N}.json`` per finished seed and the plot of the first seed. Run the same command again after an
-interruption and the finished seeds are read back instead of rolled out again; a folder of another key is started
-afresh. Every episode draws from its own random stream (:mod:`rediffuser.randomness`), so a seed read back is the
-seed rolled out again, up to the wall-clock timing.
+one ``seed{N}.json`` per finished seed and the plot of the first seed (``plot-seed{N}.png``). Run the same command
+again after an interruption and the finished seeds are read back instead of rolled out again; a folder of another
+key is started afresh. Every episode draws from its own random stream (:mod:`rediffuser.randomness`), so a seed
+read back is the seed rolled out again, up to the wall-clock timing.
 """
 
 from __future__ import annotations
@@ -19,7 +19,6 @@ from typing import Any
 from rediffuser._io import write_json_atomic
 
 KEY_FILE = "key.json"
-PLOT_FILE = "plot.png"
 NO_PLOT_FILE = "no-plot"  # the task draws no figure of these decisions
 
 
@@ -34,33 +33,29 @@ def normalized(key: dict[str, Any]) -> dict[str, Any]:
     return json.loads(json.dumps(key))
 
 
-@dataclass(frozen=True)
+@dataclass
 class SeedFiles:
-    """The finished seeds of one evaluation (see the module's docstring); made by :meth:`open`."""
+    """The finished seeds of one evaluation (see the module's docstring); made by :meth:`open`. Nothing is written
+    before the first seed is stored, so an evaluation refused at its start leaves no folder behind."""
 
     folder: Path
     key: dict[str, Any]
+    reusable: bool  # whether the folder holds seeds made under ``key``
 
     @classmethod
     def open(cls, folder: str | Path, key: dict[str, Any]) -> SeedFiles:
-        """The seed files in ``folder`` when they were made under ``key``; otherwise an empty folder for ``key``
-        (what was there, made under another key, is removed)."""
+        """The seed files in ``folder``: read back when they were made under ``key``; otherwise what is there (made
+        under another key) is replaced when the first seed is stored."""
         folder, key = Path(folder), normalized(key)
-        if _stored_key(folder) != key:
-            if folder.is_dir() and not folder.is_symlink():
-                shutil.rmtree(folder)
-            elif folder.exists() or folder.is_symlink():
-                folder.unlink()
-            write_json_atomic(folder / KEY_FILE, key)
-        return cls(folder, key)
+        return cls(folder, key, _stored_key(folder) == key)
 
     def path(self, seed: int) -> Path:
         return self.folder / f"seed{seed}.json"
 
-    @property
-    def plot(self) -> Path:
-        """The first seed's plot, made when that seed finished."""
-        return self.folder / PLOT_FILE
+    def plot(self, seed: int) -> Path:
+        """The plot of ``seed``'s first decisions, made when that seed finished as an evaluation's first (after
+        :meth:`claim`)."""
+        return self.folder / f"plot-seed{seed}.png"
 
     @property
     def no_plot(self) -> Path:
@@ -69,6 +64,8 @@ class SeedFiles:
 
     def load(self, seed: int) -> tuple[dict[str, Any], str] | None:
         """``(result, environment name)`` of a finished ``seed``, or None (not finished, or unreadable)."""
+        if not self.reusable:
+            return None
         try:
             stored = json.loads(self.path(seed).read_text())
             return stored["result"], stored["env"]
@@ -77,7 +74,20 @@ class SeedFiles:
 
     def store(self, seed: int, result: dict[str, Any], env: str) -> None:
         """Keep a finished seed's result (atomically) with the canonical name of the environment it ran on."""
+        self.claim()
         write_json_atomic(self.path(seed), {"env": env, "result": result})
+
+    def claim(self) -> None:
+        """Make the folder this key's before anything is written into it: an earlier one of another key goes
+        first."""
+        if self.reusable:
+            return
+        if self.folder.is_dir() and not self.folder.is_symlink():
+            shutil.rmtree(self.folder)
+        elif self.folder.exists() or self.folder.is_symlink():
+            self.folder.unlink()
+        write_json_atomic(self.folder / KEY_FILE, self.key)
+        self.reusable = True
 
     def remove(self) -> None:
         """Drop the folder once the evaluation's result file is written."""
