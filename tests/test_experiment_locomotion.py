@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 
 import pytest
 
@@ -306,3 +307,46 @@ def test_an_interrupted_seed_resumes_from_the_planner_it_was_running(tmp_path, m
     rollouts.clear()
     run_experiment("tiny", out, runs, "cpu", config, progress=False, bc_dir=None)
     assert len(rollouts) == 2 and not part.exists()
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="two worker processes need two cores")
+def test_jobs_run_the_seeds_in_pinned_workers_and_summarize_as_one_process(tmp_path, monkeypatch, capfd):
+    import torch
+
+    monkeypatch.setenv("REDIFFUSER_DATA", str(tmp_path / "data"))
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as each of the two workers runs: the same float rounding
+    try:
+        one = run_experiment("tiny", tmp_path / "one", tmp_path / "runs-one", "cpu", progress=False, bc_dir=None)
+    finally:
+        torch.set_num_threads(threads)
+    capfd.readouterr()
+    two = run_experiment("tiny", tmp_path / "two", tmp_path / "runs-two", "cpu", progress=False, bc_dir=None, jobs=2)
+    printed = capfd.readouterr().out
+    assert "2 units of work on 2 workers (1 core(s) each)" in printed
+    assert "[hopper-medium-v2] seed 0: done" in printed and "[hopper-medium-v2] seed 1: done" in printed
+    assert printed.count("training the tiny Diffuser") == 1  # once, by the first worker; the other waited
+
+    def without_timing(entry):
+        if isinstance(entry, dict):
+            return {k: without_timing(v) for k, v in entry.items() if not k.startswith("ms_")}
+        return entry
+
+    assert without_timing(two) == without_timing(one)
+    for seed in (0, 1):
+        a, b = (
+            json.loads((tmp_path / run / "hopper-medium-v2" / f"seed{seed}.json").read_text()) for run in ("one", "two")
+        )
+        for result in (a, b):
+            for variant in result["variants"].values():
+                del variant["timing"]
+        assert a == b
+    assert (tmp_path / "two" / "tables.md").exists()
+    assert (tmp_path / "two" / "hopper-medium-v2" / "figure5.png").exists()
+
+
+@pytest.mark.parametrize("jobs,message", [(0, "--jobs must be at least 1"), (10_000, "needs as many CPU cores")])
+def test_impossible_jobs_are_refused_before_any_work(tmp_path, jobs, message):
+    with pytest.raises(ConfigError, match=message):
+        run_experiment("tiny", tmp_path / "out", tmp_path / "runs", "cpu", progress=False, bc_dir=None, jobs=jobs)
+    assert not (tmp_path / "out").exists() and not (tmp_path / "runs").exists()

@@ -122,6 +122,14 @@ def locomotion(
             "decisions file and confidence model). Default: reset.",
         ),
     ] = None,
+    jobs: Annotated[
+        int,
+        typer.Option(
+            "--jobs",
+            help="Worker processes, each pinned to its share of the CPU cores, running the (dataset, seed) pairs "
+            "side by side; a dataset's models are trained once, by the first worker that needs them. Default 1.",
+        ),
+    ] = 1,
     runs: RunsOption = Path("runs"),
     device: DeviceOption = "auto",
     progress: ProgressOption = True,
@@ -131,7 +139,7 @@ def locomotion(
     changes |= {"seeds": seeds, "sampler": sampler, "sampling_steps": sampling_steps, "precision": precision}
     changes |= {"guide_scale": guide_scale, "diffuser": diffuser, "value": value}
     changes |= {"conv": conv, "compile": compile_networks, "decision_states": decision_states}
-    run_experiment_command(locomotion_experiment, "locomotion", preset, out, runs, device, progress, changes)
+    run_experiment_command(locomotion_experiment, "locomotion", preset, out, runs, device, progress, changes, jobs=jobs)
 
 
 @experiment_app.command("kuka")
@@ -162,10 +170,11 @@ def kuka(
 
 def run_experiment_command(
     module: Any, family: str, preset: str, out: Path | None, runs: Path, device: str, progress: bool,
-    changes: dict[str, Any],
+    changes: dict[str, Any], **how: Any,
 ) -> None:  # fmt: skip
     """An experiment module's preset with the user's changes, run into ``out`` (default
-    ``results/<family>/experiment-<preset>``); prints its table."""
+    ``results/<family>/experiment-<preset>``; ``how``: options of the module's ``run_experiment`` that change how
+    it runs, not what it measures); prints its table."""
     out = claim_output(out or Path("results") / family / f"experiment-{preset}", EXPERIMENT)
     if changes.get("seeds"):
         unique_seeds(changes["seeds"])
@@ -173,7 +182,7 @@ def run_experiment_command(
         check_precision(changes["precision"])
     config = with_changes(module.experiment_preset(preset), changes)
     torch_device = setup_device(device)  # under torchrun: the process group (models train data-parallel)
-    module.run_experiment(preset, out, runs, torch_device, config, progress and is_writer())
+    module.run_experiment(preset, out, runs, torch_device, config, progress and is_writer(), **how)
     if not is_writer():
         return
     typer.echo((out / "tables.md").read_text())

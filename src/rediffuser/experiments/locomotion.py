@@ -20,7 +20,10 @@ short episode of each planner: ``figure5.png`` and its data).
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import json
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,6 +46,7 @@ from rediffuser.evaluation.harness import rollout_seed, rollout_shard
 from rediffuser.evaluation.loading import build_planner
 from rediffuser.evaluation.plots import plot_planned_vs_executed, pyplot, save_figure
 from rediffuser.evaluation.results import summarize_seeds
+from rediffuser.experiments._parallel import available_cores, core_shares, run_in_workers
 from rediffuser.experiments._ranks import is_writer, log
 from rediffuser.experiments._resume import (
     PRECISION_DOC,
@@ -69,6 +73,7 @@ from rediffuser.training.checkpoint import (
     weights_digest,
 )
 from rediffuser.training.runs import prepare_diffuser_run, prepare_value_run
+from rediffuser.training.trainer import distributed_rank
 
 DATASETS = tuple(f"{env}-{level}-v2" for level in LEVELS for env in ENVIRONMENTS)
 SUMMARY_LOCK = ".summary.lock"
@@ -201,32 +206,38 @@ def ensure_models(
         value_dir = _given_model(config.value, name, "--value")
     else:
         value_dir = shipped_if_preset(own_value, to_dict(value_config), f"{shipped}-value")
-    data = None
-    if diffuser_dir == own_diffuser and not finished_run(diffuser_dir, to_dict(diffuser_config)):
-        log(f"[{name}] training the {preset} Diffuser in {diffuser_dir}")
-        data = load_d4rl(training_data(name, config, runs, progress))
-        prepare_diffuser_run(
-            data, name, task.name, diffuser_config, diffuser_dir, device, progress=progress
-        ).trainer.fit()
-    if value_dir == own_value and not finished_run(value_dir, to_dict(value_config)):
-        log(f"[{name}] training the {preset} value function in {value_dir}")
-        data = data or load_d4rl(training_data(name, config, runs, progress))
-        run = prepare_value_run(
-            data, name, task.name, value_config, value_dir, device, diffuser_checkpoint=diffuser_dir, progress=progress
-        )
-        run.trainer.fit()
-    diffuser = _diffuser_planner(diffuser_dir, value_dir, task, config, device)
-    decisions_path = out / name / f"decisions{_states_suffix(config)}.safetensors"
+    # one process at a time trains, collects and fits a dataset's models (``--jobs``: the other workers of the
+    # dataset wait here, then reuse them); under torchrun the ranks do it together, unlocked
+    alone = distributed_rank()[1] == 1
+    with exclusive_lock(runs / f".{stem}-{preset}.lock") if alone else contextlib.nullcontext():
+        data = None
+        if diffuser_dir == own_diffuser and not finished_run(diffuser_dir, to_dict(diffuser_config)):
+            log(f"[{name}] training the {preset} Diffuser in {diffuser_dir}")
+            data = load_d4rl(training_data(name, config, runs, progress))
+            prepare_diffuser_run(
+                data, name, task.name, diffuser_config, diffuser_dir, device, progress=progress
+            ).trainer.fit()
+        if value_dir == own_value and not finished_run(value_dir, to_dict(value_config)):
+            log(f"[{name}] training the {preset} value function in {value_dir}")
+            data = data or load_d4rl(training_data(name, config, runs, progress))
+            run = prepare_value_run(
+                data, name, task.name, value_config, value_dir, device, diffuser_checkpoint=diffuser_dir,
+                progress=progress,
+            )  # fmt: skip
+            run.trainer.fit()
+        diffuser = _diffuser_planner(diffuser_dir, value_dir, task, config, device)
+        decisions_path = out / name / f"decisions{_states_suffix(config)}.safetensors"
 
-    def starts() -> np.ndarray | None:  # drawn only when the decisions are collected
-        if config.decision_states == "reset":
-            return None
-        training = data or load_d4rl(training_data(name, config, runs, progress))
-        require_same_data(load_checkpoint(diffuser_dir).meta, training.fingerprint(), f"the dataset {name}")
-        return dataset_states(training.observations, config.decisions // config.keep, torch.Generator().manual_seed(0))
+        def starts() -> np.ndarray | None:  # drawn only when the decisions are collected
+            if config.decision_states == "reset":
+                return None
+            training = data or load_d4rl(training_data(name, config, runs, progress))
+            require_same_data(load_checkpoint(diffuser_dir).meta, training.fingerprint(), f"the dataset {name}")
+            count = config.decisions // config.keep
+            return dataset_states(training.observations, count, torch.Generator().manual_seed(0))
 
-    decisions = _ensure_decisions(name, task, config, diffuser, diffuser_dir, decisions_path, progress, starts)
-    ensure_confidence(name, decisions, config.confidence_preset, confidence_dir, device, progress)
+        decisions = _ensure_decisions(name, task, config, diffuser, diffuser_dir, decisions_path, progress, starts)
+        ensure_confidence(name, decisions, config.confidence_preset, confidence_dir, device, progress)
     options = PlannerOptions(
         value=value_dir,
         samples_per_horizon=config.candidates,
@@ -616,12 +627,22 @@ def run_experiment(
     progress: bool = True,
     report: Callable[[str], None] = log,
     bc_dir: Path | None = Path("results/locomotion/bc"),
+    jobs: int = 1,
+    tables: bool = True,
 ) -> dict[str, Any]:
     """Run (or resume) the experiment and write per-seed JSON, ``summary.json``, ``tables.md``, ``table3.png`` and
-    each dataset's Figure 5 (``figure5.json`` / ``.png``)."""
+    each dataset's Figure 5 (``figure5.json`` / ``.png``).
+
+    ``jobs > 1`` runs every (dataset, seed) in that many worker processes, each pinned to its share of the cores
+    (:mod:`rediffuser.experiments._parallel`; a dataset's models are trained once, by the first worker that needs
+    them, under a lock), then summarizes here as one process would. ``tables=False`` (the workers) leaves out the
+    summary, tables and figures."""
     config = config or experiment_preset(preset)
-    # a bad guide scale or state set is refused before any training (every other setting: open_experiment's check)
+    # a bad guide scale, state set or job count is refused before any training (every other setting:
+    # open_experiment's check)
     GuideOptions(scale=config.guide_scale)
+    if jobs != 1:
+        core_shares(jobs, available_cores())
     _states_suffix(config)
     if (config.diffuser or config.value) and len(config.datasets) != 1:
         raise ConfigError("--diffuser / --value name the models of one dataset: pass exactly one --datasets")
@@ -632,6 +653,15 @@ def run_experiment(
         if name not in DATASETS:
             raise ConfigError(f"'{name}' is not one of the locomotion datasets; choose from {', '.join(DATASETS)}")
     open_experiment(out, preset, config)
+    if jobs > 1:
+        if distributed_rank()[1] > 1:
+            raise ConfigError("--jobs starts worker processes of its own: run it without torchrun")
+        units = [
+            (preset, out, runs, device, dataclasses.replace(config, datasets=(name,), seeds=(seed,)), bc_dir)
+            for seed in config.seeds
+            for name in config.datasets  # round robin: the first workers train different datasets' models
+        ]
+        run_in_workers(run_unit, units, jobs, report)
     results = []
     for name in config.datasets:
         models = ensure_models(name, preset, config, out, runs, device, progress)
@@ -647,8 +677,10 @@ def run_experiment(
                 for part in path.parent.glob(variant_path(path, "*").name):
                     part.unlink(missing_ok=True)
             results.append(result)
-        if is_writer():
+        if is_writer() and tables:
             write_figure5(name, out / name, models, settings)
+    if not tables:
+        return {}
     with exclusive_lock(out / SUMMARY_LOCK):  # one process per dataset may share the folder: no row is lost
         summary = with_earlier_datasets(summarize(results, bc_dir), out, preset, config)
         if not is_writer():
@@ -658,3 +690,12 @@ def run_experiment(
             tmp.write_text(table_markdown(summary, preset, config))
         plot_table3(summary, out / "table3.png")
     return summary
+
+
+def run_unit(unit: tuple[str, Path, Path, torch.device, LocomotionExperimentConfig, Path | None]) -> str:
+    """One worker's unit of :func:`run_experiment` with ``jobs``: one dataset's seed, without the summary."""
+    preset, out, runs, device, config, bc_dir = unit
+    began = time.perf_counter()
+    run_experiment(preset, out, runs, device, config, progress=False, bc_dir=bc_dir, tables=False)
+    minutes = (time.perf_counter() - began) / 60
+    return f"[{config.datasets[0]}] seed {config.seeds[0]}: done ({minutes:.1f} min in its worker)"
