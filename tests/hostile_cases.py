@@ -470,6 +470,16 @@ def _locomotion_experiment_unknown_decision_states(ws, fx):
             "--runs", str(ws / "runs")]  # fmt: skip
 
 
+def _locomotion_experiment_zero_jobs(ws, fx):
+    return ["experiment", "locomotion", "--preset", "tiny", "--jobs", "0", "--out", str(ws / "x"),
+            "--runs", str(ws / "runs")]  # fmt: skip
+
+
+def _locomotion_experiment_more_jobs_than_cores(ws, fx):
+    return ["experiment", "locomotion", "--preset", "tiny", "--jobs", "4096", "--out", str(ws / "x"),
+            "--runs", str(ws / "runs")]  # fmt: skip
+
+
 def _experiment_into_a_user_folder(ws, fx):
     return ["experiment", "maze2d", "--preset", "tiny", "--out", str(victim(ws)), "--runs", str(ws / "runs")]
 
@@ -633,6 +643,8 @@ CASES: dict[str, Builder] = {
         _collect_dataset_states_on_a_maze,
         _decisions_dataset_without_dataset_states,
         _locomotion_experiment_unknown_decision_states,
+        _locomotion_experiment_zero_jobs,
+        _locomotion_experiment_more_jobs_than_cores,
         _warm_start_from_nothing,
         _quickstart_maze_without_shipped_models,
         _experiment_into_a_user_folder,
