@@ -470,6 +470,13 @@ def _locomotion_experiment_unknown_decision_states(ws, fx):
             "--runs", str(ws / "runs")]  # fmt: skip
 
 
+def _eval_seed_files_in_a_user_folder(ws, fx):
+    user = ws / ".result.json.parts"  # where eval keeps finished seeds: someone else's folder is not deleted
+    user.mkdir()
+    (user / "notes.txt").write_text("mine\n")
+    return eval_args(copy_run(ws, fx), ws)
+
+
 def _locomotion_experiment_zero_jobs(ws, fx):
     return ["experiment", "locomotion", "--preset", "tiny", "--jobs", "0", "--out", str(ws / "x"),
             "--runs", str(ws / "runs")]  # fmt: skip
@@ -643,6 +650,7 @@ CASES: dict[str, Builder] = {
         _collect_dataset_states_on_a_maze,
         _decisions_dataset_without_dataset_states,
         _locomotion_experiment_unknown_decision_states,
+        _eval_seed_files_in_a_user_folder,
         _locomotion_experiment_zero_jobs,
         _locomotion_experiment_more_jobs_than_cores,
         _warm_start_from_nothing,

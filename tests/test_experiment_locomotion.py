@@ -313,7 +313,10 @@ def test_an_interrupted_seed_resumes_from_the_planner_it_was_running(tmp_path, m
 def test_jobs_run_the_seeds_in_pinned_workers_and_summarize_as_one_process(tmp_path, monkeypatch, capfd):
     import torch
 
+    import rediffuser.experiments._parallel as parallel
+
     monkeypatch.setenv("REDIFFUSER_DATA", str(tmp_path / "data"))
+    monkeypatch.setattr(parallel, "available_cores", lambda: sorted(os.sched_getaffinity(0))[:2])  # any machine
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # as each of the two workers runs: the same float rounding
     try:

@@ -132,17 +132,22 @@ def test_a_stop_signal_saves_the_step_it_came_in_and_resumes_the_same(tmp_path, 
     with pytest.raises(KeyboardInterrupt):
         twice.trainer.fit()
     assert twice.trainer.step == 10 and not (tmp_path / "twice" / "checkpoint" / "meta.json").exists()
+    last = _run(tmp_path, "last", _config(steps=20))  # a signal in the last step still stops (after its checkpoint)
+    last.trainer.hooks.append(lambda trainer, metrics: os.kill(os.getpid(), signum) if trainer.step == 20 else None)
+    with pytest.raises(KeyboardInterrupt):
+        last.trainer.fit()
+    assert load_checkpoint(tmp_path / "last").meta["step"] == 20
 
 
 def test_a_signal_the_process_ignores_stays_ignored_during_training():
-    from rediffuser.training.trainer import stop_after_the_step
+    from rediffuser.training.trainer import StopAfterTheStep
 
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # as a background job's SIGINT
     try:
-        with stop_after_the_step() as stop_asked:
+        with StopAfterTheStep() as stop:
             assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN
             os.kill(os.getpid(), signal.SIGINT)
-            assert not stop_asked()
+            assert not stop.asked
             assert signal.getsignal(signal.SIGTERM) not in (signal.SIG_DFL, signal.SIG_IGN)  # deferred
     finally:
         signal.signal(signal.SIGINT, previous)

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from rediffuser._io import write_json_atomic
+from rediffuser.errors import ConfigError
 
 KEY_FILE = "key.json"
 NO_PLOT_FILE = "no-plot"  # the task draws no figure of these decisions
@@ -36,7 +37,8 @@ def normalized(key: dict[str, Any]) -> dict[str, Any]:
 @dataclass
 class SeedFiles:
     """The finished seeds of one evaluation (see the module's docstring); made by :meth:`open`. Nothing is written
-    before the first seed is stored, so an evaluation refused at its start leaves no folder behind."""
+    before the first seed has finished (:meth:`claim`, then its plot and :meth:`store`), so an evaluation refused
+    at its start leaves no folder behind."""
 
     folder: Path
     key: dict[str, Any]
@@ -44,10 +46,22 @@ class SeedFiles:
 
     @classmethod
     def open(cls, folder: str | Path, key: dict[str, Any]) -> SeedFiles:
-        """The seed files in ``folder``: read back when they were made under ``key``; otherwise what is there (made
-        under another key) is replaced when the first seed is stored."""
+        """The seed files in ``folder``: read back when they were made under ``key``; otherwise seed files there of
+        another key are replaced when the first seed has finished (anything else there is refused then)."""
         folder, key = Path(folder), normalized(key)
-        return cls(folder, key, _stored_key(folder) == key)
+        files = cls(folder, key, _stored_key(folder) == key)
+        files.check_ours()
+        return files
+
+    def check_ours(self) -> None:
+        """Refuse a path in the way of the seed files that rediffuser did not make (nothing is deleted)."""
+        if not (self.folder.exists() or self.folder.is_symlink()):
+            return
+        if not (self.folder.is_dir() and not self.folder.is_symlink() and (self.folder / KEY_FILE).is_file()):
+            raise ConfigError(
+                f"{self.folder} is in the way of the evaluation's seed files and was not made by rediffuser: "
+                "move it, or pass another --out"
+            )
 
     def path(self, seed: int) -> Path:
         return self.folder / f"seed{seed}.json"
@@ -82,10 +96,9 @@ class SeedFiles:
         first."""
         if self.reusable:
             return
-        if self.folder.is_dir() and not self.folder.is_symlink():
-            shutil.rmtree(self.folder)
-        elif self.folder.exists() or self.folder.is_symlink():
-            self.folder.unlink()
+        self.check_ours()
+        if self.folder.exists():
+            shutil.rmtree(self.folder)  # the seed files of an evaluation of other settings
         write_json_atomic(self.folder / KEY_FILE, self.key)
         self.reusable = True
 

@@ -370,7 +370,8 @@ def run_seed(
     variants = {}
     for label, planner in paired_planners(models).items():
         part = None if keep is None else variant_path(keep[0], label)
-        stored = None if part is None else stored_result(part, keep[1])
+        part_settings = None if keep is None else {**keep[1], "compiled": config.compile}  # one flag per seed
+        stored = None if part is None else stored_result(part, part_settings)
         if stored is not None:
             variants[label] = stored["variant"]
             continue
@@ -381,7 +382,7 @@ def run_seed(
         bar = f"{name} seed {seed} {label}" if progress else None
         variants[label], _, _ = rollout_shard(planner, task, env, config.episodes, seed, make_batch=batch, progress=bar)
         if part is not None:
-            store_result(part, {"variant": variants[label]}, keep[1])
+            store_result(part, {"variant": variants[label]}, part_settings)
     return {
         "dataset": name,
         "env": env,
@@ -634,15 +635,19 @@ def run_experiment(
     each dataset's Figure 5 (``figure5.json`` / ``.png``).
 
     ``jobs > 1`` runs every (dataset, seed) in that many worker processes, each pinned to its share of the cores
-    (:mod:`rediffuser.experiments._parallel`; a dataset's models are trained once, by the first worker that needs
-    them, under a lock), then summarizes here as one process would. ``tables=False`` (the workers) leaves out the
-    summary, tables and figures."""
+    (:mod:`rediffuser.experiments._parallel`), then summarizes here as one process would. A dataset's models are
+    trained once, by the first worker that needs them, under a lock, on that worker's share (its other seeds'
+    workers wait; other datasets' go on); the thread count changes float rounding, so such models are not
+    bit-identical to ones trained with all cores. ``tables=False`` (the workers) leaves out the summary, tables
+    and figures."""
     config = config or experiment_preset(preset)
     # a bad guide scale, state set or job count is refused before any training (every other setting:
     # open_experiment's check)
     GuideOptions(scale=config.guide_scale)
     if jobs != 1:
         core_shares(jobs, available_cores())
+        if distributed_rank()[1] > 1:
+            raise ConfigError("--jobs starts worker processes of its own: run it without torchrun")
     _states_suffix(config)
     if (config.diffuser or config.value) and len(config.datasets) != 1:
         raise ConfigError("--diffuser / --value name the models of one dataset: pass exactly one --datasets")
@@ -654,8 +659,6 @@ def run_experiment(
             raise ConfigError(f"'{name}' is not one of the locomotion datasets; choose from {', '.join(DATASETS)}")
     open_experiment(out, preset, config)
     if jobs > 1:
-        if distributed_rank()[1] > 1:
-            raise ConfigError("--jobs starts worker processes of its own: run it without torchrun")
         units = [
             (preset, out, runs, device, dataclasses.replace(config, datasets=(name,), seeds=(seed,)), bc_dir)
             for seed in config.seeds

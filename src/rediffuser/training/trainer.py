@@ -5,7 +5,7 @@ Resuming from the last checkpoint restores the weights, the EMA, Adam's moments,
 numpy one that draws windows and the torch one that draws diffusion steps and noise) and the position of a
 stateful batch source, so an interrupted run ends with the same weights as an uninterrupted one with the same seed.
 In one process, Ctrl-C (SIGINT) or SIGTERM (a scheduler's preemption, ``kill``) during training finishes the step
-it interrupted, writes a checkpoint at that step and stops (:func:`stop_after_the_step`): nothing since the last
+it interrupted, writes a checkpoint at that step and stops (:class:`StopAfterTheStep`): nothing since the last
 periodic checkpoint is lost; a second signal stops at once.
 
 Data parallel (``torchrun --nproc-per-node N -m rediffuser train ...``, :func:`setup_device`): the loss runs inside
@@ -62,30 +62,47 @@ class BatchSource(Protocol):
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
-@contextlib.contextmanager
-def stop_after_the_step(enabled: bool = True) -> Iterator[Callable[[], bool]]:
-    """Defer SIGINT / SIGTERM while training: the first one only marks a stop, which the loop takes after the step
-    it is running (so a checkpoint of a whole step can be written); a second one raises ``KeyboardInterrupt`` at
-    once. Yields whether a stop was asked for. Off (signals as before) when not ``enabled`` or outside the main
-    thread, where Python cannot install handlers; a signal the process ignores (SIGINT of a background job) stays
-    ignored; the previous handlers come back on exit."""
-    asked: list[int] = []
-    if not enabled or threading.current_thread() is not threading.main_thread():
-        yield lambda: False
-        return
+class StopAfterTheStep:
+    """Defer SIGINT / SIGTERM while training (a context manager): the first one only marks a stop (:attr:`asked`),
+    which the loop takes after the step it is running, so that a checkpoint of a whole step can be written; a second
+    one raises ``KeyboardInterrupt`` at once. Off (signals as before) when not ``enabled`` or outside the main
+    thread, where Python cannot install handlers; a signal the process ignores (SIGINT of a background job) or
+    handles outside Python stays as it is; the previous handlers come back on exit and while :meth:`paused`."""
 
-    def defer(signum: int, frame: Any) -> None:
-        if asked:
+    def __init__(self, enabled: bool = True) -> None:
+        self.enabled = enabled and threading.current_thread() is threading.main_thread()
+        self.signals: list[int] = []  # those received
+        self.previous: dict[int, Any] = {}
+
+    @property
+    def asked(self) -> bool:
+        return bool(self.signals)
+
+    def _defer(self, signum: int, frame: Any) -> None:
+        if self.signals:
             raise KeyboardInterrupt
-        asked.append(signum)
+        self.signals.append(signum)
 
-    ignored = [number for number in STOP_SIGNALS if signal.getsignal(number) == signal.SIG_IGN]  # stay ignored
-    previous = {number: signal.signal(number, defer) for number in STOP_SIGNALS if number not in ignored}
-    try:
-        yield lambda: bool(asked)
-    finally:
-        for number, handler in previous.items():
+    def __enter__(self) -> StopAfterTheStep:
+        if self.enabled:
+            for number in STOP_SIGNALS:
+                if signal.getsignal(number) not in (signal.SIG_IGN, None):
+                    self.previous[number] = signal.signal(number, self._defer)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for number, handler in self.previous.items():
             signal.signal(number, handler)
+        self.previous = {}
+
+    @contextlib.contextmanager
+    def paused(self) -> Iterator[None]:
+        """Signals as before for the block (the caller's code between the loop's steps)."""
+        self.__exit__()
+        try:
+            yield
+        finally:
+            self.__enter__()
 
 
 def distributed_rank() -> tuple[int, int]:
@@ -542,27 +559,32 @@ class Trainer:
         started, started_step = time.perf_counter(), self.step
         # one process only: ranks that stop at different steps would wait for each other's gradients
         try:
-            with stop_after_the_step(self.world_size == 1) as stop_asked:
+            with StopAfterTheStep(self.world_size == 1) as stop:
                 while self.step < self.config.steps:
-                    if stop_asked():
-                        self.save()
-                        raise KeyboardInterrupt
                     losses.append(self.train_step())
                     bar.update(1)
+                    logged = None
                     if self.step % self.config.log_every == 0 or self.step == self.config.steps:
                         elapsed = time.perf_counter() - started
-                        metrics = {
+                        logged = {
                             "loss": float(np.mean(losses)),
                             "steps_per_s": (self.step - started_step) / max(elapsed, 1e-9),
                         }
                         losses.clear()
                         for hook in self.hooks:
-                            hook(self, metrics)
-                        bar.set_postfix(loss=f"{metrics['loss']:.4f}")
-                        self._log(metrics)
-                        yield self.step, metrics
-                    if self.step % self.config.save_every == 0 or self.step == self.config.steps:
+                            hook(self, logged)
+                        bar.set_postfix(loss=f"{logged['loss']:.4f}")
+                        self._log(logged)
+                    saved = self.step % self.config.save_every == 0 or self.step == self.config.steps
+                    if saved:
                         self.save()
+                    if stop.asked:  # SIGINT / SIGTERM came during this step: keep it, then stop
+                        if not saved:
+                            self.save()
+                        raise KeyboardInterrupt
+                    if logged is not None:
+                        with stop.paused():  # the caller's code runs with the signals as they were
+                            yield self.step, logged
         finally:
             bar.close()
 
