@@ -353,3 +353,17 @@ def test_impossible_jobs_are_refused_before_any_work(tmp_path, jobs, message):
     with pytest.raises(ConfigError, match=message):
         run_experiment("tiny", tmp_path / "out", tmp_path / "runs", "cpu", progress=False, bc_dir=None, jobs=jobs)
     assert not (tmp_path / "out").exists() and not (tmp_path / "runs").exists()
+
+
+def test_a_confidence_preset_of_its_own_gets_its_own_confidence_model(tmp_path, monkeypatch):
+    monkeypatch.setenv("REDIFFUSER_DATA", str(tmp_path / "data"))
+    runs = tmp_path / "runs"
+    config = with_changes(experiment_preset("tiny"), {"seeds": [0], "confidence_preset": "reference"})
+    run_experiment("tiny", tmp_path / "out", runs, "cpu", config, progress=False, bc_dir=None)
+    assert not (runs / "hopper-medium-v2-3000-tiny-confidence").exists()  # the preset's own is left alone
+    folder = runs / "hopper-medium-v2-3000-tiny-confidence-reference-preset"
+    meta = json.loads((folder / "checkpoint" / "meta.json").read_text())
+    assert meta["config"]["model"]["distance"] == "euclidean" and meta["config"]["model"]["normalization"] == "none"
+    seed = json.loads((tmp_path / "out" / "hopper-medium-v2" / "seed0.json").read_text())
+    executed = [c for episode in seed["variants"]["rediffuser"]["executed_confidences"] for c in episode]
+    assert executed and all(c <= 0 for c in executed)

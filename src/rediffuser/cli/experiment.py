@@ -122,6 +122,15 @@ def locomotion(
             "decisions file and confidence model). Default: reset.",
         ),
     ] = None,
+    confidence_preset: Annotated[
+        str | None,
+        typer.Option(
+            "--confidence-preset",
+            help="Preset of the confidence models: quick / paper (squared distance, standardized inputs) or "
+            "reference (the reference code's Euclidean norm on raw states, which its (k, scaling) were chosen "
+            "with). Default: the preset's (quick: quick).",
+        ),
+    ] = None,
     jobs: Annotated[
         int,
         typer.Option(
@@ -139,6 +148,7 @@ def locomotion(
     changes |= {"seeds": seeds, "sampler": sampler, "sampling_steps": sampling_steps, "precision": precision}
     changes |= {"guide_scale": guide_scale, "diffuser": diffuser, "value": value}
     changes |= {"conv": conv, "compile": compile_networks, "decision_states": decision_states}
+    changes |= {"confidence_preset": confidence_preset}
     run_experiment_command(locomotion_experiment, "locomotion", preset, out, runs, device, progress, changes, jobs=jobs)
 
 

@@ -114,7 +114,12 @@ class LocomotionExperimentConfig:
         "start states of the historical decisions: reset (the paper: environment reset states) or dataset (beyond "
         "the paper: states drawn from the offline dataset, which cover the states planned from mid-episode)",
     )
-    confidence_preset: str = doc("quick", "preset of the confidence model")
+    confidence_preset: str = doc(
+        "quick",
+        "preset of the confidence model: quick / paper (the paper's squared distance, standardized inputs) or "
+        "reference (the reference code's Euclidean norm and raw states, the distance its published (k, scaling) "
+        "were chosen with)",
+    )
     top_k: int | None = doc(None, "value-embedded planning's k (None: the dataset's published one)")
     scaling: float | None = doc(None, "value-embedded planning's scaling (None: the dataset's published one)")
     diffuser: str | None = doc(
@@ -195,7 +200,7 @@ def ensure_models(
     value_config = apply_overrides(task.value_preset(preset), list(config.value_overrides))
     stem = name if config.dataset_size is None else f"{name}-{config.dataset_size}"
     own_diffuser, own_value = runs / f"{stem}-{preset}-diffuser", runs / f"{stem}-{preset}-value"
-    confidence_dir = runs / f"{stem}-{preset}-confidence{_states_suffix(config)}"
+    confidence_dir = runs / f"{stem}-{preset}-confidence{_states_suffix(config)}{_confidence_suffix(preset, config)}"
     shipped = name.removesuffix("-v2") + f"-{preset}" if config.dataset_size is None else ""
     if config.diffuser is not None:  # its own confidence model, beside the preset's
         diffuser_dir = _given_model(config.diffuser, name, "--diffuser")
@@ -246,6 +251,13 @@ def ensure_models(
     ).resolved(task, name, confidence_planner=True)
     rediffuser = load_rediffuser_planner(diffuser, confidence_dir / CHECKPOINT_DIR, task.name, options)
     return DatasetModels(diffuser_dir, value_dir, confidence_dir / CHECKPOINT_DIR, decisions, diffuser, rediffuser)
+
+
+def _confidence_suffix(preset: str, config: LocomotionExperimentConfig) -> str:
+    """Run-folder suffix of a confidence model of another preset than the experiment preset's own (its own folder,
+    so the one that stored seeds name stays)."""
+    own = experiment_preset(preset).confidence_preset
+    return "" if config.confidence_preset == own else f"-{config.confidence_preset}-preset"
 
 
 DECISION_STATES = ("reset", "dataset")
