@@ -9,7 +9,8 @@
 # when the cache lacks it (medium-expert: 4-8 minutes), trains or resumes whatever models are missing and runs or
 # reuses its three seeds. Pinned to the core with one BLAS thread (as every committed seed ran); the log is
 # runs/logs/D.log, each finished dataset a line of runs/logs/run_on_core.log. `SEEDS="1 2" bash ...` runs only
-# those seeds (to split a dataset's seeds over the cores once its models exist). Run
+# those seeds (to split a dataset's seeds over the cores once its models exist); `EXTRA="--confidence-preset reference
+# --out results/locomotion/experiment-quick-reference" bash ...` passes more options to every call. Run
 # `bash results/locomotion/wip/restore.sh` first, and `save.sh` (see this folder's README) before the session ends.
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
@@ -19,8 +20,8 @@ rediffuser=${REDIFFUSER:-$PWD/.venv/bin/rediffuser}
 mkdir -p runs/logs
 export OMP_NUM_THREADS=1
 for dataset in "$@"; do
-  # shellcheck disable=SC2086  # SEEDS is a list of words
+  # shellcheck disable=SC2086  # SEEDS and EXTRA are lists of words
   taskset -c "$core" "$rediffuser" experiment locomotion --preset quick --datasets "$dataset" --no-progress \
-    --seeds ${SEEDS:-0 1 2} >> "runs/logs/$dataset.log" 2>&1
+    --seeds ${SEEDS:-0 1 2} ${EXTRA:-} >> "runs/logs/$dataset${EXTRA:+-extra}.log" 2>&1
   echo "$dataset: done ($(date -u +%H:%M))" >> runs/logs/run_on_core.log
 done
