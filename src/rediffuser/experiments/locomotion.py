@@ -254,10 +254,9 @@ def ensure_models(
 
 
 def _confidence_suffix(preset: str, config: LocomotionExperimentConfig) -> str:
-    """Run-folder suffix of a confidence model of another preset than the experiment preset's own (its own folder,
-    so the one that stored seeds name stays)."""
-    own = experiment_preset(preset).confidence_preset
-    return "" if config.confidence_preset == own else f"-{config.confidence_preset}-preset"
+    """Run-folder suffix of a confidence model whose preset is not named like the experiment preset (its own folder,
+    so the one that stored seeds name stays, whichever confidence preset an experiment preset defaults to)."""
+    return "" if config.confidence_preset == preset else f"-{config.confidence_preset}-preset"
 
 
 DECISION_STATES = ("reset", "dataset")
