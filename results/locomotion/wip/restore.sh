@@ -17,8 +17,11 @@ done
 for file in results/locomotion/wip/*-decisions.safetensors; do
   [ -e "$file" ] || continue
   dataset=$(basename "$file" -decisions.safetensors)
-  target=results/locomotion/experiment-quick/$dataset/decisions.safetensors
-  mkdir -p "$(dirname "$target")"
-  [ -e "$target" ] || cp "$file" "$target"
+  # the same decisions serve both confidence presets' folders (the quick and the reference distance)
+  for folder in experiment-quick experiment-quick-reference; do
+    target=results/locomotion/$folder/$dataset/decisions.safetensors
+    mkdir -p "$(dirname "$target")"
+    [ -e "$target" ] || cp "$file" "$target"
+  done
 done
 echo "restored: $(ls runs | tr '\n' ' ')"
