@@ -1,9 +1,10 @@
 """What value-embedded planning changes on a dataset's quick models: at states drawn from the dataset, the top k
 candidates by value, their RND distances and the probability softmax(-scaling * d) gives each.
 
-    python results/locomotion/probes/selection_probe.py hopper-medium-v2 [--states 64]
+    python results/locomotion/probes/selection_probe.py hopper-medium-v2 [--states 64] [--confidence-preset reference]
 
-Writes results/locomotion/probes/selection-<dataset>-<decision states>-decisions-at-<at>.json (--at dataset: states
+Writes results/locomotion/probes/selection-<dataset>-<decision states>-decisions-at-<at>[-<preset>-preset].json
+(--confidence-preset: the confidence model's preset, quick by default; --at dataset: states
 drawn from the dataset; reset: fresh reset states; --decision-states: where the historical decisions were collected,
 with --out the experiment folder that holds them). Uses the models of the quick experiment (the Diffuser
 and value reused: run the experiment for the dataset first; the decisions and confidence model are made if missing)."""
@@ -32,9 +33,11 @@ def main() -> None:
     parser.add_argument("--decision-states", choices=("reset", "dataset"), default="reset")
     parser.add_argument("--out", type=Path, default=Path("results/locomotion/experiment-quick"))
     parser.add_argument("--at", choices=("dataset", "reset"), default="dataset", help="states to plan from")
+    parser.add_argument("--confidence-preset", default="quick", help="quick or reference (the confidence model's)")
     args = parser.parse_args()
     config = experiment_preset("quick")
     config.decision_states = args.decision_states
+    config.confidence_preset = args.confidence_preset
     config.datasets = (args.dataset,)
     open_experiment(args.out, "quick", config)  # the experiment's folder, which it may resume
     models = ensure_models(args.dataset, "quick", config, args.out, Path("runs"), torch.device("cpu"), progress=False)
@@ -59,7 +62,13 @@ def main() -> None:
         "decision_states": args.decision_states,
         "top_k": planner.top_k,
         "scaling": planner.beta,
+        "confidence_preset": args.confidence_preset,
         "p_best_value_chosen": float(chance[:, 0].mean()),
+        # how sharp the selection is: 1 / k = uniform over the top k (plain value ranking among them), 1 = argmin
+        "p_largest_mean": float(chance.max(1).mean()),
+        "entropy_over_log_k": float(
+            (-(chance * np.log(np.clip(chance, 1e-30, None))).sum(1)).mean() / np.log(planner.top_k)
+        ),
         "p_most_familiar_is_best_value": float((top_distances.argmin(1) == 0).mean()),
         "value_gap_best_minus_rest_mean": float((top_values[:, :1] - top_values[:, 1:]).mean()),
         "value_spread_over_candidates_mean": float(values.std(1).mean()),
@@ -68,8 +77,9 @@ def main() -> None:
         "distance_top_k_median": float(np.median(top_distances)),
         "expected_value_rediffuser_minus_diffuser": float(((chance * top_values).sum(1) - top_values[:, 0]).mean()),
     }
+    suffix = "" if args.confidence_preset == "quick" else f"-{args.confidence_preset}-preset"
     path = Path(
-        f"results/locomotion/probes/selection-{args.dataset}-{args.decision_states}-decisions-at-{args.at}.json"
+        f"results/locomotion/probes/selection-{args.dataset}-{args.decision_states}-decisions-at-{args.at}{suffix}.json"
     )
     path.write_text(json.dumps(summary, indent=2) + "\n")
     print(json.dumps(summary, indent=2))
