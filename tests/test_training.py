@@ -103,16 +103,13 @@ def test_resume_between_log_rows_logs_the_same_losses(tmp_path):
 def test_a_stop_signal_saves_the_step_it_came_in_and_resumes_the_same(tmp_path, signum):
     """SIGTERM (a scheduler's preemption) or Ctrl-C finishes the step, checkpoints it and stops; a second signal
     stops at once; the run resumed from that step ends as an uninterrupted one."""
-    if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:  # a background job (nohup, &) ignores SIGINT: as a terminal
-        previous = signal.signal(signal.SIGINT, signal.default_int_handler)
-        request_cleanup = [previous]
-    else:
-        request_cleanup = []
+    previous = signal.getsignal(signal.SIGINT)
+    if previous == signal.SIG_IGN:  # a background job (nohup, &) ignores SIGINT: run as from a terminal
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         _stop_signal_case(tmp_path, signum)
     finally:
-        for previous in request_cleanup:
-            signal.signal(signal.SIGINT, previous)
+        signal.signal(signal.SIGINT, previous)
 
 
 def _stop_signal_case(tmp_path, signum):

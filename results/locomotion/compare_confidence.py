@@ -16,9 +16,9 @@ import json
 import statistics
 from pathlib import Path
 
+from rediffuser.experiments.locomotion import DATASETS
+
 HERE = Path(__file__).resolve().parent
-DATASETS = tuple(f"{env}-{level}-v2" for level in ("medium", "medium-replay", "medium-expert")
-                 for env in ("hopper", "walker2d", "halfcheetah"))  # fmt: skip
 
 
 def seed_scores(folder: Path, dataset: str) -> dict[int, dict[str, list[float]]]:
