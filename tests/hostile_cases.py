@@ -470,6 +470,14 @@ def _locomotion_experiment_unknown_decision_states(ws, fx):
             "--runs", str(ws / "runs")]  # fmt: skip
 
 
+def _locomotion_experiment_into_another_confidence_presets_folder(ws, fx):
+    folder = ws / "x"  # a tiny experiment's folder, of the tiny confidence preset: reference seeds would replace its
+    folder.mkdir()
+    (folder / "experiment.json").write_text(json.dumps({"preset": "tiny", "config": {"confidence_preset": "tiny"}}))
+    return ["experiment", "locomotion", "--preset", "tiny", "--confidence-preset", "reference", "--out", str(folder),
+            "--runs", str(ws / "runs")]  # fmt: skip
+
+
 def _eval_seed_files_in_a_user_folder(ws, fx):
     user = ws / ".result.json.parts"  # where eval keeps finished seeds: someone else's folder is not deleted
     user.mkdir()
@@ -650,6 +658,7 @@ CASES: dict[str, Builder] = {
         _collect_dataset_states_on_a_maze,
         _decisions_dataset_without_dataset_states,
         _locomotion_experiment_unknown_decision_states,
+        _locomotion_experiment_into_another_confidence_presets_folder,
         _eval_seed_files_in_a_user_folder,
         _locomotion_experiment_zero_jobs,
         _locomotion_experiment_more_jobs_than_cores,

@@ -44,6 +44,7 @@ def test_hostile_input_is_one_line_exit_2_and_changes_nothing(name, tmp_path, fi
         ("collect_dataset_states_on_a_maze", "--states dataset is for locomotion"),
         ("decisions_dataset_without_dataset_states", "add --states dataset"),
         ("locomotion_experiment_unknown_decision_states", "unknown --decision-states 'goals'"),
+        ("locomotion_experiment_into_another_confidence_presets_folder", "--confidence-preset tiny, not reference"),
     ],
 )
 def test_refusals_name_their_own_cause(name, cause, tmp_path, fixtures):

@@ -10,7 +10,14 @@ import pytest
 
 from rediffuser.cli.experiment import with_changes
 from rediffuser.errors import CheckpointError, ConfigError
-from rediffuser.experiments.locomotion import experiment_preset, run_experiment, table3_totals, totals_row
+from rediffuser.experiments.locomotion import (
+    _confidence_suffix,
+    experiment_preset,
+    output_suffix,
+    run_experiment,
+    table3_totals,
+    totals_row,
+)
 
 
 def test_tiny_locomotion_experiment_pairs_planners_and_resumes(tmp_path, monkeypatch, capsys):
@@ -134,18 +141,23 @@ def test_decisions_at_dataset_states_get_their_own_files(tmp_path, monkeypatch, 
     reset_decisions = (out / "hopper-medium-v2" / "decisions.safetensors").read_bytes()
     reset_seed = json.loads((out / "hopper-medium-v2" / "seed0.json").read_text())
     assert "decision_states" not in reset_seed["settings"]  # the settings earlier results were stored with
+    dataset_states = with_changes(config, {"decision_states": "dataset"})
+    with pytest.raises(ConfigError, match="holds the experiment with --decision-states reset, not dataset"):
+        run_experiment("tiny", out, runs, "cpu", dataset_states, progress=False, bc_dir=None)  # its seeds stay
+    assert output_suffix("tiny", dataset_states) == "-dataset-states"
     capsys.readouterr()
-    run_experiment("tiny", out, runs, "cpu", with_changes(config, {"decision_states": "dataset"}), progress=True,
-                   bc_dir=None)  # fmt: skip
+    other = tmp_path / "out-dataset-states"
+    run_experiment("tiny", other, runs, "cpu", dataset_states, progress=True, bc_dir=None)
     printed, shown = capsys.readouterr()
     assert "hopper-medium-v2 seed 0 rediffuser" in shown and "running=" in shown  # the per-step bar
     assert "at dataset states" in printed and "training the tiny" not in printed  # the same Diffuser and value
-    seed = json.loads((out / "hopper-medium-v2" / "seed0.json").read_text())
+    seed = json.loads((other / "hopper-medium-v2" / "seed0.json").read_text())
     assert seed["settings"]["decision_states"] == "dataset" and seed["settings"]["decisions"] != reset_seed[
         "settings"]["decisions"]  # fmt: skip
     assert seed["settings"]["confidence"] != reset_seed["settings"]["confidence"]
     assert (out / "hopper-medium-v2" / "decisions.safetensors").read_bytes() == reset_decisions  # left as it was
-    assert (out / "hopper-medium-v2" / "decisions-dataset-states.safetensors").exists()
+    assert json.loads((out / "hopper-medium-v2" / "seed0.json").read_text()) == reset_seed
+    assert (other / "hopper-medium-v2" / "decisions-dataset-states.safetensors").exists()
     assert (runs / "hopper-medium-v2-3000-tiny-confidence").exists()
     assert (runs / "hopper-medium-v2-3000-tiny-confidence-dataset-states").exists()
     with pytest.raises(ConfigError, match="unknown --decision-states 'goals'"):
@@ -367,3 +379,17 @@ def test_a_confidence_preset_of_its_own_gets_its_own_confidence_model(tmp_path, 
     seed = json.loads((tmp_path / "out" / "hopper-medium-v2" / "seed0.json").read_text())
     executed = [c for episode in seed["variants"]["rediffuser"]["executed_confidences"] for c in episode]
     assert executed and all(c <= 0 for c in executed)
+    with pytest.raises(ConfigError, match="holds the experiment with --confidence-preset reference, not tiny"):
+        run_experiment("tiny", tmp_path / "out", runs, "cpu", with_changes(config, {"confidence_preset": "tiny"}))
+
+
+def test_confidence_model_folders_and_default_experiment_folders_are_named_by_the_preset():
+    quick = experiment_preset("quick")
+    assert _confidence_suffix("quick", quick) == "" and output_suffix("quick", quick) == ""
+    reference = with_changes(quick, {"confidence_preset": "reference"})
+    assert _confidence_suffix("quick", reference) == "-reference-preset"
+    assert output_suffix("quick", reference) == "-reference"  # results/locomotion/experiment-quick-reference
+    both = with_changes(reference, {"decision_states": "dataset"})
+    assert output_suffix("quick", both) == "-dataset-states-reference"
+    # named by the experiment preset, not by its default: a switch of the default keeps every folder's name
+    assert _confidence_suffix("quick", with_changes(experiment_preset("paper"), {"confidence_preset": "quick"})) == ""

@@ -1,12 +1,13 @@
-"""Compare two confidence presets of the locomotion experiment on the datasets both folders have finished.
+"""Compare two confidence presets of the locomotion experiment, seed by seed, on the seeds both folders have.
 
     python results/locomotion/compare_confidence.py   # experiment-quick against experiment-quick-reference
 
 Each folder pairs its own Diffuser and ReDiffuser episodes (same seeds, reset states and generator): the paired
 gain is ReDiffuser minus Diffuser per episode within a folder (mean ± standard error over its episodes). The two
 folders' Diffuser halves are the same planner on the same models, so their scores agree episode for episode except
-for seeds planned compiled in one folder (float rounding, then chaotic dynamics). Writes ``confidence-presets.json``
-beside this script and prints a Markdown table.
+for seeds planned compiled in one folder (float rounding, then chaotic dynamics). A dataset is complete when both
+folders have every seed of their ``experiment.json``; the averages cover the complete datasets only (a partial row
+is marked). Writes ``confidence-presets.json`` beside this script and prints a Markdown table.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import json
 import statistics
 from pathlib import Path
 
+from rediffuser._io import write_json_atomic
 from rediffuser.experiments.locomotion import DATASETS
 
 HERE = Path(__file__).resolve().parent
@@ -52,8 +54,15 @@ def folder_row(seeds: dict[int, dict[str, list[float]]]) -> dict[str, object]:
     return row
 
 
+def planned_seeds(folder: Path) -> set[int]:
+    """The seeds that the folder's experiment runs (its ``experiment.json``)."""
+    return set(json.loads((folder / "experiment.json").read_text())["config"]["seeds"])
+
+
 def compare(a: Path, b: Path) -> dict[str, dict[str, object]]:
-    """Rows for the datasets whose seeds are finished in both folders (the same seeds)."""
+    """Rows for the datasets with at least one seed finished in both folders (over those seeds); ``complete``:
+    every planned seed of both folders is there."""
+    planned = planned_seeds(a) | planned_seeds(b)
     rows = {}
     for dataset in DATASETS:
         first, second = seed_scores(a, dataset), seed_scores(b, dataset)
@@ -61,6 +70,7 @@ def compare(a: Path, b: Path) -> dict[str, dict[str, object]]:
         if not common:
             continue
         rows[dataset] = {
+            "complete": planned <= set(common),
             a.name: folder_row({s: first[s] for s in common}),
             b.name: folder_row({s: second[s] for s in common}),
         }
@@ -78,20 +88,41 @@ def markdown(rows: dict[str, dict[str, object]], a: str, b: str) -> str:
     for dataset, row in rows.items():
         first, second = row[a], row[b]
         lines.append(
-            f"| {dataset} | {len(first['seeds'])} | {cell(second['diffuser'])} | {cell(first['rediffuser'])} | "
+            f"| {dataset}{'' if row['complete'] else ' (partial)'} | {len(first['seeds'])} | "
+            f"{cell(second['diffuser'])} | {cell(first['rediffuser'])} | "
             f"{gain(first)} | {cell(second['rediffuser'])} | {gain(second)} |"
         )
-    if rows:
-        average = {
-            name: statistics.fmean(row[folder][planner]["mean"] for row in rows.values())
-            for name, folder, planner in (("d", b, "diffuser"), ("ra", a, "rediffuser"), ("rb", b, "rediffuser"))
-        }
-        wins = {folder: sum(row[folder]["paired_gain"]["mean"] >= 0 for row in rows.values()) for folder in (a, b)}
+    totals = averages(rows, a, b)
+    if totals:
         lines.append(
-            f"| **average of {len(rows)}** (ReDiffuser >= Diffuser, paired: {wins[a]} / {wins[b]}) | - | "
-            f"{average['d']:.1f} | {average['ra']:.1f} | - | {average['rb']:.1f} | - |"
+            f"| **average of {totals['datasets']} complete** (ReDiffuser >= Diffuser, paired: {totals['wins'][a]} / "
+            f"{totals['wins'][b]}) | - | {totals['diffuser']:.1f} | {totals['rediffuser'][a]:.1f} | - | "
+            f"{totals['rediffuser'][b]:.1f} | - |"
+        )
+        spread = totals["std_across_seeds"]
+        lines.append(
+            f"| spread across seeds, mean of the complete rows | - | {spread['diffuser']:.1f} | {spread[a]:.1f} | - | "
+            f"{spread[b]:.1f} | - |"
         )
     return "\n".join(lines)
+
+
+def averages(rows: dict[str, dict[str, object]], a: str, b: str) -> dict[str, object] | None:
+    """Over the complete rows: mean scores, how many datasets each folder's ReDiffuser is >= its Diffuser on
+    (paired gain >= 0), and the mean spread across seeds (the paper's reliability claim); None without any."""
+    done = [row for row in rows.values() if row["complete"]]
+    if not done:
+        return None
+    return {
+        "datasets": len(done),
+        "diffuser": statistics.fmean(row[b]["diffuser"]["mean"] for row in done),
+        "rediffuser": {f: statistics.fmean(row[f]["rediffuser"]["mean"] for row in done) for f in (a, b)},
+        "wins": {f: sum(row[f]["paired_gain"]["mean"] >= 0 for row in done) for f in (a, b)},
+        "std_across_seeds": {
+            "diffuser": statistics.fmean(row[b]["diffuser"]["std_across_seeds"] for row in done),
+            **{f: statistics.fmean(row[f]["rediffuser"]["std_across_seeds"] for row in done) for f in (a, b)},
+        },
+    }
 
 
 def gain(row: dict[str, object]) -> str:
@@ -105,8 +136,9 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=HERE / "confidence-presets.json")
     args = parser.parse_args()
     rows = compare(args.first, args.second)
-    args.out.write_text(json.dumps({"first": args.first.name, "second": args.second.name, "rows": rows}, indent=1))
-    print(markdown(rows, args.first.name, args.second.name))
+    a, b = args.first.name, args.second.name
+    write_json_atomic(args.out, {"first": a, "second": b, "rows": rows, "averages": averages(rows, a, b)})
+    print(markdown(rows, a, b))
 
 
 if __name__ == "__main__":

@@ -6,7 +6,8 @@ candidates by value, their RND distances and the probability softmax(-scaling * 
 Writes results/locomotion/probes/selection-<dataset>-<decision states>-decisions-at-<at>[-<preset>-preset].json
 (--confidence-preset: the confidence model's preset, quick by default; --at dataset: states
 drawn from the dataset; reset: fresh reset states; --decision-states: where the historical decisions were collected,
-with --out the experiment folder that holds them). Uses the models of the quick experiment (the Diffuser
+with --out the experiment folder that holds them, by default the quick experiment's of those settings, e.g.
+experiment-quick-reference). Uses the models of the quick experiment (the Diffuser
 and value reused: run the experiment for the dataset first; the decisions and confidence model are made if missing)."""
 
 from __future__ import annotations
@@ -18,11 +19,19 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from rediffuser._io import write_json_atomic
+from rediffuser.confidence import CONFIDENCE_PRESETS
 from rediffuser.data.hdf5 import load_d4rl
 from rediffuser.data.registry import resolve_dataset
 from rediffuser.envs.locomotion import LocomotionEpisodes
 from rediffuser.experiments._resume import open_experiment
-from rediffuser.experiments.locomotion import ensure_models, experiment_preset
+from rediffuser.experiments.locomotion import (
+    IDENTITY,
+    _confidence_suffix,
+    ensure_models,
+    experiment_preset,
+    output_suffix,
+)
 from rediffuser.tasks import task_of_dataset
 
 
@@ -31,16 +40,19 @@ def main() -> None:
     parser.add_argument("dataset")
     parser.add_argument("--states", type=int, default=64)
     parser.add_argument("--decision-states", choices=("reset", "dataset"), default="reset")
-    parser.add_argument("--out", type=Path, default=Path("results/locomotion/experiment-quick"))
+    parser.add_argument("--out", type=Path, help="the experiment folder (default: the quick one of these settings)")
     parser.add_argument("--at", choices=("dataset", "reset"), default="dataset", help="states to plan from")
-    parser.add_argument("--confidence-preset", default="quick", help="quick or reference (the confidence model's)")
+    parser.add_argument(
+        "--confidence-preset", default="quick", choices=CONFIDENCE_PRESETS, help="the confidence model's"
+    )
     args = parser.parse_args()
     config = experiment_preset("quick")
     config.decision_states = args.decision_states
     config.confidence_preset = args.confidence_preset
     config.datasets = (args.dataset,)
-    open_experiment(args.out, "quick", config)  # the experiment's folder, which it may resume
-    models = ensure_models(args.dataset, "quick", config, args.out, Path("runs"), torch.device("cpu"), progress=False)
+    out = args.out or Path(f"results/locomotion/experiment-quick{output_suffix('quick', config)}")
+    open_experiment(out, "quick", config, IDENTITY)  # the experiment's folder, which it may resume
+    models = ensure_models(args.dataset, "quick", config, out, Path("runs"), torch.device("cpu"), progress=False)
     planner = models.rediffuser
     if args.at == "dataset":
         observations = load_d4rl(resolve_dataset(args.dataset)).observations
@@ -68,7 +80,9 @@ def main() -> None:
         "p_largest_mean": float(chance.max(1).mean()),
         "entropy_over_log_k": float(
             (-(chance * np.log(np.clip(chance, 1e-30, None))).sum(1)).mean() / np.log(planner.top_k)
-        ),
+        )
+        if planner.top_k > 1
+        else 0.0,
         "p_most_familiar_is_best_value": float((top_distances.argmin(1) == 0).mean()),
         "value_gap_best_minus_rest_mean": float((top_values[:, :1] - top_values[:, 1:]).mean()),
         "value_spread_over_candidates_mean": float(values.std(1).mean()),
@@ -77,11 +91,11 @@ def main() -> None:
         "distance_top_k_median": float(np.median(top_distances)),
         "expected_value_rediffuser_minus_diffuser": float(((chance * top_values).sum(1) - top_values[:, 0]).mean()),
     }
-    suffix = "" if args.confidence_preset == "quick" else f"-{args.confidence_preset}-preset"
+    suffix = _confidence_suffix("quick", config)
     path = Path(
         f"results/locomotion/probes/selection-{args.dataset}-{args.decision_states}-decisions-at-{args.at}{suffix}.json"
     )
-    path.write_text(json.dumps(summary, indent=2) + "\n")
+    write_json_atomic(path, summary)
     print(json.dumps(summary, indent=2))
 
 

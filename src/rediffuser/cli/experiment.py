@@ -94,7 +94,11 @@ def locomotion(
     ] = None,
     out: Annotated[
         Path | None,
-        typer.Option("--out", help="Results folder. Default: results/locomotion/experiment-<preset>."),
+        typer.Option(
+            "--out",
+            help="Results folder. Default: results/locomotion/experiment-<preset>, plus -dataset-states and "
+            "-<confidence preset> where those differ from the preset's.",
+        ),
     ] = None,
     precision: PresetPrecisionOption = None,
     conv: Annotated[
@@ -119,7 +123,7 @@ def locomotion(
             "--decision-states",
             help="Start states of the historical decisions: reset (the paper's environment reset states) or dataset "
             "(beyond the paper: states drawn from the offline dataset, covering mid-episode states; their own "
-            "decisions file and confidence model). Default: reset.",
+            "decisions file and confidence model; the default --out gains -dataset-states). Default: reset.",
         ),
     ] = None,
     confidence_preset: Annotated[
@@ -128,7 +132,8 @@ def locomotion(
             "--confidence-preset",
             help="Preset of the confidence models: quick / paper (squared distance, standardized inputs) or "
             "reference (the reference code's Euclidean norm on raw states, which its (k, scaling) were chosen "
-            "with). Default: the preset's (quick: quick).",
+            "with; also its augmentation, batch 512, 100 epochs). Another experiment: the default --out gains "
+            "-<preset>, and a folder of another confidence preset is refused. Default: the preset's (quick: quick).",
         ),
     ] = None,
     jobs: Annotated[
@@ -184,13 +189,15 @@ def run_experiment_command(
 ) -> None:  # fmt: skip
     """An experiment module's preset with the user's changes, run into ``out`` (default
     ``results/<family>/experiment-<preset>``; ``how``: options of the module's ``run_experiment`` that change how
-    it runs, not what it measures); prints its table."""
-    out = claim_output(out or Path("results") / family / f"experiment-{preset}", EXPERIMENT)
+    it runs, not what it measures; the module's ``output_suffix`` marks a default folder of other settings that make
+    another experiment); prints its table."""
     if changes.get("seeds"):
         unique_seeds(changes["seeds"])
     if changes.get("precision"):
         check_precision(changes["precision"])
     config = with_changes(module.experiment_preset(preset), changes)
+    suffix = module.output_suffix(preset, config) if hasattr(module, "output_suffix") else ""
+    out = claim_output(out or Path("results") / family / f"experiment-{preset}{suffix}", EXPERIMENT)
     torch_device = setup_device(device)  # under torchrun: the process group (models train data-parallel)
     module.run_experiment(preset, out, runs, torch_device, config, progress and is_writer(), **how)
     if not is_writer():

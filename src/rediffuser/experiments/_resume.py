@@ -4,6 +4,7 @@ an interrupted experiment resumes where it stopped)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from collections.abc import Callable
@@ -62,14 +63,37 @@ def check_experiment_settings(config: Any) -> None:
     confidence_preset(config.confidence_preset)
 
 
-def open_experiment(out: Path, preset: str, config: Any) -> None:
+def open_experiment(out: Path, preset: str, config: Any, identity: tuple[str, ...] = ()) -> None:
     """Check the settings (:func:`check_experiment_settings`) and that ``out`` may hold this experiment, then mark it
-    (``experiment.json``) as the experiment's output."""
+    (``experiment.json``) as the experiment's output.
+
+    ``identity``: the config fields that make another experiment rather than a changed run of this one (e.g. the
+    locomotion confidence preset); a folder marked with other values of them is refused
+    (:func:`check_same_experiment`), as resuming there would replace its stored seeds."""
     check_experiment_settings(config)
     claim_output(out, EXPERIMENT, quiet=True)
+    check_same_experiment(out, config, identity)
     sync("checking the output folder")  # every rank checked it before rank 0 writes into it
     if is_writer() and not (out / "experiment.json").exists():
         write_json_atomic(out / "experiment.json", {"preset": preset, "config": config.__dict__})
+
+
+def check_same_experiment(out: Path, config: Any, identity: tuple[str, ...]) -> None:
+    """Refuse ``out`` when its ``experiment.json`` records other values of the ``identity`` fields than ``config``
+    (a field that the file lacks, written before the field existed, counts as the field's default)."""
+    marker = out / "experiment.json"
+    if not identity or not marker.exists():
+        return
+    stored = json.loads(marker.read_text()).get("config", {})
+    defaults = {field.name: field.default for field in dataclasses.fields(config)}
+    for name in identity:
+        had, wanted = stored.get(name, defaults[name]), getattr(config, name)
+        if had != wanted:
+            option = f"--{name.replace('_', '-')}"
+            raise ConfigError(
+                f"{out} holds the experiment with {option} {had}, not {wanted}: resuming there would replace its "
+                f"seeds; pass another --out (or {option} {had})"
+            )
 
 
 def write_summary(out: Path, preset: str, config: Any, summary: dict[str, Any], **extra: Any) -> None:

@@ -118,7 +118,7 @@ class LocomotionExperimentConfig:
         "quick",
         "preset of the confidence model: quick / paper (the paper's squared distance, standardized inputs) or "
         "reference (the reference code's Euclidean norm and raw states, the distance its published (k, scaling) "
-        "were chosen with)",
+        "were chosen with; also its augmentation, batch 512 and 100 epochs)",
     )
     top_k: int | None = doc(None, "value-embedded planning's k (None: the dataset's published one)")
     scaling: float | None = doc(None, "value-embedded planning's scaling (None: the dataset's published one)")
@@ -254,9 +254,27 @@ def ensure_models(
 
 
 def _confidence_suffix(preset: str, config: LocomotionExperimentConfig) -> str:
-    """Run-folder suffix of a confidence model whose preset is not named like the experiment preset (its own folder,
-    so the one that stored seeds name stays, whichever confidence preset an experiment preset defaults to)."""
+    """Run-folder suffix of a confidence model whose preset is not named like the experiment preset: its own
+    folder, as :func:`ensure_confidence` would replace a model of other settings in a shared one; the names do not
+    depend on which confidence preset an experiment preset defaults to."""
     return "" if config.confidence_preset == preset else f"-{config.confidence_preset}-preset"
+
+
+IDENTITY = ("confidence_preset", "decision_states")
+"""The config fields that make another experiment (its own folder: see :func:`output_suffix`) rather than a changed
+run of this one."""
+
+
+def output_suffix(preset: str, config: LocomotionExperimentConfig) -> str:
+    """Suffix of the default experiment folder ``results/locomotion/experiment-<preset><suffix>`` for the
+    :data:`IDENTITY` fields that differ from the preset's: ``-<states>-states``, then ``-<confidence preset>``
+    (e.g. ``experiment-quick-reference``)."""
+    _states_suffix(config)  # refuses an unknown state set
+    default = experiment_preset(preset)
+    suffix = "" if config.decision_states == default.decision_states else f"-{config.decision_states}-states"
+    if config.confidence_preset != default.confidence_preset:
+        suffix += f"-{config.confidence_preset}"
+    return suffix
 
 
 DECISION_STATES = ("reset", "dataset")
@@ -583,7 +601,8 @@ def table_markdown(summary: dict[str, Any], preset: str, config: LocomotionExper
         + (", value guidance at the published scales" if config.guide_scale is None else "")
         + (f", guide scale {config.guide_scale:g}" if config.guide_scale else "")
         + (", no guidance (the candidates ranked by value)" if config.guide_scale == 0 else "")
-        + (f", historical decisions at {config.decision_states} states" if config.decision_states != "reset" else ""),
+        + (f", historical decisions at {config.decision_states} states" if config.decision_states != "reset" else "")
+        + (f", confidence preset {config.confidence_preset}" if config.confidence_preset != preset else ""),
         "",
         "| dataset | seeds x episodes | BC (ours) | Diffuser (ours) | ReDiffuser (ours) | "
         "BC / Diffuser / ReDiffuser (paper) | ms per decision, batched (Diffuser / ReDiffuser) |",
@@ -668,7 +687,7 @@ def run_experiment(
     for name in config.datasets:
         if name not in DATASETS:
             raise ConfigError(f"'{name}' is not one of the locomotion datasets; choose from {', '.join(DATASETS)}")
-    open_experiment(out, preset, config)
+    open_experiment(out, preset, config, IDENTITY)
     if jobs > 1:
         units = [
             (preset, out, runs, device, dataclasses.replace(config, datasets=(name,), seeds=(seed,)), bc_dir)
