@@ -10,6 +10,7 @@ import pytest
 
 from rediffuser.cli.experiment import with_changes
 from rediffuser.errors import CheckpointError, ConfigError
+from rediffuser.experiments._resume import check_experiment_settings
 from rediffuser.experiments.locomotion import (
     _confidence_suffix,
     experiment_preset,
@@ -391,5 +392,8 @@ def test_confidence_model_folders_and_default_experiment_folders_are_named_by_th
     assert output_suffix("quick", reference) == "-reference"  # results/locomotion/experiment-quick-reference
     both = with_changes(reference, {"decision_states": "dataset"})
     assert output_suffix("quick", both) == "-dataset-states-reference"
+    assert output_suffix("quick", with_changes(quick, {"top_k": 3, "scaling": 1e-9})) == "-top-k-3-scaling-1e-09"
+    with pytest.raises(ConfigError, match="--scaling must be a number >= 0"):
+        check_experiment_settings(with_changes(quick, {"scaling": -1.0}))
     # named by the experiment preset, not by its default: a switch of the default keeps every folder's name
     assert _confidence_suffix("quick", with_changes(experiment_preset("paper"), {"confidence_preset": "quick"})) == ""

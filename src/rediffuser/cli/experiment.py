@@ -136,6 +136,23 @@ def locomotion(
             "-<preset>, and a folder of another confidence preset is refused. Default: the preset's (quick: quick).",
         ),
     ] = None,
+    top_k: Annotated[
+        int | None,
+        typer.Option(
+            "--top-k",
+            help="Value-embedded planning's k (candidates kept by value); another experiment: the default --out "
+            "gains -top-k-K. Default: the dataset's published one.",
+        ),
+    ] = None,
+    scaling: Annotated[
+        float | None,
+        typer.Option(
+            "--scaling",
+            help="Value-embedded planning's scaling of the RND distance (a vanishing one, e.g. 1e-9: uniform over "
+            "the top k; 0: the Diffuser exactly); another experiment: the default --out gains -scaling-S. "
+            "Default: the dataset's published one.",
+        ),
+    ] = None,
     jobs: Annotated[
         int,
         typer.Option(
@@ -153,7 +170,7 @@ def locomotion(
     changes |= {"seeds": seeds, "sampler": sampler, "sampling_steps": sampling_steps, "precision": precision}
     changes |= {"guide_scale": guide_scale, "diffuser": diffuser, "value": value}
     changes |= {"conv": conv, "compile": compile_networks, "decision_states": decision_states}
-    changes |= {"confidence_preset": confidence_preset}
+    changes |= {"confidence_preset": confidence_preset, "top_k": top_k, "scaling": scaling}
     run_experiment_command(locomotion_experiment, "locomotion", preset, out, runs, device, progress, changes, jobs=jobs)
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import shutil
 from collections.abc import Callable
 from pathlib import Path
@@ -49,6 +50,9 @@ def check_experiment_settings(config: Any) -> None:
             f"--decisions {decisions} is not a multiple of the {kept} decisions kept per start state; "
             f"use {max(kept, decisions - decisions % kept)}"
         )
+    scaling = getattr(config, "scaling", None)
+    if scaling is not None and not (math.isfinite(scaling) and scaling >= 0):
+        raise ConfigError(f"--scaling must be a number >= 0 (0: the Diffuser exactly), got {scaling}")
     candidates = getattr(config, "candidates", None)
     for name in ("keep", "top_k"):
         value = getattr(config, name, None)

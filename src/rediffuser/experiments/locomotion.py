@@ -260,20 +260,24 @@ def _confidence_suffix(preset: str, config: LocomotionExperimentConfig) -> str:
     return "" if config.confidence_preset == preset else f"-{config.confidence_preset}-preset"
 
 
-IDENTITY = ("confidence_preset", "decision_states")
+IDENTITY = ("confidence_preset", "decision_states", "top_k", "scaling")
 """The config fields that make another experiment (its own folder: see :func:`output_suffix`) rather than a changed
 run of this one."""
 
 
 def output_suffix(preset: str, config: LocomotionExperimentConfig) -> str:
     """Suffix of the default experiment folder ``results/locomotion/experiment-<preset><suffix>`` for the
-    :data:`IDENTITY` fields that differ from the preset's: ``-<states>-states``, then ``-<confidence preset>``
-    (e.g. ``experiment-quick-reference``)."""
+    :data:`IDENTITY` fields that differ from the preset's: ``-<states>-states``, ``-<confidence preset>``,
+    ``-top-k-<k>``, ``-scaling-<scaling>`` (e.g. ``experiment-quick-reference``)."""
     _states_suffix(config)  # refuses an unknown state set
     default = experiment_preset(preset)
     suffix = "" if config.decision_states == default.decision_states else f"-{config.decision_states}-states"
     if config.confidence_preset != default.confidence_preset:
         suffix += f"-{config.confidence_preset}"
+    if config.top_k != default.top_k:
+        suffix += f"-top-k-{config.top_k}"
+    if config.scaling != default.scaling:
+        suffix += f"-scaling-{config.scaling:g}"
     return suffix
 
 
