@@ -96,8 +96,8 @@ def locomotion(
         Path | None,
         typer.Option(
             "--out",
-            help="Results folder. Default: results/locomotion/experiment-<preset>, plus -dataset-states and "
-            "-<confidence preset> where those differ from the preset's.",
+            help="Results folder. Default: results/locomotion/experiment-<preset>, plus -dataset-states, "
+            "-<confidence preset>, -top-k-K and -scaling-S where those differ from the preset's.",
         ),
     ] = None,
     precision: PresetPrecisionOption = None,

@@ -606,7 +606,9 @@ def table_markdown(summary: dict[str, Any], preset: str, config: LocomotionExper
         + (f", guide scale {config.guide_scale:g}" if config.guide_scale else "")
         + (", no guidance (the candidates ranked by value)" if config.guide_scale == 0 else "")
         + (f", historical decisions at {config.decision_states} states" if config.decision_states != "reset" else "")
-        + (f", confidence preset {config.confidence_preset}" if config.confidence_preset != preset else ""),
+        + (f", confidence preset {config.confidence_preset}" if config.confidence_preset != preset else "")
+        + (f", top k {config.top_k} on every dataset" if config.top_k is not None else "")
+        + (f", scaling {config.scaling:g} on every dataset" if config.scaling is not None else ""),
         "",
         "| dataset | seeds x episodes | BC (ours) | Diffuser (ours) | ReDiffuser (ours) | "
         "BC / Diffuser / ReDiffuser (paper) | ms per decision, batched (Diffuser / ReDiffuser) |",
