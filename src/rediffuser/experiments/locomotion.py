@@ -269,9 +269,8 @@ def output_suffix(preset: str, config: LocomotionExperimentConfig) -> str:
     """Suffix of the default experiment folder ``results/locomotion/experiment-<preset><suffix>`` for the
     :data:`IDENTITY` fields that differ from the preset's: ``-<states>-states``, ``-<confidence preset>``,
     ``-top-k-<k>``, ``-scaling-<scaling>`` (e.g. ``experiment-quick-reference``)."""
-    _states_suffix(config)  # refuses an unknown state set
+    suffix = _states_suffix(config)  # every preset collects at reset states; refuses an unknown state set
     default = experiment_preset(preset)
-    suffix = "" if config.decision_states == default.decision_states else f"-{config.decision_states}-states"
     if config.confidence_preset != default.confidence_preset:
         suffix += f"-{config.confidence_preset}"
     if config.top_k != default.top_k:
