@@ -386,12 +386,14 @@ def test_a_confidence_preset_of_its_own_gets_its_own_confidence_model(tmp_path, 
 
 def test_confidence_model_folders_and_default_experiment_folders_are_named_by_the_preset():
     quick = experiment_preset("quick")
-    assert _confidence_suffix("quick", quick) == "" and output_suffix("quick", quick) == ""
-    reference = with_changes(quick, {"confidence_preset": "reference"})
-    assert _confidence_suffix("quick", reference) == "-reference-preset"
-    assert output_suffix("quick", reference) == "-reference"  # results/locomotion/experiment-quick-reference
-    both = with_changes(reference, {"decision_states": "dataset"})
-    assert output_suffix("quick", both) == "-dataset-states-reference"
+    assert quick.confidence_preset == "reference" == experiment_preset("paper").confidence_preset
+    assert output_suffix("quick", quick) == ""  # results/locomotion/experiment-quick
+    assert _confidence_suffix("quick", quick) == "-reference-preset"  # the folder the model was trained in
+    squared = with_changes(quick, {"confidence_preset": "quick"})
+    assert _confidence_suffix("quick", squared) == ""
+    assert output_suffix("quick", squared) == "-quick"  # results/locomotion/experiment-quick-quick
+    both = with_changes(squared, {"decision_states": "dataset"})
+    assert output_suffix("quick", both) == "-dataset-states-quick"
     assert output_suffix("quick", with_changes(quick, {"top_k": 3, "scaling": 1e-9})) == "-top-k-3-scaling-1e-09"
     with pytest.raises(ConfigError, match="--scaling must be a number >= 0"):
         check_experiment_settings(with_changes(quick, {"scaling": -1.0}))

@@ -1,6 +1,10 @@
 """Compare two confidence presets of the locomotion experiment, seed by seed, on the seeds both folders have.
 
-    python results/locomotion/compare_confidence.py   # experiment-quick against experiment-quick-reference
+    python results/locomotion/compare_confidence.py   # experiment-quick-quick against experiment-quick
+
+(the paper's squared distance, ``--confidence-preset quick``, against the quick preset's own, the reference code's
+Euclidean norm on raw states; before the twentieth session these folders were experiment-quick and
+experiment-quick-reference).
 
 Each folder pairs its own Diffuser and ReDiffuser episodes (same seeds, reset states and generator): the paired
 gain is ReDiffuser minus Diffuser per episode within a folder (mean ± standard error over its episodes). The two
@@ -131,8 +135,8 @@ def gain(row: dict[str, object]) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--first", type=Path, default=HERE / "experiment-quick")
-    parser.add_argument("--second", type=Path, default=HERE / "experiment-quick-reference")
+    parser.add_argument("--first", type=Path, default=HERE / "experiment-quick-quick")
+    parser.add_argument("--second", type=Path, default=HERE / "experiment-quick")
     parser.add_argument("--out", type=Path, default=HERE / "confidence-presets.json")
     args = parser.parse_args()
     rows = compare(args.first, args.second)

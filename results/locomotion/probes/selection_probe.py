@@ -7,7 +7,7 @@ Writes results/locomotion/probes/selection-<dataset>-<decision states>-decisions
 (--confidence-preset: the confidence model's preset, quick by default; --at dataset: states
 drawn from the dataset; reset: fresh reset states; --decision-states: where the historical decisions were collected,
 with --out the experiment folder that holds them, by default the quick experiment's of those settings, e.g.
-experiment-quick-reference). Uses the models of the quick experiment (the Diffuser
+experiment-quick-quick for the quick confidence preset). Uses the models of the quick experiment (the Diffuser
 and value reused: run the experiment for the dataset first; the decisions and confidence model are made if missing)."""
 
 from __future__ import annotations

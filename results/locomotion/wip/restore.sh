@@ -17,9 +17,9 @@ done
 for file in results/locomotion/wip/*-decisions.safetensors; do
   [ -e "$file" ] || continue
   dataset=$(basename "$file" -decisions.safetensors)
-  # the same decisions serve both confidence presets' folders (the quick and the reference distance) and the
+  # the same decisions serve both confidence presets' folders (the reference and the quick distance) and the
   # uniform top-k control's datasets
-  for folder in experiment-quick experiment-quick-reference experiment-quick-uniform-top-k; do
+  for folder in experiment-quick experiment-quick-quick experiment-quick-uniform-top-k; do
     [ "$folder" != experiment-quick-uniform-top-k ] || [ -d "results/locomotion/$folder/$dataset" ] || continue
     target=results/locomotion/$folder/$dataset/decisions.safetensors
     mkdir -p "$(dirname "$target")"

@@ -9,8 +9,8 @@
 # when the cache lacks it (medium-expert: 4-8 minutes), trains or resumes whatever models are missing and runs or
 # reuses its three seeds. Pinned to the core with one BLAS thread (as every committed seed ran); the log is
 # runs/logs/D.log, each finished dataset a line of runs/logs/run_on_core.log. `SEEDS="1 2" bash ...` runs only
-# those seeds (to split a dataset's seeds over the cores once its models exist); `EXTRA="--confidence-preset reference
-# --out results/locomotion/experiment-quick-reference" bash ...` passes more options to every call. Run
+# those seeds (to split a dataset's seeds over the cores once its models exist); `EXTRA="--confidence-preset quick
+# --out results/locomotion/experiment-quick-quick" bash ...` passes more options to every call. Run
 # `bash results/locomotion/wip/restore.sh` first, and `save.sh` (see this folder's README) before the session ends.
 set -euo pipefail
 cd "$(dirname "$0")/../../.."

@@ -130,10 +130,11 @@ def locomotion(
         str | None,
         typer.Option(
             "--confidence-preset",
-            help="Preset of the confidence models: quick / paper (squared distance, standardized inputs) or "
-            "reference (the reference code's Euclidean norm on raw states, which its (k, scaling) were chosen "
-            "with; also its augmentation, batch 512, 100 epochs). Another experiment: the default --out gains "
-            "-<preset>, and a folder of another confidence preset is refused. Default: the preset's (quick: quick).",
+            help="Preset of the confidence models: reference (the reference code's Euclidean norm on raw states, "
+            "which its (k, scaling) were chosen with; also its augmentation, batch 512, 100 epochs) or quick / "
+            "paper (the paper's squared distance on standardized inputs). Another experiment: the default --out "
+            "gains -<preset>, and a folder of another confidence preset is refused. Default: the preset's (quick "
+            "and paper: reference).",
         ),
     ] = None,
     top_k: Annotated[

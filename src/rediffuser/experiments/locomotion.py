@@ -116,9 +116,10 @@ class LocomotionExperimentConfig:
     )
     confidence_preset: str = doc(
         "quick",
-        "preset of the confidence model: quick / paper (the paper's squared distance, standardized inputs) or "
-        "reference (the reference code's Euclidean norm and raw states, the distance its published (k, scaling) "
-        "were chosen with; also its augmentation, batch 512 and 100 epochs)",
+        "preset of the confidence model: reference (the quick and paper presets' choice: the reference code's "
+        "Euclidean norm on raw states, the distance its published (k, scaling) were chosen with; also its "
+        "augmentation, batch 512 and 100 epochs) or quick / paper (the paper's squared distance on standardized "
+        "inputs: with the published scaling a hard argmin over the top k)",
     )
     top_k: int | None = doc(None, "value-embedded planning's k (None: the dataset's published one)")
     scaling: float | None = doc(None, "value-embedded planning's scaling (None: the dataset's published one)")
@@ -142,11 +143,20 @@ def experiment_preset(preset: str) -> LocomotionExperimentConfig:
     It plans with Winograd convolutions on CPUs (``conv="auto"``): 1.14x per hopper decision step, 1.34x with
     ``compile`` (``benchmarks/locomotion_step.py``). Compiling is left off by default until it is measured on a quiet
     core with its compile time and a shrinking batch (two compilations of a few minutes each on one AMD core, then
-    about 1.3x per decision on a shared core: ``DEVELOPMENT.md``)."""
+    about 1.3x per decision on a shared core: ``DEVELOPMENT.md``).
+
+    Both the quick and the paper preset score candidates with the ``reference`` confidence preset: the published
+    (k, scaling) of every dataset were chosen with the reference code's distance (Euclidean, raw states), and on the
+    nine quick datasets it scores 53.0 against the Diffuser's 51.8 where the paper's squared standardized distance
+    scores 50.6 (``results/locomotion/README.md``). With it the choice among the top k is close to uniform
+    (entropy / log k 0.98-1.00 in the selection probe), and its distance does not warn of falls; the squared
+    distance (``confidence_preset="quick"``) does (AUROC 0.99-1.00)."""
     if preset == "quick":
-        return LocomotionExperimentConfig(sampler="dpm++2m", sampling_steps=5, guide_scale=0.0, conv="auto")
+        return LocomotionExperimentConfig(
+            sampler="dpm++2m", sampling_steps=5, guide_scale=0.0, conv="auto", confidence_preset="reference"
+        )
     if preset == "paper":
-        return LocomotionExperimentConfig(confidence_preset="paper")
+        return LocomotionExperimentConfig(confidence_preset="reference")
     if preset == "tiny":
         steps = ("train.steps=20", "train.save_every=20", "train.log_every=10")
         return LocomotionExperimentConfig(
@@ -268,7 +278,8 @@ run of this one."""
 def output_suffix(preset: str, config: LocomotionExperimentConfig) -> str:
     """Suffix of the default experiment folder ``results/locomotion/experiment-<preset><suffix>`` for the
     :data:`IDENTITY` fields that differ from the preset's: ``-<states>-states``, ``-<confidence preset>``,
-    ``-top-k-<k>``, ``-scaling-<scaling>`` (e.g. ``experiment-quick-reference``)."""
+    ``-top-k-<k>``, ``-scaling-<scaling>`` (e.g. ``experiment-quick-quick``: the quick preset with the quick
+    confidence preset)."""
     suffix = _states_suffix(config)  # every preset collects at reset states; refuses an unknown state set
     default = experiment_preset(preset)
     if config.confidence_preset != default.confidence_preset:
