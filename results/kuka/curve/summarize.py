@@ -1,9 +1,12 @@
-"""Collect the quick KUKA Diffuser's score against training steps into ``curve.json`` and ``curve.png``.
+"""Collect a KUKA Diffuser's score against training steps into ``curve.json`` and ``curve.png``.
 
-Reads ``diffuser-quick-step*-ddim10.json`` beside this file (written by ``run_curve.sh``; the 12k point is
-``../diffuser-quick-step12000-ddim10.json``) and the run's ``metrics.jsonl`` (training loss).
+Reads ``<tag>-step*-ddim10.json`` in the folder (written by ``run_curve.sh``; for the quick preset's curve here the
+12k point is ``../diffuser-quick-step12000-ddim10.json``) and the run's ``metrics.jsonl`` (training loss).
 
     python results/kuka/curve/summarize.py [--metrics runs/kuka-stacking-4000-quick-diffuser/metrics.jsonl]
+    python results/kuka/curve/summarize.py --folder results/kuka/curve-dim64 --tag diffuser-quick-dim64 \
+        --model "quick with width 64 (1, 2, 4), x0, L1, T 100, batch 32, 12,000 demonstrations" \
+        --metrics runs/kuka-stacking-quick-dim64-diffuser/metrics.jsonl
 """
 
 from __future__ import annotations
@@ -16,11 +19,12 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent.parent.parent
 
 
-def points() -> list[dict]:
-    first = HERE.parent / "diffuser-quick-step12000-ddim10.json"
-    files = [*sorted(HERE.glob("diffuser-quick-step*-ddim10.json")), first]
+def points(folder: Path, tag: str) -> list[dict]:
+    first = folder.parent / f"{tag}-step12000-ddim10.json"  # the quick preset's first point, made by the experiment
+    files = [*sorted(folder.glob(f"{tag}-step*-ddim10.json")), first]
     rows = []
     for path in files:
         if not path.exists():
@@ -37,7 +41,7 @@ def points() -> list[dict]:
             "episodes_with_a_block_stacked": int(sum(np.count_nonzero(np.asarray(s["normalized_scores"]) > 0)
                                                      for s in per_seed)),
             "episodes": result["overall"]["episodes"],
-            "file": str(path.relative_to(HERE.parent.parent.parent)),
+            "file": str(path.resolve().relative_to(ROOT)),
         })  # fmt: skip
     return sorted(rows, key=lambda row: row["step"])
 
@@ -45,13 +49,16 @@ def points() -> list[dict]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--metrics", type=Path, default=Path("runs/kuka-stacking-4000-quick-diffuser/metrics.jsonl"))
+    parser.add_argument("--folder", type=Path, default=HERE, help="where the evaluations are and the curve goes")
+    parser.add_argument("--tag", default="diffuser-quick", help="the evaluations' file-name stem (run_curve.sh's TAG)")
+    parser.add_argument("--model", default="quick (width 32, (1, 2, 4), x0, L1, T 100, batch 32)")
     args = parser.parse_args()
-    rows = points()
+    rows = points(args.folder.resolve(), args.tag)
     losses = [json.loads(line) for line in args.metrics.read_text().splitlines()] if args.metrics.exists() else []
     for row in rows:
         near = [m["loss"] for m in losses if row["step"] - 500 < m["step"] <= row["step"]]
         row["train_loss"] = float(np.mean(near)) if near else None
-    (HERE / "curve.json").write_text(json.dumps({"preset": "quick (width 32, (1, 2, 4), x0, L1, T 100, batch 32)",
+    (args.folder / "curve.json").write_text(json.dumps({"preset": args.model,
                                                  "evaluation": "Diffuser, DDIM 10, 1 sample per plan, 3 seeds x 20",
                                                  "points": rows}, indent=1) + "\n")  # fmt: skip
     import matplotlib
@@ -68,9 +75,9 @@ def main() -> None:
         loss_axis = score_axis.twinx()
         loss_axis.plot([m["step"] for m in losses], [m["loss"] for m in losses], color="gray", alpha=0.5)
         loss_axis.set_ylabel("training loss (L1 on x0)", color="gray")
-    score_axis.set_title("Quick KUKA Diffuser: score against steps")
+    score_axis.set_title(f"KUKA Diffuser, {args.model.split(' (')[0]}: score against steps")
     fig.tight_layout()
-    fig.savefig(HERE / "curve.png", dpi=120)
+    fig.savefig(args.folder / "curve.png", dpi=120)
     for row in rows:
         print(row)
 
