@@ -1,20 +1,24 @@
 #!/usr/bin/env bash
 # Put the nine-dataset experiment's unfinished work back where `rediffuser experiment locomotion --preset quick`
 # looks for it (runs/ and the experiment folder are not kept between sessions). Never overwrites what is there.
+# WIP=FOLDER restores the runs saved there (`WIP=FOLDER save.sh`), e.g. results/kuka/wip.
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
+wip=${WIP:-results/locomotion/wip}
 mkdir -p runs
-for run in results/locomotion/wip/*-quick-*/; do
+for run in "$wip"/*-quick-*/; do
+  [ -d "$run" ] || continue
   name=$(basename "$run")
   [ -e "runs/$name" ] || cp -r "$run" "runs/$name"
-  parts=(runs/"$name"/checkpoint/weights.safetensors.part-*)
-  if [ -e "${parts[0]}" ]; then  # weights that save.sh split (over the repo's 20 MB file limit)
-    cat "${parts[@]}" > "runs/$name/checkpoint/.weights.tmp"
-    mv "runs/$name/checkpoint/.weights.tmp" "runs/$name/checkpoint/weights.safetensors"
-    rm "${parts[@]}"
-  fi
+  # files that save.sh split (over the repo's 20 MB file limit), joined byte for byte
+  while IFS= read -r -d '' first; do
+    whole=${first%.part-00}
+    cat "$whole".part-* > "$whole.tmp"
+    mv "$whole.tmp" "$whole"
+    rm "$whole".part-*
+  done < <(find "runs/$name" -type f -name '*.part-00' -print0)
 done
-for file in results/locomotion/wip/*-decisions.safetensors; do
+for file in "$wip"/*-decisions.safetensors; do
   [ -e "$file" ] || continue
   dataset=$(basename "$file" -decisions.safetensors)
   # the same decisions serve both confidence presets' folders (the reference and the quick distance) and the

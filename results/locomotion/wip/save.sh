@@ -3,12 +3,14 @@
 # decisions from the experiment folder) into this folder, so that the next session can resume them after runs/ is
 # lost. A finished run keeps only checkpoint/meta.json, checkpoint/weights.safetensors and metrics.jsonl (the seeds'
 # settings name the SHA-256 of those weights); an unfinished one keeps its whole folder, trainer state included, and
-# resumes from its last saved step; weights over 20 MB are split into parts (restore.sh joins them). Run it when a
+# resumes from its last saved step; any file over 20 MB is split into parts (restore.sh joins them). Run it when a
 # model finishes and before a session ends, then commit this folder. Every commit of a changed model adds its
 # whole size to the session's submission (capped: see DEVELOPMENT.md), so save an unfinished run once, at the end.
+# WIP=FOLDER saves into another folder (e.g. results/kuka/wip for the KUKA runs) and leaves the decisions alone.
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
-wip=results/locomotion/wip
+wip=${WIP:-results/locomotion/wip}
+mkdir -p "$wip"
 finished() {  # whether the run's checkpoint reached its training steps
   python3 -c 'import json, sys; m = json.load(open(sys.argv[1])); sys.exit(m["step"] < m["train_steps"])' "$1"
 }
@@ -26,22 +28,23 @@ for run in "${runs[@]}"; do
     cp "$meta" "$run/checkpoint/weights.safetensors" "$tmp/checkpoint/"
     [ -f "$run/metrics.jsonl" ] && cp "$run/metrics.jsonl" "$tmp/"
     state=finished
-    if [ "$(stat -c %s "$tmp/checkpoint/weights.safetensors")" -gt 20000000 ]; then  # over the repo's file limit
-      # kept byte for byte in parts of 15 MB (restore.sh joins them): the seeds' settings name the file's SHA-256
-      split -b 15000000 -d "$tmp/checkpoint/weights.safetensors" "$tmp/checkpoint/weights.safetensors.part-"
-      rm "$tmp/checkpoint/weights.safetensors"
-      state="finished, weights in $(ls "$tmp"/checkpoint/weights.safetensors.part-* | wc -l) parts"
-    fi
   else
     cp -r "$run/." "$tmp/"
     state="unfinished, step $(python3 -c 'import json, sys; print(json.load(open(sys.argv[1]))["step"])' "$meta")"
   fi
+  # files over the repo's limit are kept byte for byte in parts of 15 MB (restore.sh joins them): the seeds'
+  # settings name the weights' SHA-256
+  while IFS= read -r -d '' large; do
+    split -b 15000000 -d "$large" "$large.part-"
+    rm "$large"
+    state="$state, $(basename "$large") in $(ls "$large".part-* | wc -l) parts"
+  done < <(find "$tmp" -type f -size +20000000c -print0)
   rm -rf "${wip:?}/$name"
   mv "$tmp" "$wip/$name"
   echo "saved $name ($state)"
 done
 for file in results/locomotion/experiment-quick/*/decisions.safetensors; do
-  [ -e "$file" ] || continue
+  [ -e "$file" ] && [ -z "${WIP:-}" ] || continue
   dataset=$(basename "$(dirname "$file")")
   cp "$file" "$wip/.$dataset-decisions.tmp"
   mv "$wip/.$dataset-decisions.tmp" "$wip/$dataset-decisions.safetensors"
