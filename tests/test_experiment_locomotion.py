@@ -39,6 +39,7 @@ def test_tiny_locomotion_experiment_pairs_planners_and_resumes(tmp_path, monkeyp
         assert max(variant["lengths"]) <= 6  # the tiny preset's episode cap
     table = (out / "tables.md").read_text()
     assert "| hopper-medium-v2 |" in table and "52.9 / 92.9 / 100.2" in table
+    assert ", confidence preset tiny" in table.splitlines()[0]  # named even when it is the preset's own
     figure5 = json.loads((out / "hopper-medium-v2" / "figure5.json").read_text())
     assert figure5["steps"] == 8 and set(figure5["traces"]) == {"diffuser", "rediffuser"}  # the tiny horizon
     for trace in figure5["traces"].values():  # the plan made at t = 0 starts at the visited state of t = 0

@@ -8,18 +8,23 @@
 # quick`), results here as diffuser-quick-stepN-ddim10.json. Another model, e.g. the width-64 probe on the named
 # 12,000-demonstration set:
 #
-#   RUN=runs/kuka-stacking-quick-dim64-diffuser DATA=kuka-stacking SET="model.dim=64" \
-#       OUT=results/kuka/curve-dim64 TAG=diffuser-quick-dim64 bash results/kuka/curve/run_curve.sh 4000 8000 ...
+#   CURVE_RUN=runs/kuka-stacking-quick-dim64-diffuser CURVE_DATA=kuka-stacking CURVE_SET="model.dim=64" \
+#       CURVE_OUT=results/kuka/curve-dim64 CURVE_TAG=diffuser-quick-dim64 bash results/kuka/curve/run_curve.sh 4000 ...
+#
+# Paths are relative to the repository root; CURVE_SET is a space-separated list of section.field=value overrides
+# (each without spaces).
 set -euo pipefail
-RUN=${RUN:-runs/kuka-stacking-4000-quick-diffuser}
-DATA=${DATA:-${REDIFFUSER_DATA:-$HOME/.cache/rediffuser/datasets}/kuka-stacking-n4000-s0.hdf5}
-OUT=${OUT:-results/kuka/curve}
-TAG=${TAG:-diffuser-quick}
+cd "$(dirname "$0")/../../.."
+RUN=${CURVE_RUN:-runs/kuka-stacking-4000-quick-diffuser}
+DATA=${CURVE_DATA:-${REDIFFUSER_DATA:-$HOME/.cache/rediffuser/datasets}/kuka-stacking-n4000-s0.hdf5}
+OUT=${CURVE_OUT:-results/kuka/curve}
+TAG=${CURVE_TAG:-diffuser-quick}
+read -r -a overrides <<< "${CURVE_SET:-}"
 sets=()
-for override in ${SET:-}; do sets+=(--set "$override"); done
+for override in ${overrides[@]+"${overrides[@]}"}; do sets+=(--set "$override"); done
 mkdir -p "$OUT"
 for steps in "$@"; do
-    rediffuser train diffuser --dataset "$DATA" --task kuka --preset quick "${sets[@]}" --steps "$steps" \
+    rediffuser train diffuser --dataset "$DATA" --task kuka --preset quick ${sets[@]+"${sets[@]}"} --steps "$steps" \
         --out "$RUN" --no-progress
     rediffuser export --checkpoint "$RUN" --out "runs/kuka-curve/$(basename "$RUN")-step$steps"
     rediffuser eval --checkpoint "runs/kuka-curve/$(basename "$RUN")-step$steps" --env kuka-stacking-v0 \

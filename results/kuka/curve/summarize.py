@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 from pathlib import Path
 
@@ -23,8 +24,9 @@ ROOT = HERE.parent.parent.parent
 
 
 def points(folder: Path, tag: str) -> list[dict]:
-    first = folder.parent / f"{tag}-step12000-ddim10.json"  # the quick preset's first point, made by the experiment
-    files = [*sorted(folder.glob(f"{tag}-step*-ddim10.json")), first]
+    files = sorted(folder.glob(f"{tag}-step*-ddim10.json"))
+    if folder == HERE and tag == "diffuser-quick":  # the quick preset's first point, made by the experiment
+        files.append(HERE.parent / "diffuser-quick-step12000-ddim10.json")
     rows = []
     for path in files:
         if not path.exists():
@@ -41,7 +43,7 @@ def points(folder: Path, tag: str) -> list[dict]:
             "episodes_with_a_block_stacked": int(sum(np.count_nonzero(np.asarray(s["normalized_scores"]) > 0)
                                                      for s in per_seed)),
             "episodes": result["overall"]["episodes"],
-            "file": str(path.resolve().relative_to(ROOT)),
+            "file": os.path.relpath(path.resolve(), ROOT),
         })  # fmt: skip
     return sorted(rows, key=lambda row: row["step"])
 

@@ -1,10 +1,12 @@
 #!/usr/bin/env bash
 # Put the nine-dataset experiment's unfinished work back where `rediffuser experiment locomotion --preset quick`
 # looks for it (runs/ and the experiment folder are not kept between sessions). Never overwrites what is there.
-# WIP=FOLDER restores the runs saved there (`WIP=FOLDER save.sh`), e.g. results/kuka/wip.
+# WIP=FOLDER (relative to the repository root) restores the runs saved there (`WIP=FOLDER save.sh RUN ...`), e.g.
+# results/kuka/wip, and no decisions.
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
-wip=${WIP:-results/locomotion/wip}
+default=results/locomotion/wip
+wip=${WIP:-$default}
 mkdir -p runs
 for run in "$wip"/*-quick-*/; do
   [ -d "$run" ] || continue
@@ -19,7 +21,7 @@ for run in "$wip"/*-quick-*/; do
   done < <(find "runs/$name" -type f -name '*.part-00' -print0)
 done
 for file in "$wip"/*-decisions.safetensors; do
-  [ -e "$file" ] || continue
+  [ -e "$file" ] && [ "$wip" = "$default" ] || continue
   dataset=$(basename "$file" -decisions.safetensors)
   # the same decisions serve both confidence presets' folders (the reference and the quick distance) and the
   # uniform top-k control's datasets

@@ -6,10 +6,16 @@
 # resumes from its last saved step; any file over 20 MB is split into parts (restore.sh joins them). Run it when a
 # model finishes and before a session ends, then commit this folder. Every commit of a changed model adds its
 # whole size to the session's submission (capped: see DEVELOPMENT.md), so save an unfinished run once, at the end.
-# WIP=FOLDER saves into another folder (e.g. results/kuka/wip for the KUKA runs) and leaves the decisions alone.
+# WIP=FOLDER (relative to the repository root) saves the named runs into another folder (e.g. results/kuka/wip for
+# the KUKA runs) and leaves the decisions alone.
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
-wip=${WIP:-results/locomotion/wip}
+default=results/locomotion/wip
+wip=${WIP:-$default}
+if [ "$wip" != "$default" ] && [ "$#" -eq 0 ]; then
+  echo "save.sh: with WIP=$wip name the runs to save (save.sh RUN ...): the default is every locomotion run" >&2
+  exit 2
+fi
 mkdir -p "$wip"
 finished() {  # whether the run's checkpoint reached its training steps
   python3 -c 'import json, sys; m = json.load(open(sys.argv[1])); sys.exit(m["step"] < m["train_steps"])' "$1"
@@ -44,7 +50,7 @@ for run in "${runs[@]}"; do
   echo "saved $name ($state)"
 done
 for file in results/locomotion/experiment-quick/*/decisions.safetensors; do
-  [ -e "$file" ] && [ -z "${WIP:-}" ] || continue
+  [ -e "$file" ] && [ "$wip" = "$default" ] || continue
   dataset=$(basename "$(dirname "$file")")
   cp "$file" "$wip/.$dataset-decisions.tmp"
   mv "$wip/.$dataset-decisions.tmp" "$wip/$dataset-decisions.safetensors"

@@ -114,6 +114,8 @@ class LocomotionExperimentConfig:
         "start states of the historical decisions: reset (the paper: environment reset states) or dataset (beyond "
         "the paper: states drawn from the offline dataset, which cover the states planned from mid-episode)",
     )
+    # the field's default stays "quick": a folder's experiment.json written before the field existed was made with it
+    # (``_resume.check_same_experiment`` reads a missing field as this default); the presets set their own
     confidence_preset: str = doc(
         "quick",
         "preset of the confidence model: reference (the quick and paper presets' choice: the reference code's "
@@ -616,7 +618,7 @@ def table_markdown(summary: dict[str, Any], preset: str, config: LocomotionExper
         + (f", guide scale {config.guide_scale:g}" if config.guide_scale else "")
         + (", no guidance (the candidates ranked by value)" if config.guide_scale == 0 else "")
         + (f", historical decisions at {config.decision_states} states" if config.decision_states != "reset" else "")
-        + (f", confidence preset {config.confidence_preset}" if config.confidence_preset != preset else "")
+        + f", confidence preset {config.confidence_preset}"
         + (f", top k {config.top_k} on every dataset" if config.top_k is not None else "")
         + (f", scaling {config.scaling:g} on every dataset" if config.scaling is not None else ""),
         "",
