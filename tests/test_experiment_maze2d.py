@@ -110,3 +110,41 @@ def test_every_preset_passes_the_settings_check_and_bad_ones_name_their_fix():
         check_experiment_settings(dataclasses.replace(tiny, keep=5, decisions=10))
     with pytest.raises(ConfigError, match="--datasets names nothing"):
         check_experiment_settings(dataclasses.replace(tiny, datasets=()))
+
+
+def test_the_quick_preset_plans_with_the_shipped_diffuser_unless_runs_holds_one(tmp_path):
+    import shutil
+
+    import torch
+
+    from rediffuser.assets import shipped_checkpoint
+    from rediffuser.experiments.maze2d import ensure_diffuser, experiment_preset
+
+    quick, cpu = experiment_preset("quick"), torch.device("cpu")
+    shipped = shipped_checkpoint("maze2d-umaze-quick-diffuser")
+    assert ensure_diffuser("umaze", "quick", quick, tmp_path / "runs", cpu, False) == shipped  # nothing trained
+    assert not (tmp_path / "runs").exists()
+    own = tmp_path / "runs" / "maze2d-umaze-quick-diffuser"
+    shutil.copytree(shipped, own / "checkpoint")  # a run of the maze in runs/: that one is used
+    assert ensure_diffuser("umaze", "quick", quick, tmp_path / "runs", cpu, False) == own
+
+
+def test_a_shipped_confidence_model_is_used_only_for_its_own_decisions(tmp_path, monkeypatch):
+    from rediffuser import assets
+    from rediffuser.confidence import confidence_preset, train_confidence
+    from rediffuser.experiments._resume import shipped_confidence_if_same
+    from tiny_models import straight_decisions
+
+    decisions = straight_decisions(n_conditions=8, horizon=16, samples=2)
+    train_confidence(decisions, confidence_preset("tiny"), tmp_path / "assets" / "conf", progress=False)
+    monkeypatch.setattr(assets, "assets_root", lambda: tmp_path / "assets")
+    monkeypatch.setitem(assets.SHIPPED, "maze2d-umaze-tiny-confidence", "conf/checkpoint")
+    runs = tmp_path / "runs" / "maze2d-umaze-tiny-confidence"
+    found = shipped_confidence_if_same(runs, decisions, "tiny", "maze2d-umaze-tiny-confidence")
+    assert found == tmp_path / "assets" / "conf" / "checkpoint"
+    other = straight_decisions(n_conditions=8, horizon=16, samples=2, seed=1)  # other decisions: not that model
+    assert shipped_confidence_if_same(runs, other, "tiny", "maze2d-umaze-tiny-confidence") is None
+    assert shipped_confidence_if_same(runs, decisions, "quick", "maze2d-umaze-tiny-confidence") is None  # settings
+    (runs / "checkpoint").mkdir(parents=True)
+    (runs / "checkpoint" / "meta.json").write_text("{}")  # a run of the experiment's own is there: it is kept
+    assert shipped_confidence_if_same(runs, decisions, "tiny", "maze2d-umaze-tiny-confidence") is None

@@ -166,6 +166,20 @@ def shipped_if_preset(folder: Path, wanted: dict[str, Any], shipped_name: str) -
     return shipped if same else folder
 
 
+def shipped_confidence_if_same(folder: Path, decisions: DecisionSet, preset: str, shipped_name: str) -> Path | None:
+    """The shipped confidence checkpoint ``shipped_name`` when ``folder`` holds no run yet and the shipped model was
+    trained on exactly these ``decisions`` (their fingerprint) with the ``preset``'s settings; else None."""
+    from rediffuser.assets import SHIPPED, shipped_checkpoint
+
+    if (folder / CHECKPOINT_DIR / "meta.json").exists() or shipped_name not in SHIPPED:
+        return None
+    shipped = shipped_checkpoint(shipped_name)
+    meta = json.loads((shipped / "meta.json").read_text())
+    trained_on = meta.get("info", {}).get("decisions", {}).get("fingerprint")
+    wanted = json.loads(json.dumps(to_dict(confidence_preset(preset))))
+    return shipped if trained_on == decisions.fingerprint() and same_run_setting(meta.get("config"), wanted) else None
+
+
 def ensure_confidence(
     name: str, decisions: DecisionSet, preset: str, folder: Path, device: torch.device, progress: bool
 ) -> None:

@@ -48,6 +48,8 @@ from rediffuser.experiments._resume import (
     PRECISION_DOC,
     ensure_decisions,
     open_experiment,
+    shipped_confidence_if_same,
+    shipped_if_preset,
     store_result,
     stored_result,
     with_precision,
@@ -141,9 +143,15 @@ def _diffuser_planner(
 def ensure_diffuser(
     maze: str, preset: str, config: Maze2DExperimentConfig, runs: Path, device: torch.device, progress: bool
 ) -> Path:
-    """The maze's Diffuser run folder; trains (or finishes training) the preset when needed."""
+    """The maze's Diffuser run folder; trains (or finishes training) the preset when needed. A model the package
+    ships with exactly the preset's settings (``maze2d-<maze>-<preset>-diffuser``) is used instead of training it,
+    unless ``runs`` already holds a run of the maze (or the experiment trains on a smaller dataset)."""
     folder = runs / f"maze2d-{maze}-{preset}-diffuser"
     train_config = apply_overrides(diffuser_preset(f"maze2d-{maze}", preset), list(config.diffuser_overrides))
+    if config.dataset_size is None:
+        shipped = shipped_if_preset(folder, to_dict(train_config), f"maze2d-{maze}-{preset}-diffuser")
+        if shipped != folder:
+            return shipped
     meta_path = folder / CHECKPOINT_DIR / "meta.json"
     if meta_path.exists():
         stored = load_checkpoint(folder).meta
@@ -198,16 +206,21 @@ def ensure_confidence(
         f"{wanted} historical decisions",
     )  # fmt: skip
     confidence_dir = runs / f"maze2d-{maze}-{preset}-confidence"
-    ensure_confidence_run(maze, decisions, config.confidence_preset, confidence_dir, device, progress)
+    checkpoint = shipped_confidence_if_same(
+        confidence_dir, decisions, config.confidence_preset, f"maze2d-{maze}-{config.confidence_preset}-confidence"
+    )
+    if checkpoint is None:  # not the package's own model of these decisions: trained (or reused) in runs/
+        ensure_confidence_run(maze, decisions, config.confidence_preset, confidence_dir, device, progress)
+        checkpoint = confidence_dir / CHECKPOINT_DIR
     planner = load_rediffuser_planner(
         _diffuser_planner(diffuser_dir, maze, config, device),
-        confidence_dir / CHECKPOINT_DIR,
+        checkpoint,
         task,
         samples_per_horizon=config.samples_per_horizon,
     )
     history = -planner.confidence.distance(decisions.inputs())
     threshold = float(np.percentile(history, config.fallback_percentile))
-    return MazeModels(diffuser_dir, confidence_dir / CHECKPOINT_DIR, decisions, threshold, history, planner)
+    return MazeModels(diffuser_dir, checkpoint, decisions, threshold, history, planner)
 
 
 def _decisions_fit(decisions: DecisionSet, wanted: int, config: Maze2DExperimentConfig, identity: dict) -> bool:
