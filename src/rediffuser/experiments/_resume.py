@@ -151,16 +151,25 @@ def finished_run(folder: Path, wanted: dict[str, Any]) -> bool:
     return stored.get("step", 0) >= wanted["train"]["steps"]
 
 
+def _shipped_instead_of(folder: Path, shipped_name: str) -> tuple[Path, dict[str, Any]] | None:
+    """The shipped checkpoint ``shipped_name`` and its meta, when the package ships it and the run ``folder`` holds
+    no run yet (a run of the experiment's own is always kept); else None."""
+    from rediffuser.assets import SHIPPED, shipped_checkpoint
+
+    if (folder / CHECKPOINT_DIR / "meta.json").exists() or shipped_name not in SHIPPED:
+        return None
+    shipped = shipped_checkpoint(shipped_name)
+    return shipped, json.loads((shipped / "meta.json").read_text())
+
+
 def shipped_if_preset(folder: Path, wanted: dict[str, Any], shipped_name: str) -> Path:
     """The shipped checkpoint ``shipped_name`` in place of the run ``folder`` when ``folder`` holds no run yet and the
     shipped model was trained with exactly ``wanted`` for all its steps (so an experiment does not train again what
     the package ships); else ``folder`` (trained, resumed or reused as before)."""
-    from rediffuser.assets import SHIPPED, shipped_checkpoint
-
-    if (folder / CHECKPOINT_DIR / "meta.json").exists() or shipped_name not in SHIPPED:
+    found = _shipped_instead_of(folder, shipped_name)
+    if found is None:
         return folder
-    shipped = shipped_checkpoint(shipped_name)
-    meta = json.loads((shipped / "meta.json").read_text())
+    shipped, meta = found
     wanted = json.loads(json.dumps(wanted))
     same = same_run_setting(meta.get("config"), wanted) and meta.get("step", 0) >= wanted["train"]["steps"]
     return shipped if same else folder
@@ -169,12 +178,10 @@ def shipped_if_preset(folder: Path, wanted: dict[str, Any], shipped_name: str) -
 def shipped_confidence_if_same(folder: Path, decisions: DecisionSet, preset: str, shipped_name: str) -> Path | None:
     """The shipped confidence checkpoint ``shipped_name`` when ``folder`` holds no run yet and the shipped model was
     trained on exactly these ``decisions`` (their fingerprint) with the ``preset``'s settings; else None."""
-    from rediffuser.assets import SHIPPED, shipped_checkpoint
-
-    if (folder / CHECKPOINT_DIR / "meta.json").exists() or shipped_name not in SHIPPED:
+    found = _shipped_instead_of(folder, shipped_name)
+    if found is None:
         return None
-    shipped = shipped_checkpoint(shipped_name)
-    meta = json.loads((shipped / "meta.json").read_text())
+    shipped, meta = found
     trained_on = meta.get("info", {}).get("decisions", {}).get("fingerprint")
     wanted = json.loads(json.dumps(to_dict(confidence_preset(preset))))
     return shipped if trained_on == decisions.fingerprint() and same_run_setting(meta.get("config"), wanted) else None
