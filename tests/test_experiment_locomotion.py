@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -13,6 +14,7 @@ from rediffuser.errors import CheckpointError, ConfigError
 from rediffuser.experiments._resume import check_experiment_settings
 from rediffuser.experiments.locomotion import (
     _confidence_suffix,
+    _decisions_suffix,
     experiment_preset,
     output_suffix,
     run_experiment,
@@ -115,10 +117,14 @@ def test_tiny_locomotion_experiment_pairs_planners_and_resumes(tmp_path, monkeyp
 
     flat = with_changes(experiment_preset("tiny"), {"guide_scale": 0.0, "seeds": None})  # --guide-scale 0 is kept
     assert flat.guide_scale == 0.0 and flat.seeds == (0, 1)
+    preset_model = runs / "hopper-medium-v2-3000-tiny-confidence" / "checkpoint" / "meta.json"
+    preset_meta = preset_model.read_bytes()
     run_experiment("tiny", out, runs, "cpu", flat, progress=False, bc_dir=None)
     printed = capsys.readouterr().out
     assert "training the tiny" not in printed  # the same Diffuser and value function
     assert "decisions" in printed and "training the confidence model" in printed  # of the unguided planner
+    assert preset_model.read_bytes() == preset_meta  # the guided decisions' model is left for the preset's runs
+    assert (runs / "hopper-medium-v2-3000-tiny-confidence-guide-0" / "checkpoint" / "meta.json").exists()
     seed = json.loads((out / "hopper-medium-v2" / "seed0.json").read_text())
     assert seed["settings"]["guide_scale"] == 0.0  # recomputed, not the guided seed's result
     assert "no guidance (the candidates ranked by value)" in (out / "tables.md").read_text()
@@ -132,7 +138,7 @@ def test_tiny_locomotion_experiment_pairs_planners_and_resumes(tmp_path, monkeyp
     assert run_experiment("tiny", out, runs, "cpu", given, progress=False, bc_dir=None)["hopper-medium-v2"]
     printed = capsys.readouterr().out
     assert "training the tiny" not in printed and "training the confidence model" in printed
-    assert len(list(runs.glob("hopper-medium-v2-3000-tiny-confidence-*"))) == 1  # its own, beside the preset's
+    assert len(list(runs.glob("hopper-medium-v2-3000-tiny-confidence-guide-0-*"))) == 1  # its own, beside the others
 
 
 def test_decisions_at_dataset_states_get_their_own_files(tmp_path, monkeypatch, capsys):
@@ -395,6 +401,11 @@ def test_confidence_model_folders_and_default_experiment_folders_are_named_by_th
     assert output_suffix("quick", squared) == "-quick"  # results/locomotion/experiment-quick-quick
     both = with_changes(squared, {"decision_states": "dataset"})
     assert output_suffix("quick", both) == "-dataset-states-quick"
+    assert _decisions_suffix("quick", quick) == ""  # the folders that the committed runs were trained in
+    assert _decisions_suffix("quick", with_changes(quick, {"guide_scale": 0.1})) == "-guide-0.1"
+    published = dataclasses.replace(quick, guide_scale=None, keep=1)  # the reference's scales, the paper's top 1
+    assert _decisions_suffix("quick", published) == "-guide-published-keep-1"
+    assert _decisions_suffix("paper", experiment_preset("paper")) == ""
     assert output_suffix("quick", with_changes(quick, {"top_k": 3, "scaling": 1e-9})) == "-top-k-3-scaling-1e-09"
     with pytest.raises(ConfigError, match="--scaling must be a number >= 0"):
         check_experiment_settings(with_changes(quick, {"scaling": -1.0}))

@@ -212,7 +212,10 @@ def ensure_models(
     value_config = apply_overrides(task.value_preset(preset), list(config.value_overrides))
     stem = name if config.dataset_size is None else f"{name}-{config.dataset_size}"
     own_diffuser, own_value = runs / f"{stem}-{preset}-diffuser", runs / f"{stem}-{preset}-value"
-    confidence_dir = runs / f"{stem}-{preset}-confidence{_states_suffix(config)}{_confidence_suffix(preset, config)}"
+    confidence_dir = runs / (
+        f"{stem}-{preset}-confidence{_states_suffix(config)}{_decisions_suffix(preset, config)}"
+        f"{_confidence_suffix(preset, config)}"
+    )
     shipped = name.removesuffix("-v2") + f"-{preset}" if config.dataset_size is None else ""
     if config.diffuser is not None:  # its own confidence model, beside the preset's
         diffuser_dir = _given_model(config.diffuser, name, "--diffuser")
@@ -270,6 +273,21 @@ def _confidence_suffix(preset: str, config: LocomotionExperimentConfig) -> str:
     folder, as :func:`ensure_confidence` would replace a model of other settings in a shared one; the names do not
     depend on which confidence preset an experiment preset defaults to."""
     return "" if config.confidence_preset == preset else f"-{config.confidence_preset}-preset"
+
+
+def _decisions_suffix(preset: str, config: LocomotionExperimentConfig) -> str:
+    """Run-folder suffix of a confidence model trained on decisions collected with other collection settings than
+    the preset's (``-guide-<scale>``, ``-candidates-<n>``, ``-decisions-<n>``, ``-keep-<n>``): its own folder, as
+    :func:`ensure_confidence` replaces a model of other decisions in a shared one, and an experiment of the
+    preset's settings would then train its model again (other weights on another CPU kind: its seeds rerun)."""
+    default = experiment_preset(preset)
+    suffix = ""
+    if config.guide_scale != default.guide_scale:
+        suffix += "-guide-" + ("published" if config.guide_scale is None else f"{config.guide_scale:g}")
+    for key in ("candidates", "decisions", "keep"):
+        if getattr(config, key) != getattr(default, key):
+            suffix += f"-{key}-{getattr(config, key)}"
+    return suffix
 
 
 IDENTITY = ("confidence_preset", "decision_states", "top_k", "scaling")
