@@ -32,7 +32,7 @@ def mode_analysis(seed_files: list[Path]) -> dict:
     low_confidence = -np.asarray(confidence, dtype=np.float64)  # higher = less familiar
     return {
         "seeds": len(seed_files),
-        "episodes": int(len(failed)),
+        "episodes": len(failed),
         "failures": int(failed.sum()),
         "plans_crossing_walls": int(crossed.sum()),
         "failure_rate_when_crossing": float(failed[crossed].mean()) if crossed.any() else None,
