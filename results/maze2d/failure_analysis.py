@@ -5,7 +5,9 @@ split by whether the plan crosses a wall, against episode success (issue 16's AU
 
 Writes ``<folder>/<maze>/failure-analysis.json`` and prints it: per mode, the failure rate with and without a plan
 that crosses a wall, and three AUROCs over all seeds' episodes: low confidence as a failure predictor, low
-confidence as a wall-crossing predictor, and the wall-crossing flag itself as a failure predictor.
+confidence as a wall-crossing predictor, and the wall-crossing flag itself as a failure predictor; and the score of
+escalating on the wall check (exact from the paired episodes: ReDiffuser's episode where the Diffuser's plan crosses
+a wall, the Diffuser's elsewhere), to set beside the experiment's escalation on confidence (``tables.md``).
 """
 
 from __future__ import annotations
@@ -21,15 +23,20 @@ from rediffuser.evaluation.calibration import auroc
 
 def mode_analysis(seed_files: list[Path]) -> dict:
     """The counts and AUROCs of one mode's Diffuser episodes (positive class: failure, or a plan in a wall)."""
-    success, crosses, confidence = [], [], []
+    success, crosses, confidence, diffuser_scores, rediffuser_scores = [], [], [], [], []
     for path in seed_files:
-        diffuser = json.loads(path.read_text())["variants"]["diffuser"]
+        variants = json.loads(path.read_text())["variants"]
+        diffuser = variants["diffuser"]
         success += diffuser["success"]
         crosses += diffuser["plan_crosses_wall"]
         confidence += diffuser["confidences"]
+        diffuser_scores += diffuser["normalized_scores"]
+        rediffuser_scores += variants["rediffuser"]["normalized_scores"]
     failed = ~np.asarray(success, dtype=bool)
     crossed = np.asarray(crosses, dtype=bool)
     low_confidence = -np.asarray(confidence, dtype=np.float64)  # higher = less familiar
+    # the paired episodes: ReDiffuser's episode where the Diffuser's plan crosses a wall, the Diffuser's elsewhere
+    escalated = np.where(crossed, rediffuser_scores, diffuser_scores)
     return {
         "seeds": len(seed_files),
         "episodes": len(failed),
@@ -40,6 +47,9 @@ def mode_analysis(seed_files: list[Path]) -> dict:
         "auroc_confidence_for_failure": auroc(low_confidence, failed),
         "auroc_confidence_for_crossing": auroc(low_confidence, crossed),
         "auroc_crossing_for_failure": auroc(crossed.astype(np.float64), failed),
+        "diffuser_score": float(np.mean(diffuser_scores)),
+        "rediffuser_score": float(np.mean(rediffuser_scores)),
+        "escalation_on_the_wall_check": {"score": float(escalated.mean()), "escalated": float(crossed.mean())},
     }
 
 
