@@ -4,7 +4,8 @@
 # experiment's Diffuser and value of the dataset (runs/, restored from wip/ by wip/restore.sh); the guided
 # historical decisions and their confidence model are its own (runs/hopper-medium-replay-v2-quick-confidence-
 # guide-0.1-reference-preset). Resumable: a finished seed is reused, an interrupted one resumes from the planner it
-# was running. About 30 minutes for the decisions and the confidence model, then about 45 per seed (one core).
+# was running. Measured on one AMD EPYC core (2026-12-24): 16 minutes for the decisions and the confidence model,
+# then about 25 per planner and seed.
 # Usage: bash results/locomotion/run-experiment-quick-guided.sh CORE   (one pinned core, one BLAS thread)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
