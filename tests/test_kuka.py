@@ -118,6 +118,9 @@ def test_expert_operation_places_the_block_and_is_deterministic():
     flags = states[:, FLAG_INDICES[first["block"]]]
     assert flags.max() == 1.0 and flags[0] == 0.0 and flags[-1] == 0.0  # attached once, then released
     assert first["rewards"].sum() == 1.0
+    for operation in tower_a:  # every operation releases within a plan of 128 and holds windows of 128
+        flags = operation["states"][:, FLAG_INDICES[operation["block"]]]
+        assert np.flatnonzero(flags)[-1] < 127 and len(operation["states"]) >= 136
 
 
 def test_generator_is_independent_of_the_worker_count():
@@ -194,11 +197,12 @@ def test_gymnasium_id_steps_and_renders():
     assert task_of_env("kuka-stacking-v0").name == "kuka"
 
 
-def test_expert_plans_executed_by_the_evaluation_controller_build_full_towers():
+@pytest.mark.parametrize("horizon", [None, 128])  # whole operations, and cut to the protocol's plans
+def test_expert_plans_executed_by_the_evaluation_controller_build_full_towers(horizon):
     batch = KukaEpisodes("kuka-stacking-v0", 1, seed=0)
     assert (batch.observations[:, list(FLAG_INDICES)] == 0).all()
     task = get_task("kuka")
-    run_episodes(ExpertPlanner(), batch, task.control, torch.Generator())
+    run_episodes(ExpertPlanner(horizon=horizon), batch, task.control, torch.Generator())
     results = batch.results()
     assert results["raw_returns"] == [3.0]  # three stages, three operations, one tower of four
     assert results["normalized_scores"] == [100.0] and results["success_rate"] == 1.0

@@ -8,7 +8,14 @@ that starts where the previous ended, at all-zero joints (arm straight up). One 
 3. attach, hold 4 steps; lift straight up to the safe height;
 4. a joint-space move to above the target (the tower's top block), with an optional random yaw and offset;
 5. a straight descent until the carried block is 5 mm above the target's top; release, hold 4 steps;
-6. retreat straight up, a joint-space move home, an idle tail.
+6. retreat straight up, a joint-space move home, an idle tail (at least 4 rows, and as many as make the
+   operation 136 rows long, so that every operation holds windows of 128 from its start).
+
+The motions are fast enough (0.1 rad or 2.5 cm per plan step before the speed factor) that the block is released
+within the first 128 states of an operation: a plan of the protocol's horizon holds a whole pick-and-place. At
+half that speed (generator version 1) the release came at step 139 of 207 in the median operation, only a third
+of operations released within 128, and even the expert cut to 128 states scored 50
+(``results/kuka/probes/expert-h128.json``).
 
 The safe height is ``max(source, target height) + 0.09 + U(0.12, 0.17)`` m so that a carried block clears the
 tower; a random speed factor in ``[0.8, 1.25]`` scales every motion. The scene is driven by exactly the
@@ -38,8 +45,8 @@ from rediffuser.envs.kuka import (
     block_columns,
 )
 
-JOINT_STEP = 0.05  # largest joint change per plan step of a joint-space move (rad, before the speed factor)
-CARTESIAN_STEP = 0.012  # end-effector travel per plan step of a straight move (m, before the speed factor)
+JOINT_STEP = 0.1  # largest joint change per plan step of a joint-space move (rad, before the speed factor)
+CARTESIAN_STEP = 0.025  # end-effector travel per plan step of a straight move (m, before the speed factor)
 HOLD_STEPS = 4
 PLACE_CLEARANCE = 0.005
 LAND_HORIZONTAL = 0.02
@@ -60,6 +67,7 @@ class ExpertConfig:
     place_yaw: float = 0.3  # +- this (rad) of the gripper's yaw while placing
     idle_low: int = 4
     idle_high: int = 12
+    min_length: int = 136  # the idle tail extends an operation to at least this many rows (windows of 128)
 
 
 @dataclass
@@ -211,7 +219,8 @@ class IKExpert:
         self.hold(HOLD_STEPS)
         self.straight_move(place, np.array([*place_xy, safe]), yaw, speed)
         self.joint_move(np.zeros(ARM_JOINTS), speed)
-        self.hold(int(rng.integers(config.idle_low, config.idle_high + 1)))
+        idle = int(rng.integers(config.idle_low, config.idle_high + 1))
+        self.hold(max(idle, config.min_length - len(self.rows)))
 
         states = np.stack(self.rows)
         kept, error, moved = check_operation(start_state, states[-1], block, target, place_xy)

@@ -5,7 +5,9 @@ poses from the observation), lets :class:`~rediffuser.envs.kuka_expert.IKExpert`
 tower there, and hands the recorded states over as the plan, which the evaluation controller then executes in
 the real scene. Row ``k`` of a call stacks its blocks in the order drawn from ``(seed, k)``; the operation due is
 read from the observation (as many as there are raised blocks are done). A score near 100 shows that the state
-layout, the controller, the attach rule and the reward agree with the demonstrations.
+layout, the controller, the attach rule and the reward agree with the demonstrations. With ``horizon`` every plan
+is cut to its first ``horizon`` states, as a Diffuser's are (128): what a perfect imitator of the demonstrations
+can score under the protocol.
 """
 
 from __future__ import annotations
@@ -27,8 +29,10 @@ class ExpertPlanner:
 
     name = "expert"
 
-    def __init__(self, seed: int = 0) -> None:
-        self.seed = seed
+    def __init__(self, seed: int = 0, horizon: int | None = None) -> None:
+        if horizon is not None and horizon < 2:
+            raise ValueError(f"horizon must be at least 2 states, got {horizon}")
+        self.seed, self.horizon = seed, horizon
 
     def plan(self, observations: np.ndarray, goals: np.ndarray | None, generator: torch.Generator) -> list[Plan]:
         plans = []
@@ -48,11 +52,11 @@ class ExpertPlanner:
                 for joint in range(7):
                     scene.p.resetJointState(scene.arm, joint, float(observation[joint]), physicsClientId=scene.client)
                 expert = IKExpert(scene, np.random.default_rng([self.seed, row, stage]))
-                states = expert.operation(order[stage + 1], order[stage]).states
+                states = expert.operation(order[stage + 1], order[stage]).states[: self.horizon]
             finally:
                 scene.close()
             plans.append(Plan(states, np.zeros((len(states), 0)), len(states), states[None]))
         return plans
 
     def describe(self) -> dict[str, Any]:
-        return {"planner": self.name, "seed": self.seed}
+        return {"planner": self.name, "seed": self.seed, "horizon": self.horizon}
