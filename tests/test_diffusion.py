@@ -42,6 +42,31 @@ def test_loss_weights():
     torch.testing.assert_close(weights[:, 3], discounts)
 
 
+class _ZeroDenoiser(torch.nn.Module):
+    def forward(self, x, t):
+        return torch.zeros_like(x)
+
+
+def test_observation_weight_scales_the_loss_of_the_chosen_columns_only():
+    plain = loss_weights(4, 5, 2, action_weight=10.0, discount=1.0)
+    weighted = loss_weights(4, 5, 2, 10.0, 1.0, observation_weight=5.0, observation_weight_from=1)
+    assert torch.equal(weighted[:, :3], plain[:, :3])  # actions and observation column 0 untouched
+    assert torch.equal(weighted[:, 3:], 5.0 * plain[:, 3:])
+    diffusion = GaussianDiffusion(
+        _ZeroDenoiser(), horizon=16, observation_dim=4, action_dim=2, n_diffusion_steps=20, loss="l1",
+        observation_weight=3.0, observation_weight_from=2,
+    )  # fmt: skip
+    x0 = torch.zeros(2, 16, 6)
+    x0[..., 4:] = 1.0  # the error of a denoiser that outputs zeros lies in the weighted columns only
+    conditions = {0: x0[:, 0, 2:]}
+    loss = diffusion.loss(x0, conditions, torch.Generator().manual_seed(0))
+    diffusion.observation_weights = (1.0, 2)
+    diffusion.weights = loss_weights(16, 6, 2, 1.0, 1.0)
+    torch.testing.assert_close(loss, 3.0 * diffusion.loss(x0, conditions, torch.Generator().manual_seed(0)))
+    with pytest.raises(ConfigError, match="observation_weight_from"):
+        GaussianDiffusion(_ShrinkDenoiser(), horizon=16, observation_dim=4, action_dim=2, observation_weight_from=4)
+
+
 def _conditions(batch=4, horizon=16):
     g = torch.Generator().manual_seed(1)
     return {0: torch.rand(batch, 4, generator=g) * 2 - 1, horizon - 1: torch.rand(batch, 4, generator=g) * 2 - 1}

@@ -42,6 +42,8 @@ class DiffusionConfig:
     action_weight: float = doc(10.0, "loss weight of the first action")
     loss_discount: float = doc(1.0, "per-step discount of the loss weights")
     loss: str = doc("l2", "training loss on the network output: l2 (Diffuser) or l1 (the reference's KUKA model)")
+    observation_weight: float = doc(1.0, "loss weight of the observation columns from observation_weight_from on")
+    observation_weight_from: int = doc(0, "first observation column weighted observation_weight (KUKA: 7, the blocks)")
 
 
 @dataclass

@@ -24,6 +24,8 @@ def build_diffusion(config: DiffuserConfig, observation_dim: int, action_dim: in
         action_weight=config.diffusion.action_weight,
         loss_discount=config.diffusion.loss_discount,
         loss=config.diffusion.loss,
+        observation_weight=config.diffusion.observation_weight,
+        observation_weight_from=config.diffusion.observation_weight_from,
     )
 
 

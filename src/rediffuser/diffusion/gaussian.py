@@ -121,13 +121,21 @@ def apply_training_conditions(x: torch.Tensor, conditions: Conditions, action_di
 
 
 def loss_weights(
-    horizon: int, transition_dim: int, action_dim: int, action_weight: float, discount: float
+    horizon: int,
+    transition_dim: int,
+    action_dim: int,
+    action_weight: float,
+    discount: float,
+    observation_weight: float = 1.0,
+    observation_weight_from: int = 0,
 ) -> torch.Tensor:
-    """Weights ``[H, C]`` of the L2 loss: ``discount^t`` over time normalized by its mean; first action weighted
-    ``action_weight``."""
+    """Weights ``[H, C]`` of the loss: ``discount^t`` over time normalized by its mean; first action weighted
+    ``action_weight``; the observation columns from ``observation_weight_from`` on weighted ``observation_weight``
+    (KUKA: the blocks' numbers, which a small model otherwise leaves where they are)."""
     discounts = discount ** torch.arange(horizon, dtype=torch.float32)
     discounts = discounts / discounts.mean()
     weights = discounts[:, None].repeat(1, transition_dim)
+    weights[:, action_dim + observation_weight_from :] *= observation_weight
     weights[0, :action_dim] = action_weight
     return weights
 
@@ -185,7 +193,8 @@ class GaussianDiffusion(nn.Module):
         n_diffusion_steps: T.
         predict_epsilon: the network predicts the noise instead of ``x_0``.
         clip_denoised: clip the predicted ``x_0`` to [-1, 1] (Maze2D with the limits normalizer).
-        action_weight, loss_discount: loss weights (see :func:`loss_weights`).
+        action_weight, loss_discount, observation_weight, observation_weight_from: loss weights (see
+            :func:`loss_weights`).
     """
 
     def __init__(
@@ -200,6 +209,8 @@ class GaussianDiffusion(nn.Module):
         action_weight: float = 1.0,
         loss_discount: float = 1.0,
         loss: str = "l2",
+        observation_weight: float = 1.0,
+        observation_weight_from: int = 0,
     ) -> None:
         super().__init__()
         if n_diffusion_steps < 1:
@@ -214,6 +225,12 @@ class GaussianDiffusion(nn.Module):
         self.clip_denoised = clip_denoised
         self.action_weight = action_weight
         self.loss_discount = loss_discount
+        if observation_weight <= 0 or not 0 <= observation_weight_from < observation_dim:
+            raise ConfigError(
+                f"observation_weight must be positive and observation_weight_from in [0, {observation_dim}), got "
+                f"{observation_weight} and {observation_weight_from}"
+            )
+        self.observation_weights = (observation_weight, observation_weight_from)
         if loss not in ("l1", "l2"):
             raise ConfigError(f"unknown loss '{loss}'; choose l1 or l2")
         self.loss_type = loss
@@ -222,7 +239,9 @@ class GaussianDiffusion(nn.Module):
             self.register_buffer(name, value, persistent=False)
         self.register_buffer(
             "weights",
-            loss_weights(horizon, self.transition_dim, action_dim, action_weight, loss_discount),
+            loss_weights(
+                horizon, self.transition_dim, action_dim, action_weight, loss_discount, *self.observation_weights
+            ),
             persistent=False,
         )
 
@@ -257,7 +276,12 @@ class GaussianDiffusion(nn.Module):
             self.weights
             if x0.shape[1] == self.horizon
             else loss_weights(
-                x0.shape[1], self.transition_dim, self.action_dim, self.action_weight, self.loss_discount
+                x0.shape[1],
+                self.transition_dim,
+                self.action_dim,
+                self.action_weight,
+                self.loss_discount,
+                *self.observation_weights,
             ).to(x0.device)
         )
         error = (output - target).abs() if self.loss_type == "l1" else (output - target) ** 2
