@@ -118,9 +118,9 @@ def test_expert_operation_places_the_block_and_is_deterministic():
     flags = states[:, FLAG_INDICES[first["block"]]]
     assert flags.max() == 1.0 and flags[0] == 0.0 and flags[-1] == 0.0  # attached once, then released
     assert first["rewards"].sum() == 1.0
-    for operation in tower_a:  # every operation releases within a plan of 128 and holds windows of 128
+    for operation in tower_a:  # releases within a plan of 128; windows of 128 start before, during and after
         flags = operation["states"][:, FLAG_INDICES[operation["block"]]]
-        assert np.flatnonzero(flags)[-1] < 127 and len(operation["states"]) >= 136
+        assert np.flatnonzero(flags)[-1] < 127 and len(operation["states"]) >= 200
 
 
 def test_generator_is_independent_of_the_worker_count():

@@ -29,7 +29,7 @@ import rediffuser
 from rediffuser.data.hdf5 import OfflineDataset, save_d4rl
 from rediffuser.errors import ConfigError
 
-GENERATOR_VERSION = "2"  # 2: twice as fast motions, operations of at least 136 rows
+GENERATOR_VERSION = "3"  # 2: twice as fast motions, operations of at least 136 rows; 3: of at least 200
 DATASET_NAME = "kuka-stacking"
 DEFAULT_OPERATIONS = 12_000
 COMPLETE_ATTR = "complete"

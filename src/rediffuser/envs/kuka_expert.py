@@ -9,13 +9,16 @@ that starts where the previous ended, at all-zero joints (arm straight up). One 
 4. a joint-space move to above the target (the tower's top block), with an optional random yaw and offset;
 5. a straight descent until the carried block is 5 mm above the target's top; release, hold 4 steps;
 6. retreat straight up, a joint-space move home, an idle tail (at least 4 rows, and as many as make the
-   operation 136 rows long, so that every operation holds windows of 128 from its start).
+   operation 200 rows long, so that windows of 128 start anywhere up to row 72: before the grasp, while the block
+   is carried, at the release).
 
 The motions are fast enough (0.1 rad or 2.5 cm per plan step before the speed factor) that the block is released
 within the first 128 states of an operation: a plan of the protocol's horizon holds a whole pick-and-place. At
 half that speed (generator version 1) the release came at step 139 of 207 in the median operation, only a third
 of operations released within 128, and even the expert cut to 128 states scored 50
-(``results/kuka/probes/expert-h128.json``).
+(``results/kuka/probes/expert-h128.json``). Generator version 2 padded operations to only 136 rows: every window
+then started within 9 rows of home, none while a block was carried, and a quick Diffuser trained on them never
+raised an attached flag (0.0 at 6k-18k steps, ``results/kuka/curve-v2/``); version 3 pads to 200.
 
 The safe height is ``max(source, target height) + 0.09 + U(0.12, 0.17)`` m so that a carried block clears the
 tower; a random speed factor in ``[0.8, 1.25]`` scales every motion. The scene is driven by exactly the
@@ -67,7 +70,7 @@ class ExpertConfig:
     place_yaw: float = 0.3  # +- this (rad) of the gripper's yaw while placing
     idle_low: int = 4
     idle_high: int = 12
-    min_length: int = 136  # the idle tail extends an operation to at least this many rows (windows of 128)
+    min_length: int = 200  # the idle tail extends an operation to at least this many rows
 
 
 @dataclass
