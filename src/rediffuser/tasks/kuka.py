@@ -16,9 +16,11 @@ from rediffuser.tasks.maze2d import tiny_train
 def kuka_preset(task: Task, preset: str) -> DiffuserConfig:
     """``paper``: width 128 (1, 2, 4, 8), horizon 128, 1000 diffusion steps, L1 loss on the noise, batch 32, lr
     2e-5, 700k steps; ``quick``: width 32 with three levels (1, 2, 4), about 1M parameters (a step of batch 32
-    about 0.2 s on one AMD EPYC core), 100 diffusion steps, 24k steps at lr 2e-4 (the score against steps,
+    about 0.2 s on one AMD EPYC core), 100 diffusion steps, 24k steps at lr 2e-4 (the score against steps on the
+    demonstrations of generator version 1, whose operations mostly did not fit a plan,
     ``results/kuka/curve/curve.json``: 1.1 at 12k, 9.4 / 12.2 / 7.2 / 10.0 at 18k / 24k / 30k / 36k, a plateau
-    from 18k on within its standard errors of 2-2.5, 24k the best measured), predicting ``x_0`` instead of
+    from 18k on within its standard errors of 2-2.5, 24k the best measured; ``results/kuka/README.md`` has the
+    later versions), predicting ``x_0`` instead of
     the noise. Why: the U-Net's last layer maps ``width`` features to the 39 state numbers at each step, so a
     network narrower than 39 cannot predict 39 independent noise values (width 16: the L1 loss on the noise fell
     only from 0.82 to 0.75 in 1,800 steps), and 16 directions hold only 81% of the normalized states' variance
