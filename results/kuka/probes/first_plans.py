@@ -1,3 +1,13 @@
+"""The first plans of a KUKA Diffuser from reset states: joint ranges, the attached flags, how high each block goes.
+
+    python results/kuka/probes/first_plans.py CHECKPOINT [--episodes 4] [--sampler ddim] [--steps 10]
+
+A plan that grips has a flag above 0.5 (the controller's threshold) for the block the arm reaches for, and that
+block's planned height rises. Outputs beside this file: ``*-first-plans.txt``.
+"""
+
+import argparse
+
 import numpy as np
 import torch
 
@@ -5,14 +15,15 @@ from rediffuser.envs.kuka import FLAG_INDICES, KukaEpisodes, block_columns
 from rediffuser.evaluation.loading import build_planner
 from rediffuser.planning.options import PlannerOptions
 
-p = build_planner(
-    "diffuser",
-    "runs/kuka-stacking-4000-quick-diffuser",
-    "kuka-stacking-v0",
-    torch.device("cpu"),
-    PlannerOptions(sampler="ddim", steps=10),
-)
-b = KukaEpisodes("kuka", 4, seed=0)
+parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+parser.add_argument("checkpoint")
+parser.add_argument("--episodes", type=int, default=4)
+parser.add_argument("--sampler", default="ddim")
+parser.add_argument("--steps", type=int, default=10)
+args = parser.parse_args()
+options = PlannerOptions(sampler=args.sampler, steps=None if args.sampler == "ddpm" else args.steps)
+p = build_planner("diffuser", args.checkpoint, "kuka-stacking-v0", torch.device("cpu"), options)
+b = KukaEpisodes("kuka", args.episodes, seed=0)
 plans = p.plan(b.observations, None, torch.Generator().manual_seed(0))
 for plan in plans:
     s = plan.observations
