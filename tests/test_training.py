@@ -295,6 +295,14 @@ def test_bad_train_options_are_clear_errors(tmp_path):
     assert pick_device("cpu").type == "cpu"
 
 
+def test_an_optional_field_takes_a_number_or_none_from_the_command_line():
+    config = apply_overrides(_config(), ["data.max_start=8"])
+    assert config.data.max_start == 8
+    assert apply_overrides(config, ["data.max_start=none"]).data.max_start is None
+    with pytest.raises(ConfigError, match="cannot read 'soon' as the value of data.max_start"):
+        apply_overrides(config, ["data.max_start=soon"])
+
+
 def test_maze2d_windows_need_a_goal(tmp_path):
     config = apply_overrides(diffuser_preset("maze2d-umaze", "tiny"), ["train.steps=2"])
     with pytest.raises(ConfigError, match="goal position"):

@@ -10,7 +10,8 @@ import dataclasses
 import math
 import re
 from dataclasses import dataclass, field, fields
-from typing import Any, get_type_hints
+import types
+from typing import Any, Union, get_args, get_origin, get_type_hints
 
 from rediffuser.errors import ConfigError
 
@@ -57,6 +58,11 @@ class DataConfig:
         "a demonstration, conditioned on its first, last or both states, a third each)",
     )
     max_path_length: int = doc(1000, "episodes longer than this are cut into pieces")
+    max_start: int | None = doc(
+        None,
+        "windows start at most this many rows into an episode (None: at every start; the KUKA quick preset: plans "
+        "start at home, as at test time)",
+    )
     maze2d_resegment: bool = doc(False, "Maze2D: end a path where the agent leaves the goal (ignore timeouts)")
     termination_penalty: float = doc(-100.0, "added to the last reward of terminated episodes (value targets)")
     discount: float = doc(0.997, "discount of the value targets")
@@ -137,6 +143,10 @@ def field_docs(config_cls: type) -> list[tuple[str, str, str]]:
 
 
 def _parse_value(text: str, kind: Any, name: str) -> Any:
+    if get_origin(kind) in (Union, types.UnionType):  # an optional field: "none" / "null", else its own type
+        if text.lower() in ("none", "null"):
+            return None
+        kind = next(arg for arg in get_args(kind) if arg is not type(None))
     try:
         if kind is bool:
             if text.lower() in ("1", "true", "yes", "on"):

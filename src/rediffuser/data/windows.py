@@ -10,6 +10,8 @@ Three kinds, as the reference Diffuser uses them:
 * ``ends`` (KUKA): every window inside a demonstration (no padding), conditioned on its first state, its last
   state or both, a third each, drawn per window when a batch is sampled (the reference's training; at test time
   plans are conditioned on the first state only). An unconditioned end is a row of NaN in the conditions.
+  With ``max_start``, windows start only within the first ``max_start + 1`` rows of a demonstration (the KUKA
+  quick preset: every plan at test time starts at home, where a demonstration starts).
 * value targets (for either kind, ``with_values=True``): the discounted return from the window's first step to
   the end of its episode, ``V_t = sum_k gamma^k r_{t+k}``, with ``termination_penalty`` added to the last reward of
   episodes that end by termination (not by time-out).
@@ -72,6 +74,7 @@ class WindowDataset:
         kind: ``"padded"``, ``"goal"`` or ``"ends"`` (see the module docstring).
         normalizer: ``"gaussian"`` or ``"limits"``, fitted on the real steps of complete episodes only.
         max_path_length: episodes longer than this are cut into consecutive pieces.
+        max_start: windows start at rows ``0 .. max_start`` of an episode (piece) only; None: at every start.
         timeouts: optional replacement for the stored timeouts (e.g. Maze2D's leave-goal re-segmentation).
         with_values: also compute value targets (discount, termination_penalty).
     """
@@ -83,6 +86,7 @@ class WindowDataset:
         kind: WindowKind = "padded",
         normalizer: str = "gaussian",
         max_path_length: int = 1000,
+        max_start: int | None = None,
         timeouts: np.ndarray | None = None,
         with_values: bool = False,
         discount: float = 0.997,
@@ -94,7 +98,10 @@ class WindowDataset:
             raise ConfigError(f"unknown window kind '{kind}'; choose one of {', '.join(WINDOW_KINDS)}")
         self.horizon = horizon
         self.kind = kind
+        if max_start is not None and max_start < 0:
+            raise ConfigError(f"max_start must be at least 0 (or None for every start), got {max_start}")
         self.max_path_length = max_path_length
+        self.max_start = max_start
         self.action_dim = data.action_dim
         self.observation_dim = data.observation_dim
         stored_timeouts = data.timeouts if timeouts is None else np.asarray(timeouts, dtype=bool)
@@ -126,6 +133,8 @@ class WindowDataset:
                 count = min(end - start - 1, self.max_path_length - self.horizon)
             else:  # every window that lies inside the path
                 count = end - start - self.horizon + 1
+            if self.max_start is not None:
+                count = min(count, self.max_start + 1)
             if count < 1:
                 continue
             window_starts = np.arange(start, start + count)

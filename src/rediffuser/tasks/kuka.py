@@ -8,6 +8,8 @@ plan order padded with their last state, over horizons 96, 104, ..., 128 (Sec. 4
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 from rediffuser.config import DataConfig, DiffuserConfig, DiffusionConfig, ModelConfig, TrainConfig
 from rediffuser.tasks.base import ConfidenceSpec, ControlScheme, Task, register_task
 from rediffuser.tasks.maze2d import tiny_train
@@ -15,20 +17,27 @@ from rediffuser.tasks.maze2d import tiny_train
 
 def kuka_preset(task: Task, preset: str) -> DiffuserConfig:
     """``paper``: width 128 (1, 2, 4, 8), horizon 128, 1000 diffusion steps, L1 loss on the noise, batch 32, lr
-    2e-5, 700k steps; ``quick``: width 32 with three levels (1, 2, 4), about 1M parameters (a step of batch 32
-    about 0.2 s on one AMD EPYC core), 100 diffusion steps, 24k steps at lr 2e-4 (the score against steps on the
-    demonstrations of generator version 1, whose operations mostly did not fit a plan,
-    ``results/kuka/curve/curve.json``: 1.1 at 12k, 9.4 / 12.2 / 7.2 / 10.0 at 18k / 24k / 30k / 36k, a plateau
-    from 18k on within its standard errors of 2-2.5, 24k the best measured; ``results/kuka/README.md`` has the
-    later versions), predicting ``x_0`` instead of
-    the noise. Why: the U-Net's last layer maps ``width`` features to the 39 state numbers at each step, so a
-    network narrower than 39 cannot predict 39 independent noise values (width 16: the L1 loss on the noise fell
-    only from 0.82 to 0.75 in 1,800 steps), and 16 directions hold only 81% of the normalized states' variance
-    (24: 97%), so width 16 also stalls on ``x_0`` (L1 0.264 from step 1,000 to 7,400,
-    ``results/kuka/probes/width16-x0-metrics.jsonl``); the fourth level is dropped to pay for the width;
-    ``tiny``: tests. States
-    only (no actions), per-dimension min-max normalisation, every window inside a demonstration (of at most 300
-    steps), conditioned on its first, last or both states in training."""
+    2e-5, 700k steps, every window of a demonstration (the reference's); ``quick``: width 32 with three levels
+    (1, 2, 4), about 1M parameters (a step of batch 32 about 0.2 s on one AMD EPYC core), 100 diffusion steps,
+    lr 2e-4, ``x_0`` prediction under an **L2** loss, windows that start within the first 8 rows of a
+    demonstration (``max_start``), STEPS_PLACEHOLDER. Why each choice (``results/kuka/README.md``):
+
+    * L2, not L1: the samplers need the posterior mean ``E[x_0 | x_t]``, which an L2 loss on ``x_0`` learns; an L1
+      loss learns the median instead, and at a reset state each block's median is "it does not move": on generator
+      version 3 the L1 model scored 0.0 at 6k, 12k and 18k steps with every planned attach flag below 0.02, the L2
+      model 6.1 / 5.6 / 8.3 with a flag on in most plans.
+    * windows from home (``max_start=8``): every plan at test time starts at home, as a demonstration does, but only
+      2 of a demonstration's 73 windows do; with every start the L2 model's plans jump at row 1 from home to a
+      carrying pose and attach a block 1.2-1.5 m away (``results/kuka/probes/*-first-rows.txt``); with the first 9
+      starts the plans move continuously, attach at rows 18-42 as the demonstrations do, and score 12.8 at 6k.
+    * ``x_0`` rather than noise: the U-Net's last layer maps ``width`` features to the 39 state numbers at each
+      step, so a network narrower than 39 cannot predict 39 independent noise values (width 16: the L1 loss on the
+      noise fell only from 0.82 to 0.75 in 1,800 steps), and width 16 also stalls on ``x_0`` (16 directions hold
+      81% of the normalized states' variance, 24: 97%; ``results/kuka/probes/width16-x0-metrics.jsonl``); the
+      fourth level is dropped to pay for the width.
+
+    ``tiny``: tests. States only (no actions), per-dimension min-max normalisation, windows inside a demonstration
+    (of at most 300 steps), conditioned on their first, last or both states in training."""
     data = DataConfig(normalizer="limits", windows="ends", max_path_length=300)
     if preset == "paper":
         return DiffuserConfig(
@@ -40,8 +49,8 @@ def kuka_preset(task: Task, preset: str) -> DiffuserConfig:
     if preset == "quick":
         return DiffuserConfig(
             ModelConfig(dim=32, dim_mults=(1, 2, 4)),
-            DiffusionConfig(128, 100, predict_epsilon=False, clip_denoised=True, action_weight=1.0, loss="l1"),
-            data,
+            DiffusionConfig(128, 100, predict_epsilon=False, clip_denoised=True, action_weight=1.0, loss="l2"),
+            replace(data, max_start=8),
             TrainConfig(steps=24_000, gradient_accumulation=1, save_every=2_000),
         )
     return DiffuserConfig(

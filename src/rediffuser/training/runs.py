@@ -42,6 +42,7 @@ def build_windows(
         kind=config.data.windows,  # type: ignore[arg-type]
         normalizer=config.data.normalizer,
         max_path_length=config.data.max_path_length,
+        max_start=config.data.max_start,
         timeouts=timeouts,
         with_values=with_values,
         discount=config.data.discount,
