@@ -167,7 +167,6 @@ def test_goal_windows_stay_inside_paths_and_condition_on_both_ends():
         WindowDataset(data, horizon=32, kind="goal")
 
 
-
 def test_max_start_keeps_only_windows_that_start_near_a_demonstrations_start():
     data = straight_paths(n_paths=5, length=20)
     windows = WindowDataset(data, horizon=8, kind="ends", normalizer="limits", max_start=3)
@@ -177,6 +176,7 @@ def test_max_start_keeps_only_windows_that_start_near_a_demonstrations_start():
     assert len(WindowDataset(data, horizon=8, kind="ends", max_start=100)) == 5 * 13  # capped by the path
     with pytest.raises(ConfigError, match="max_start"):
         WindowDataset(data, horizon=8, kind="ends", max_start=-1)
+
 
 def test_value_targets_are_discounted_returns_to_the_episode_end_with_termination_penalty():
     data = locomotion_like()

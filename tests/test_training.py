@@ -299,7 +299,7 @@ def test_an_optional_field_takes_a_number_or_none_from_the_command_line():
     config = apply_overrides(_config(), ["data.max_start=8"])
     assert config.data.max_start == 8
     assert apply_overrides(config, ["data.max_start=none"]).data.max_start is None
-    with pytest.raises(ConfigError, match="cannot read 'soon' as the value of data.max_start"):
+    with pytest.raises(ConfigError, match=r"cannot read 'soon' as the value of data\.max_start"):
         apply_overrides(config, ["data.max_start=soon"])
 
 

@@ -20,7 +20,7 @@ def kuka_preset(task: Task, preset: str) -> DiffuserConfig:
     2e-5, 700k steps, every window of a demonstration (the reference's); ``quick``: width 32 with three levels
     (1, 2, 4), about 1M parameters (a step of batch 32 about 0.2 s on one AMD EPYC core), 100 diffusion steps,
     lr 2e-4, ``x_0`` prediction under an **L2** loss, windows that start within the first 8 rows of a
-    demonstration (``max_start``), STEPS_PLACEHOLDER. Why each choice (``results/kuka/README.md``):
+    demonstration (``max_start``), 24k steps. Why each choice (score against steps in ``results/kuka/README.md``):
 
     * L2, not L1: the samplers need the posterior mean ``E[x_0 | x_t]``, which an L2 loss on ``x_0`` learns; an L1
       loss learns the median instead, and at a reset state each block's median is "it does not move": on generator
