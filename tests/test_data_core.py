@@ -178,6 +178,16 @@ def test_max_start_keeps_only_windows_that_start_near_a_demonstrations_start():
         WindowDataset(data, horizon=8, kind="ends", max_start=-1)
 
 
+def test_first_windows_condition_on_the_first_state_only():
+    data = straight_paths(n_paths=5, length=20)
+    windows = WindowDataset(data, horizon=8, kind="first", normalizer="limits")
+    assert len(windows) == 5 * 13  # every window inside a path, as "ends"
+    batch = windows.sample(16, np.random.default_rng(0))
+    assert set(batch.conditions) == {0}
+    assert not batch.conditions[0].isnan().any()
+    np.testing.assert_array_equal(batch.conditions[0].numpy(), batch.trajectories[:, 0, 2:].numpy())
+
+
 def test_value_targets_are_discounted_returns_to_the_episode_end_with_termination_penalty():
     data = locomotion_like()
     gamma = 0.9

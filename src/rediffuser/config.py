@@ -54,8 +54,9 @@ class DataConfig:
     normalizer: str = doc("gaussian", "per-dimension normalizer: gaussian or limits")
     windows: str = doc(
         "padded",
-        "window kind: padded (locomotion), goal (Maze2D: first and last state) or ends (KUKA: every window inside "
-        "a demonstration, conditioned on its first, last or both states, a third each)",
+        "window kind: padded (locomotion), goal (Maze2D: first and last state), ends (KUKA: every window inside "
+        "a demonstration, conditioned on its first, last or both states, a third each) or first (the same windows, "
+        "conditioned on the first state only, as at test time)",
     )
     max_path_length: int = doc(1000, "episodes longer than this are cut into pieces")
     max_start: int | None = doc(

@@ -1,6 +1,6 @@
 """Window datasets: fixed-horizon slices of episodes, normalized, in the ``[action, observation]`` row layout.
 
-Three kinds, as the reference Diffuser uses them:
+Four kinds (the first three as the reference Diffuser uses them):
 
 * ``padded`` (locomotion): windows start at ``0 .. min(L - 1, max_path_length - H) - 1`` of an episode of length
   L (the reference's rule), so short (terminated) episodes give windows that run past their end, filled with
@@ -10,6 +10,8 @@ Three kinds, as the reference Diffuser uses them:
 * ``ends`` (KUKA): every window inside a demonstration (no padding), conditioned on its first state, its last
   state or both, a third each, drawn per window when a batch is sampled (the reference's training; at test time
   plans are conditioned on the first state only). An unconditioned end is a row of NaN in the conditions.
+* ``first`` (the KUKA quick preset): every window inside a demonstration, conditioned on its first state only, as
+  every plan is at test time.
   With ``max_start``, windows start only within the first ``max_start + 1`` rows of a demonstration (the KUKA
   quick preset: every plan at test time starts at home, where a demonstration starts).
 * value targets (for either kind, ``with_values=True``): the discounted return from the window's first step to
@@ -30,8 +32,8 @@ from rediffuser.data.hdf5 import OfflineDataset
 from rediffuser.data.normalizers import Normalizer, fit_normalizer
 from rediffuser.errors import ConfigError, DatasetError
 
-WindowKind = Literal["padded", "goal", "ends"]
-WINDOW_KINDS: tuple[str, ...] = ("padded", "goal", "ends")
+WindowKind = Literal["padded", "goal", "ends", "first"]
+WINDOW_KINDS: tuple[str, ...] = ("padded", "goal", "ends", "first")
 Conditions = dict[int, torch.Tensor]
 
 
@@ -71,7 +73,7 @@ class WindowDataset:
     Args:
         data: the transitions.
         horizon: window length H.
-        kind: ``"padded"``, ``"goal"`` or ``"ends"`` (see the module docstring).
+        kind: ``"padded"``, ``"goal"``, ``"ends"`` or ``"first"`` (see the module docstring).
         normalizer: ``"gaussian"`` or ``"limits"``, fitted on the real steps of complete episodes only.
         max_path_length: episodes longer than this are cut into consecutive pieces.
         max_start: windows start at rows ``0 .. max_start`` of an episode (piece) only; None: at every start.
