@@ -10,25 +10,12 @@ horizontal distance to the nearest other block and its height above that block, 
 plan (0..3). A summary line closes the table. Outputs beside this file: ``*-first-plan-outcomes.txt``.
 """
 
-import argparse
-
 import numpy as np
-import torch
+from _first_plans import first_plans
 
-from rediffuser.envs.kuka import FLAG_INDICES, KukaEpisodes, block_columns
-from rediffuser.evaluation.loading import build_planner
-from rediffuser.planning.options import PlannerOptions
+from rediffuser.envs.kuka import FLAG_INDICES, block_columns
 
-parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-parser.add_argument("checkpoint")
-parser.add_argument("--episodes", type=int, default=20)
-parser.add_argument("--sampler", default="ddim")
-parser.add_argument("--steps", type=int, default=10)
-args = parser.parse_args()
-options = PlannerOptions(sampler=args.sampler, steps=None if args.sampler == "ddpm" else args.steps)
-planner = build_planner("diffuser", args.checkpoint, "kuka-stacking-v0", torch.device("cpu"), options)
-batch = KukaEpisodes("kuka", args.episodes, seed=0)
-plans = planner.plan(batch.observations, None, torch.Generator().manual_seed(0))
+args, batch, plans = first_plans(__doc__.splitlines()[0], episodes=20)
 rows = []
 print("episode  block  attach_row  ee_to_block_m  release_row  final_dxy_m  final_dz_m  value")
 for k, (plan, scene) in enumerate(zip(plans, batch.scenes, strict=True)):

@@ -6,25 +6,12 @@ A plan that grips has a flag above 0.5 (the controller's threshold) for the bloc
 block's planned height rises. Outputs beside this file: ``*-first-plans.txt``.
 """
 
-import argparse
-
 import numpy as np
-import torch
+from _first_plans import first_plans
 
-from rediffuser.envs.kuka import FLAG_INDICES, KukaEpisodes, block_columns
-from rediffuser.evaluation.loading import build_planner
-from rediffuser.planning.options import PlannerOptions
+from rediffuser.envs.kuka import FLAG_INDICES, block_columns
 
-parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-parser.add_argument("checkpoint")
-parser.add_argument("--episodes", type=int, default=4)
-parser.add_argument("--sampler", default="ddim")
-parser.add_argument("--steps", type=int, default=10)
-args = parser.parse_args()
-options = PlannerOptions(sampler=args.sampler, steps=None if args.sampler == "ddpm" else args.steps)
-p = build_planner("diffuser", args.checkpoint, "kuka-stacking-v0", torch.device("cpu"), options)
-b = KukaEpisodes("kuka", args.episodes, seed=0)
-plans = p.plan(b.observations, None, torch.Generator().manual_seed(0))
+args, b, plans = first_plans(__doc__.splitlines()[0], episodes=4)
 for plan in plans:
     s = plan.observations
     flags = s[:, list(FLAG_INDICES)]
