@@ -9,7 +9,13 @@ import torch
 from rediffuser.config import DiffuserConfig, DiffusionConfig, ModelConfig
 from rediffuser.data.windows import WindowDataset
 from rediffuser.diffusion.factory import build_diffusion
-from rediffuser.diffusion.gaussian import GaussianDiffusion, Guide, cosine_beta_schedule, loss_weights
+from rediffuser.diffusion.gaussian import (
+    GaussianDiffusion,
+    Guide,
+    cosine_beta_schedule,
+    loss_weights,
+    noisy_training_input,
+)
 from rediffuser.errors import ConfigError
 
 from synthetic import straight_paths
@@ -65,6 +71,23 @@ def test_observation_weight_scales_the_loss_of_the_chosen_columns_only():
     torch.testing.assert_close(loss, 3.0 * diffusion.loss(x0, conditions, torch.Generator().manual_seed(0)))
     with pytest.raises(ConfigError, match="observation_weight_from"):
         GaussianDiffusion(_ShrinkDenoiser(), horizon=16, observation_dim=4, action_dim=2, observation_weight_from=4)
+
+
+def test_top_step_fraction_draws_that_share_of_training_steps_from_the_top_tenth():
+    def steps(fraction):
+        diffusion = GaussianDiffusion(
+            _ZeroDenoiser(), horizon=16, observation_dim=4, action_dim=2, n_diffusion_steps=100,
+            top_step_fraction=fraction,
+        )  # fmt: skip
+        x0 = torch.zeros(4000, 16, 6)
+        return noisy_training_input(diffusion, x0, {}, torch.Generator().manual_seed(0))[1]
+
+    uniform, half = steps(0.0), steps(0.5)
+    assert 0.08 < float((uniform >= 90).float().mean()) < 0.12  # the top tenth of a uniform draw
+    assert 0.50 < float((half >= 90).float().mean()) < 0.60  # half from the top, plus the uniform draws' tenth
+    assert int(half.min()) == 0 and int(half.max()) == 99
+    with pytest.raises(ConfigError, match="top_step_fraction"):
+        GaussianDiffusion(_ZeroDenoiser(), horizon=16, observation_dim=4, action_dim=2, top_step_fraction=1.0)
 
 
 def _conditions(batch=4, horizon=16):

@@ -45,6 +45,11 @@ class DiffusionConfig:
     loss: str = doc("l2", "training loss on the network output: l2 (Diffuser) or l1 (the reference's KUKA model)")
     observation_weight: float = doc(1.0, "loss weight of the observation columns from observation_weight_from on")
     observation_weight_from: int = doc(0, "first observation column weighted observation_weight (KUKA: 7, the blocks)")
+    top_step_fraction: float = doc(
+        0.0,
+        "fraction of training samples whose diffusion step is drawn from the top tenth of the schedule, where only "
+        "the conditions tell x_0 (0: uniform, DDPM's)",
+    )
 
 
 @dataclass

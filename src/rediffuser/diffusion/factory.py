@@ -26,6 +26,7 @@ def build_diffusion(config: DiffuserConfig, observation_dim: int, action_dim: in
         loss=config.diffusion.loss,
         observation_weight=config.diffusion.observation_weight,
         observation_weight_from=config.diffusion.observation_weight_from,
+        top_step_fraction=config.diffusion.top_step_fraction,
     )
 
 

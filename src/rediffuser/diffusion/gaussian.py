@@ -84,7 +84,8 @@ def noisy_training_input(
     generator: torch.Generator,
     shard: tuple[int, int] = (0, 1),
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Forward noising (DDPM Eq. 4): draw ``t ~ U{0..T-1}`` and ``eps``, return ``(x_t, t, eps)``.
+    """Forward noising (DDPM Eq. 4): draw ``t ~ U{0..T-1}`` and ``eps``, return ``(x_t, t, eps)``; with the module's
+    ``top_step_fraction`` > 0, that share of the steps comes from the top tenth of the schedule instead.
 
     The conditions are inpainted into ``x_t``. ``module`` carries the schedule buffers (``n_timesteps``,
     ``sqrt_alphas_cumprod``, ...). With ``shard = (rank, world)``, ``x0`` is that slice of a global batch of
@@ -95,6 +96,12 @@ def noisy_training_input(
     batch = x0.shape[0]
     rows = slice(rank * batch, (rank + 1) * batch)
     t = torch.randint(0, module.n_timesteps, (batch * world,), generator=generator, device=generator.device)
+    top_fraction = getattr(module, "top_step_fraction", 0.0)
+    if top_fraction > 0:  # a share of the steps from the top tenth (drawn only then: the default stream is DDPM's)
+        low = module.n_timesteps - max(1, module.n_timesteps // 10)
+        top = torch.randint(low, module.n_timesteps, (batch * world,), generator=generator, device=generator.device)
+        pick = torch.rand(batch * world, generator=generator, device=generator.device) < top_fraction
+        t = torch.where(pick, top, t)
     t = t[rows].to(x0.device)
     noise = noise_like((batch * world, *x0.shape[1:]), generator, x0.device)[rows]
     x_t = _at(module.sqrt_alphas_cumprod, t) * x0 + _at(module.sqrt_one_minus_alphas_cumprod, t) * noise
@@ -211,8 +218,12 @@ class GaussianDiffusion(nn.Module):
         loss: str = "l2",
         observation_weight: float = 1.0,
         observation_weight_from: int = 0,
+        top_step_fraction: float = 0.0,
     ) -> None:
         super().__init__()
+        if not 0.0 <= top_step_fraction < 1.0:
+            raise ConfigError(f"top_step_fraction must be in [0, 1), got {top_step_fraction}")
+        self.top_step_fraction = top_step_fraction
         if n_diffusion_steps < 1:
             raise ConfigError(f"n_diffusion_steps must be at least 1, got {n_diffusion_steps}")
         self.model = model
