@@ -12,7 +12,7 @@ Four kinds (the first three as the reference Diffuser uses them):
   plans are conditioned on the first state only). An unconditioned end is a row of NaN in the conditions.
 * ``first`` (the KUKA quick preset): every window inside a demonstration, conditioned on its first state only, as
   every plan is at test time.
-  With ``max_start``, windows start only within the first ``max_start + 1`` rows of a demonstration (the KUKA
+* ``max_start`` (any kind): windows start only within the first ``max_start + 1`` rows of an episode (the KUKA
   quick preset: every plan at test time starts at home, where a demonstration starts).
 * value targets (for either kind, ``with_values=True``): the discounted return from the window's first step to
   the end of its episode, ``V_t = sum_k gamma^k r_{t+k}``, with ``termination_penalty`` added to the last reward of
