@@ -12,6 +12,7 @@ from rediffuser.diffusion.factory import build_diffusion
 from rediffuser.diffusion.gaussian import (
     GaussianDiffusion,
     Guide,
+    condition_features,
     cosine_beta_schedule,
     loss_weights,
     noisy_training_input,
@@ -21,10 +22,10 @@ from rediffuser.errors import ConfigError
 from synthetic import straight_paths
 
 
-def _tiny(horizon=16, steps=10, clip=True, dim=8) -> torch.nn.Module:
+def _tiny(horizon=16, steps=10, clip=True, dim=8, condition_embedding=False) -> torch.nn.Module:
     torch.manual_seed(0)
     config = DiffuserConfig(
-        model=ModelConfig(dim=dim, dim_mults=(1, 2)),
+        model=ModelConfig(dim=dim, dim_mults=(1, 2), condition_embedding=condition_embedding),
         diffusion=DiffusionConfig(horizon=horizon, n_diffusion_steps=steps, clip_denoised=clip, action_weight=1.0),
     )
     return build_diffusion(config, observation_dim=4, action_dim=2).eval()
@@ -105,6 +106,30 @@ def test_conditions_hold_exactly_in_samples(sampler, steps):
     assert torch.equal(x[:, 0, 2:], conditions[0])
     assert torch.equal(x[:, 15, 2:], conditions[15])
     assert x.abs().max() <= 1.0 + 1e-6  # clipped x0 for the limits normalizer
+
+
+def test_condition_features_hold_each_end_and_a_flag():
+    first, last = torch.tensor([[1.0, 2.0], [3.0, 4.0]]), torch.tensor([[5.0, 6.0], [float("nan")] * 2])
+    features = condition_features({0: first, 7: last}, length=8, batch=2, observation_dim=2)
+    assert features.tolist() == [[1, 2, 1, 5, 6, 1], [3, 4, 1, 0, 0, 0]]  # a NaN row: a free end, flag 0
+    only_first = condition_features({0: torch.tensor([1.0, 2.0])}, length=8, batch=2, observation_dim=2)
+    assert only_first.tolist() == [[1, 2, 1, 0, 0, 0]] * 2  # one state for the batch; the last end is free
+    with pytest.raises(ValueError, match="index 3 cannot be embedded"):
+        condition_features({3: first}, length=8, batch=2, observation_dim=2)
+
+
+def test_condition_embedding_gives_the_network_the_states_beside_its_input():
+    plain, embedding = _tiny(), _tiny(condition_embedding=True)
+    assert not plain.embeds_conditions and embedding.model.condition_dim == 2 * (4 + 1)
+    x_t, t = torch.randn(4, 16, 6, generator=torch.Generator().manual_seed(0)), torch.full((4,), 9)
+    conditions, moved = _conditions(), {index: state + 0.5 for index, state in _conditions().items()}
+    with torch.inference_mode():  # the input rows stay as they are: only the embedded states differ
+        assert torch.equal(plain.network(x_t, t, conditions), plain.network(x_t, t, moved))
+        assert (embedding.network(x_t, t, conditions) - embedding.network(x_t, t, moved)).abs().mean() > 1e-3
+    with pytest.raises(ValueError, match="embeds its conditions"):
+        embedding.model(x_t, t)
+    x = embedding.sample(conditions, torch.Generator().manual_seed(0), sampler="ddim", steps=4).trajectories
+    assert torch.equal(x[:, 0, 2:], conditions[0]) and torch.equal(x[:, 15, 2:], conditions[15])
 
 
 def test_same_generator_state_gives_the_same_plan_and_other_seeds_differ():
@@ -226,10 +251,11 @@ def test_a_zero_guide_scale_skips_the_gradients_and_equals_unguided_sampling():
         assert torch.equal(flat.values, value(plain.trajectories, None).reshape(-1))
 
 
-def test_training_loss_falls_and_a_tiny_model_learns_straight_paths():
+@pytest.mark.parametrize("condition_embedding", [False, True])
+def test_training_loss_falls_and_a_tiny_model_learns_straight_paths(condition_embedding):
     data = straight_paths(n_paths=256, length=24, seed=0)
     windows = WindowDataset(data, horizon=16, kind="goal", normalizer="limits")
-    diffusion = _tiny(horizon=16, steps=10, dim=16).train()
+    diffusion = _tiny(horizon=16, steps=10, dim=16, condition_embedding=condition_embedding).train()
     optimizer = torch.optim.Adam(diffusion.parameters(), lr=2e-3)
     rng, generator = np.random.default_rng(0), torch.Generator().manual_seed(0)
     losses = []

@@ -30,6 +30,11 @@ class ModelConfig:
     dim: int = doc(32, "base channel width of the U-Net")
     dim_mults: tuple[int, ...] = doc((1, 2, 4, 8), "width multipliers per resolution level")
     attention: bool = doc(False, "linear attention after each residual pair (HalfCheetah)")
+    condition_embedding: bool = doc(
+        False,
+        "also feed the conditioned first / last states to every residual block, embedded beside the step (not in "
+        "Diffuser; KUKA's Diffuser otherwise ignores its first state)",
+    )
 
 
 @dataclass

@@ -21,6 +21,8 @@ for checkpoint in sys.argv[1:]:
     moved = x.clone()
     moved[:, 0, diffusion.action_dim :] += 1.0
     with torch.inference_mode():
-        change = (diffusion.model(moved, steps) - diffusion.model(x, steps)).abs().mean((0, 2))
+        # row 0 as the condition too: a model that embeds its conditions sees the move there as well
+        outputs = [diffusion.network(y, steps, {0: y[:, 0, diffusion.action_dim :]}) for y in (moved, x)]
+        change = (outputs[0] - outputs[1]).abs().mean((0, 2))
     rows = [0, 1, 5, 10, horizon // 2, horizon - 1]
     print(f"{checkpoint} (t {top}): output change at rows {rows}: {[round(float(change[r]), 4) for r in rows]}")

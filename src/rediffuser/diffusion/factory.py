@@ -11,7 +11,11 @@ def build_diffusion(config: DiffuserConfig, observation_dim: int, action_dim: in
     """A :class:`GaussianDiffusion` with a temporal U-Net, as ``config`` says (horizon checked up front)."""
     check_horizon(config.diffusion.horizon, config.model.dim_mults)
     network = TemporalUnet(
-        observation_dim + action_dim, config.model.dim, config.model.dim_mults, config.model.attention
+        observation_dim + action_dim,
+        config.model.dim,
+        config.model.dim_mults,
+        config.model.attention,
+        condition_dim=2 * (observation_dim + 1) if config.model.condition_embedding else 0,
     )
     return GaussianDiffusion(
         network,

@@ -127,6 +127,25 @@ def apply_training_conditions(x: torch.Tensor, conditions: Conditions, action_di
     return x
 
 
+def condition_features(conditions: Conditions, length: int, batch: int, observation_dim: int) -> torch.Tensor:
+    """The conditioned states as one vector per trajectory, for a denoiser that embeds them
+    (``ModelConfig.condition_embedding``): ``[B, 2 (O + 1)]``, the first row's state and a flag (1: conditioned),
+    then the last row's; a free end (absent, or a NaN row of :func:`apply_training_conditions`) is zeros with flag
+    0. Conditions at other indices cannot be embedded (``ValueError``)."""
+    slots = {0: 0, length - 1: 1}
+    features = torch.zeros(batch, 2, observation_dim + 1)
+    for index, state in conditions.items():
+        if index not in slots:
+            raise ValueError(
+                f"a condition at index {index} cannot be embedded: only the first (0) and last ({length - 1}) rows"
+            )
+        state = state.expand(batch, observation_dim).to(features.device)
+        given = ~state.isnan().any(dim=-1)
+        features[:, slots[index], :observation_dim] = torch.where(given[:, None], state, 0.0)
+        features[:, slots[index], observation_dim] = given.float()
+    return features.flatten(1)
+
+
 def loss_weights(
     horizon: int,
     transition_dim: int,
@@ -227,6 +246,8 @@ class GaussianDiffusion(nn.Module):
         if n_diffusion_steps < 1:
             raise ConfigError(f"n_diffusion_steps must be at least 1, got {n_diffusion_steps}")
         self.model = model
+        # a denoiser built with a condition_dim (ModelConfig.condition_embedding) also takes condition_features
+        self.embeds_conditions = bool(getattr(model, "condition_dim", 0))
         self.horizon = horizon
         self.observation_dim = observation_dim
         self.action_dim = action_dim
@@ -257,6 +278,13 @@ class GaussianDiffusion(nn.Module):
         )
 
     # ----------------------------------------------------------------------------------------------- helpers
+    def network(self, x_t: torch.Tensor, t: torch.Tensor, conditions: Conditions) -> torch.Tensor:
+        """The denoiser's output at ``(x_t, t)``; the conditions go in as features where it embeds them."""
+        if not self.embeds_conditions:
+            return self.model(x_t, t)
+        features = condition_features(conditions, x_t.shape[1], x_t.shape[0], self.observation_dim)
+        return self.model(x_t, t, features.to(device=x_t.device, dtype=x_t.dtype))
+
     def predict_start(self, x_t: torch.Tensor, t: torch.Tensor, output: torch.Tensor) -> torch.Tensor:
         """``x_0`` from the network output: the output itself, or ``(x_t - sqrt(1 - abar) eps) / sqrt(abar)``."""
         if self.predict_epsilon:
@@ -265,7 +293,7 @@ class GaussianDiffusion(nn.Module):
 
     def denoise(self, x_t: torch.Tensor, t: torch.Tensor, conditions: Conditions) -> torch.Tensor:
         """The model's estimate of ``x_0`` at ``(x_t, t)``, clipped if configured, with conditions inpainted."""
-        x0 = self.predict_start(x_t, t, self.model(x_t, t))
+        x0 = self.predict_start(x_t, t, self.network(x_t, t, conditions))
         if self.clip_denoised:
             x0 = x0.clamp(-1.0, 1.0)
         return apply_conditions(x0, conditions, self.action_dim)
@@ -277,7 +305,7 @@ class GaussianDiffusion(nn.Module):
         """Weighted L2 (or L1) between the network output and ``x_0`` (or ``eps``) at a uniformly drawn step (DDPM
         Eq. 14); ``shard`` as in :func:`noisy_training_input`."""
         x_t, t, noise = noisy_training_input(self, x0, conditions, generator, shard)
-        output = self.model(x_t, t)
+        output = self.network(x_t, t, conditions)
         if self.predict_epsilon:
             target = noise
         else:

@@ -546,16 +546,28 @@ class TemporalUnet(nn.Module):
         dim: base width (32 in every published model).
         dim_mults: width multipliers per resolution level, e.g. (1, 2, 4, 8) or (1, 4, 8).
         attention: add linear attention after each residual pair (HalfCheetah).
+        condition_dim: size of a condition vector (see :func:`~rediffuser.diffusion.gaussian.condition_features`)
+            whose MLP embedding (Linear -> Mish -> Linear, as the step's) is added to the step embedding, so that
+            every residual block sees the conditioned states; 0 (Diffuser's): none, the states reach the network
+            only as the inpainted rows of its input.
     """
 
     def __init__(
-        self, transition_dim: int, dim: int = 32, dim_mults: tuple[int, ...] = (1, 2, 4, 8), attention: bool = False
+        self,
+        transition_dim: int,
+        dim: int = 32,
+        dim_mults: tuple[int, ...] = (1, 2, 4, 8),
+        attention: bool = False,
+        condition_dim: int = 0,
     ) -> None:
         super().__init__()
         self.dim_mults = tuple(dim_mults)
+        self.condition_dim = condition_dim
         dims = [transition_dim, *(dim * m for m in dim_mults)]
         in_out = list(itertools.pairwise(dims))
         self.time_mlp = time_mlp(dim)
+        if condition_dim:
+            self.condition_mlp = nn.Sequential(nn.Linear(condition_dim, dim * 4), Mish(), nn.Linear(dim * 4, dim))
 
         def attend(channels: int) -> nn.Module:
             return LinearAttention(channels) if attention else nn.Identity()
@@ -603,10 +615,19 @@ class TemporalUnet(nn.Module):
         ]
         return innermost <= max(lengths, default=0)
 
-    def forward(self, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, t: torch.Tensor, condition: torch.Tensor | None = None) -> torch.Tensor:
+        """``condition``: ``[B, condition_dim]``, required when the network was built with a ``condition_dim``."""
         check_horizon(x.shape[1], self.dim_mults)
         x = x.transpose(1, 2)
         embedding = self.time_mlp(t)
+        if self.condition_dim:
+            if condition is None or condition.shape != (x.shape[0], self.condition_dim):
+                got = None if condition is None else tuple(condition.shape)
+                raise ValueError(
+                    f"this U-Net embeds its conditions: pass a condition of shape "
+                    f"({x.shape[0]}, {self.condition_dim}), not {got}"
+                )
+            embedding = embedding + self.condition_mlp(condition)
         skips = []
         for block1, block2, attention, downsample in self.downs:
             x = attention(block2(block1(x, embedding), embedding))
