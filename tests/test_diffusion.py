@@ -22,11 +22,13 @@ from rediffuser.errors import ConfigError
 from synthetic import straight_paths
 
 
-def _tiny(horizon=16, steps=10, clip=True, dim=8, condition_embedding=False) -> torch.nn.Module:
+def _tiny(horizon=16, steps=10, clip=True, dim=8, condition_embedding=False, velocity=False) -> torch.nn.Module:
     torch.manual_seed(0)
     config = DiffuserConfig(
         model=ModelConfig(dim=dim, dim_mults=(1, 2), condition_embedding=condition_embedding),
-        diffusion=DiffusionConfig(horizon=horizon, n_diffusion_steps=steps, clip_denoised=clip, action_weight=1.0),
+        diffusion=DiffusionConfig(
+            horizon=horizon, n_diffusion_steps=steps, clip_denoised=clip, action_weight=1.0, predict_velocity=velocity
+        ),
     )
     return build_diffusion(config, observation_dim=4, action_dim=2).eval()
 
@@ -130,6 +132,49 @@ def test_condition_embedding_gives_the_network_the_states_beside_its_input():
         embedding.model(x_t, t)
     x = embedding.sample(conditions, torch.Generator().manual_seed(0), sampler="ddim", steps=4).trajectories
     assert torch.equal(x[:, 0, 2:], conditions[0]) and torch.equal(x[:, 15, 2:], conditions[15])
+
+
+class _VelocityOracle(torch.nn.Module):
+    """Outputs the true v of a known x_0 at every step: x_t and t are all it needs."""
+
+    def __init__(self, x0, schedule):
+        super().__init__()
+        self.x0, self.schedule = x0, schedule
+
+    def forward(self, x, t):
+        abar = self.schedule.alphas_cumprod[t][:, None, None]
+        return (abar.sqrt() * x - self.x0) / (1 - abar).sqrt()
+
+
+def test_velocity_prediction_recovers_x0_and_an_oracle_has_no_loss():
+    x0 = torch.rand(3, 16, 6, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    diffusion = GaussianDiffusion(
+        _ZeroDenoiser(), horizon=16, observation_dim=4, action_dim=2, n_diffusion_steps=20, predict_velocity=True
+    )
+    diffusion.model = _VelocityOracle(x0, diffusion)
+    t = torch.tensor([0, 9, 19])
+    noise = torch.randn(x0.shape, generator=torch.Generator().manual_seed(1))
+    x_t = (
+        diffusion.sqrt_alphas_cumprod[t][:, None, None] * x0
+        + diffusion.sqrt_one_minus_alphas_cumprod[t][:, None, None] * noise
+    )
+    v = (
+        diffusion.sqrt_alphas_cumprod[t][:, None, None] * noise
+        - diffusion.sqrt_one_minus_alphas_cumprod[t][:, None, None] * x0
+    )
+    torch.testing.assert_close(diffusion.model(x_t, t), v, atol=1e-3, rtol=1e-3)  # v = sqrt(abar) eps - ... x_0
+    torch.testing.assert_close(diffusion.predict_start(x_t, t, v), x0, atol=1e-5, rtol=1e-5)
+    conditions = {
+        0: x0[:, 0, 2:],
+        15: torch.where(torch.tensor([True, False, True])[:, None], float("nan"), x0[:, 15, 2:]),
+    }
+    assert float(diffusion.loss(x0, conditions, torch.Generator().manual_seed(0))) < 1e-8
+    diffusion.model = _ZeroDenoiser()  # only the free entries count: a zero output is wrong there alone
+    assert float(diffusion.loss(x0, conditions, torch.Generator().manual_seed(0))) > 0.1
+    with pytest.raises(ConfigError, match="exclude each other"):
+        GaussianDiffusion(
+            _ZeroDenoiser(), horizon=16, observation_dim=4, action_dim=2, predict_epsilon=True, predict_velocity=True
+        )
 
 
 def test_same_generator_state_gives_the_same_plan_and_other_seeds_differ():
@@ -251,11 +296,12 @@ def test_a_zero_guide_scale_skips_the_gradients_and_equals_unguided_sampling():
         assert torch.equal(flat.values, value(plain.trajectories, None).reshape(-1))
 
 
-@pytest.mark.parametrize("condition_embedding", [False, True])
-def test_training_loss_falls_and_a_tiny_model_learns_straight_paths(condition_embedding):
+@pytest.mark.parametrize("condition_embedding,velocity", [(False, False), (True, False), (False, True)])
+def test_training_loss_falls_and_a_tiny_model_learns_straight_paths(condition_embedding, velocity):
     data = straight_paths(n_paths=256, length=24, seed=0)
     windows = WindowDataset(data, horizon=16, kind="goal", normalizer="limits")
-    diffusion = _tiny(horizon=16, steps=10, dim=16, condition_embedding=condition_embedding).train()
+    diffusion = _tiny(horizon=16, steps=10, dim=16, condition_embedding=condition_embedding, velocity=velocity)
+    diffusion.train()
     optimizer = torch.optim.Adam(diffusion.parameters(), lr=2e-3)
     rng, generator = np.random.default_rng(0), torch.Generator().manual_seed(0)
     losses = []
@@ -266,7 +312,8 @@ def test_training_loss_falls_and_a_tiny_model_learns_straight_paths(condition_em
         loss.backward()
         optimizer.step()
         losses.append(loss.item())
-    assert np.mean(losses[-50:]) < 0.1 * np.mean(losses[:50])
+    # v's target keeps a noise-like part at low noise (v = eps there), so its loss cannot fall as far
+    assert np.mean(losses[-50:]) < (0.2 if velocity else 0.1) * np.mean(losses[:50])
     diffusion.eval()
     test = windows.windows(np.arange(0, len(windows), len(windows) // 16)[:16])
     plans = diffusion.sample(test.conditions, torch.Generator().manual_seed(0)).trajectories

@@ -44,6 +44,9 @@ class DiffusionConfig:
     horizon: int = doc(32, "planning horizon H (divisible by 2^(levels-1))")
     n_diffusion_steps: int = doc(20, "diffusion steps T of the cosine schedule")
     predict_epsilon: bool = doc(False, "predict the noise instead of x0")
+    predict_velocity: bool = doc(
+        False, "predict v = sqrt(abar) eps - sqrt(1 - abar) x0 (Salimans & Ho, 2022) instead of x0 (not Diffuser's)"
+    )
     clip_denoised: bool = doc(False, "clip predicted x0 to [-1, 1] (limits normalizer)")
     action_weight: float = doc(10.0, "loss weight of the first action")
     loss_discount: float = doc(1.0, "per-step discount of the loss weights")

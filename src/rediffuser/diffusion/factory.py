@@ -24,6 +24,7 @@ def build_diffusion(config: DiffuserConfig, observation_dim: int, action_dim: in
         action_dim=action_dim,
         n_diffusion_steps=config.diffusion.n_diffusion_steps,
         predict_epsilon=config.diffusion.predict_epsilon,
+        predict_velocity=config.diffusion.predict_velocity,
         clip_denoised=config.diffusion.clip_denoised,
         action_weight=config.diffusion.action_weight,
         loss_discount=config.diffusion.loss_discount,

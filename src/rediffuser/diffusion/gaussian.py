@@ -146,6 +146,12 @@ def condition_features(conditions: Conditions, length: int, batch: int, observat
     return features.flatten(1)
 
 
+def _zeros_where_given(conditions: Conditions) -> Conditions:
+    """The same conditions with every given state replaced by zeros (NaN rows stay free): with
+    :func:`apply_training_conditions` on ones, a mask of the free entries."""
+    return {index: torch.where(state.isnan(), state, 0.0) for index, state in conditions.items()}
+
+
 def loss_weights(
     horizon: int,
     transition_dim: int,
@@ -218,6 +224,9 @@ class GaussianDiffusion(nn.Module):
         observation_dim, action_dim: the column split; observations are the last ``observation_dim`` columns.
         n_diffusion_steps: T.
         predict_epsilon: the network predicts the noise instead of ``x_0``.
+        predict_velocity: the network predicts ``v = sqrt(abar) eps - sqrt(1 - abar) x_0`` (Salimans & Ho, 2022,
+            Sec. 4), so ``x_0 = sqrt(abar) x_t - sqrt(1 - abar) v``: the input passes through at low noise and the
+            output is ``-x_0`` at the top (an ``x_0`` network must learn the identity at low noise).
         clip_denoised: clip the predicted ``x_0`` to [-1, 1] (Maze2D with the limits normalizer).
         action_weight, loss_discount, observation_weight, observation_weight_from: loss weights (see
             :func:`loss_weights`).
@@ -231,6 +240,7 @@ class GaussianDiffusion(nn.Module):
         action_dim: int,
         n_diffusion_steps: int = 20,
         predict_epsilon: bool = False,
+        predict_velocity: bool = False,
         clip_denoised: bool = False,
         action_weight: float = 1.0,
         loss_discount: float = 1.0,
@@ -253,7 +263,10 @@ class GaussianDiffusion(nn.Module):
         self.action_dim = action_dim
         self.transition_dim = observation_dim + action_dim
         self.n_timesteps = n_diffusion_steps
+        if predict_epsilon and predict_velocity:
+            raise ConfigError("predict_epsilon and predict_velocity exclude each other: set at most one")
         self.predict_epsilon = predict_epsilon
+        self.predict_velocity = predict_velocity
         self.clip_denoised = clip_denoised
         self.action_weight = action_weight
         self.loss_discount = loss_discount
@@ -286,9 +299,12 @@ class GaussianDiffusion(nn.Module):
         return self.model(x_t, t, features.to(device=x_t.device, dtype=x_t.dtype))
 
     def predict_start(self, x_t: torch.Tensor, t: torch.Tensor, output: torch.Tensor) -> torch.Tensor:
-        """``x_0`` from the network output: the output itself, or ``(x_t - sqrt(1 - abar) eps) / sqrt(abar)``."""
+        """``x_0`` from the network output: the output itself, ``(x_t - sqrt(1 - abar) eps) / sqrt(abar)``, or
+        ``sqrt(abar) x_t - sqrt(1 - abar) v``."""
         if self.predict_epsilon:
             return _at(self.sqrt_recip_alphas_cumprod, t) * x_t - _at(self.sqrt_recipm1_alphas_cumprod, t) * output
+        if self.predict_velocity:
+            return _at(self.sqrt_alphas_cumprod, t) * x_t - _at(self.sqrt_one_minus_alphas_cumprod, t) * output
         return output
 
     def denoise(self, x_t: torch.Tensor, t: torch.Tensor, conditions: Conditions) -> torch.Tensor:
@@ -302,12 +318,17 @@ class GaussianDiffusion(nn.Module):
     def loss(
         self, x0: torch.Tensor, conditions: Conditions, generator: torch.Generator, shard: tuple[int, int] = (0, 1)
     ) -> torch.Tensor:
-        """Weighted L2 (or L1) between the network output and ``x_0`` (or ``eps``) at a uniformly drawn step (DDPM
-        Eq. 14); ``shard`` as in :func:`noisy_training_input`."""
+        """Weighted L2 (or L1) between the network output and ``x_0`` (or ``eps``, or ``v``) at a uniformly drawn
+        step (DDPM Eq. 14); ``shard`` as in :func:`noisy_training_input`."""
         x_t, t, noise = noisy_training_input(self, x0, conditions, generator, shard)
         output = self.network(x_t, t, conditions)
         if self.predict_epsilon:
             target = noise
+        elif self.predict_velocity:
+            # v of the input as it is: an inpainted row (x_t = x_0 there) gets the v that returns x_0 exactly
+            target = (_at(self.sqrt_alphas_cumprod, t) * x_t - x0) / _at(self.sqrt_one_minus_alphas_cumprod, t)
+            free = apply_training_conditions(torch.ones_like(x_t), _zeros_where_given(conditions), self.action_dim)
+            output = torch.where(free.bool(), output, target)  # no loss on the inpainted entries
         else:
             output = apply_training_conditions(output, conditions, self.action_dim)
             target = x0
