@@ -178,7 +178,7 @@ def test_l1_loss_is_the_mean_absolute_error(monkeypatch):
 
     monkeypatch.setattr("rediffuser.diffusion.gaussian.noisy_training_input", capture)
     loss = model.loss(x0, {}, torch.Generator())
-    expected = (model.model(x0, torch.zeros(4, dtype=torch.long)) - noise_target["eps"]).abs().mean()
+    expected = (model.network(x0, torch.zeros(4, dtype=torch.long), {}) - noise_target["eps"]).abs().mean()
     assert float(loss.detach()) == pytest.approx(float(expected.detach()), rel=1e-5)
 
 
