@@ -33,7 +33,7 @@ def test_every_preset_builds_and_keeps_shapes(task, preset):
     x = torch.randn(2, config.diffusion.horizon, obs_dim + act_dim)
     t = torch.tensor([0, config.diffusion.n_diffusion_steps - 1])
     with torch.no_grad():
-        assert diffusion.model(x, t).shape == x.shape
+        assert diffusion.network(x, t, {0: x[:, 0, act_dim:]}).shape == x.shape
         value = build_value(value_preset(task, preset), obs_dim, act_dim)
         assert value(x, t).shape == (2, 1)
 
@@ -326,9 +326,12 @@ def test_only_short_horizon_denoisers_take_the_short_kernels(task, monkeypatch):
             assert bool(calls) == (horizon < 32), f"{task} {preset}: the value network (horizon {horizon})"
             _assert_same_unless_short(value_output, set_short_sequence_lengths(value, 0, 0)(x, t), horizon)
             calls.clear()
-            model = build_diffusion(config, *dims).model
-            output = model(x, t)
-            without = set_short_sequence_lengths(copy.deepcopy(model), 0, 0)(x, t)
+            diffusion = build_diffusion(config, *dims)
+            conditions = {0: x[:, 0, dims[1] :]}  # the conditions go in as features where a model embeds them
+            output = diffusion.network(x, t, conditions)
+            reference = copy.deepcopy(diffusion)
+            set_short_sequence_lengths(reference.model, 0, 0)
+            without = reference.network(x, t, conditions)
         assert bool(calls) == (horizon < 32), f"{task} {preset} (horizon {horizon})"
         assert bool(attention_calls) == (horizon < 32 and config.model.attention)
         _assert_same_unless_short(output, without, horizon)
