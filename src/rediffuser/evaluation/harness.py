@@ -141,6 +141,7 @@ def run_replanning(
             steps += rows.size
             bar.update(1)
             bar.set_postfix(running=int(batch.running.sum()), refresh=False)
+        bar.refresh()  # the final count, also when every step came within tqdm's refresh interval (a fast run)
     return steps
 
 
