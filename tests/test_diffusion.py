@@ -116,7 +116,7 @@ def test_condition_features_hold_each_end_and_a_flag():
     assert features.tolist() == [[1, 2, 1, 5, 6, 1], [3, 4, 1, 0, 0, 0]]  # a NaN row: a free end, flag 0
     only_first = condition_features({0: torch.tensor([1.0, 2.0])}, length=8, batch=2, observation_dim=2)
     assert only_first.tolist() == [[1, 2, 1, 0, 0, 0]] * 2  # one state for the batch; the last end is free
-    with pytest.raises(ValueError, match="index 3 cannot be embedded"):
+    with pytest.raises(ConfigError, match="index 3 cannot be embedded"):
         condition_features({3: first}, length=8, batch=2, observation_dim=2)
 
 

@@ -127,16 +127,19 @@ def apply_training_conditions(x: torch.Tensor, conditions: Conditions, action_di
     return x
 
 
-def condition_features(conditions: Conditions, length: int, batch: int, observation_dim: int) -> torch.Tensor:
+def condition_features(
+    conditions: Conditions, length: int, batch: int, observation_dim: int, device: torch.device | None = None
+) -> torch.Tensor:
     """The conditioned states as one vector per trajectory, for a denoiser that embeds them
     (``ModelConfig.condition_embedding``): ``[B, 2 (O + 1)]``, the first row's state and a flag (1: conditioned),
     then the last row's; a free end (absent, or a NaN row of :func:`apply_training_conditions`) is zeros with flag
-    0. Conditions at other indices cannot be embedded (``ValueError``)."""
+    0. Built on ``device`` (no copy between devices in the sampling loop). Conditions at other indices cannot be
+    embedded (``ConfigError``)."""
     slots = {0: 0, length - 1: 1}
-    features = torch.zeros(batch, 2, observation_dim + 1)
+    features = torch.zeros(batch, 2, observation_dim + 1, device=device)
     for index, state in conditions.items():
         if index not in slots:
-            raise ValueError(
+            raise ConfigError(
                 f"a condition at index {index} cannot be embedded: only the first (0) and last ({length - 1}) rows"
             )
         state = state.expand(batch, observation_dim).to(features.device)
@@ -295,8 +298,8 @@ class GaussianDiffusion(nn.Module):
         """The denoiser's output at ``(x_t, t)``; the conditions go in as features where it embeds them."""
         if not self.embeds_conditions:
             return self.model(x_t, t)
-        features = condition_features(conditions, x_t.shape[1], x_t.shape[0], self.observation_dim)
-        return self.model(x_t, t, features.to(device=x_t.device, dtype=x_t.dtype))
+        features = condition_features(conditions, x_t.shape[1], x_t.shape[0], self.observation_dim, x_t.device)
+        return self.model(x_t, t, features.to(x_t.dtype))
 
     def predict_start(self, x_t: torch.Tensor, t: torch.Tensor, output: torch.Tensor) -> torch.Tensor:
         """``x_0`` from the network output: the output itself, ``(x_t - sqrt(1 - abar) eps) / sqrt(abar)``, or
