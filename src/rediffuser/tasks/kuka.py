@@ -17,8 +17,8 @@ from rediffuser.tasks.maze2d import tiny_train
 
 def kuka_preset(task: Task, preset: str) -> DiffuserConfig:
     """``paper``: width 128 (1, 2, 4, 8), horizon 128, 1000 diffusion steps, L1 loss on the noise, batch 32, lr
-    2e-5, 700k steps, every window of a demonstration (the reference's); ``quick``: width 32 with three levels
-    (1, 2, 4), about 1M parameters (a step of batch 32 about 0.2 s on one AMD EPYC core), 100 diffusion steps,
+    2e-5, 700k steps, every window of a demonstration (the reference's); ``quick``: width 64 with three levels
+    (1, 2, 4), about 4M parameters (a step of batch 32 about 0.2 s on one AMD EPYC core), 100 diffusion steps,
     lr 2e-4, ``x_0`` prediction under an **L2** loss, windows that start within the first 8 rows of a
     demonstration (``max_start``), the conditioned states embedded beside the step (``condition_embedding``), 24k
     steps. Why each choice (score against steps in ``results/kuka/README.md``):
@@ -41,6 +41,8 @@ def kuka_preset(task: Task, preset: str) -> DiffuserConfig:
       noise fell only from 0.82 to 0.75 in 1,800 steps), and width 16 also stalls on ``x_0`` (16 directions hold
       81% of the normalized states' variance, 24: 97%; ``results/kuka/probes/width16-x0-metrics.jsonl``); the
       fourth level is dropped to pay for the width.
+    * width 64, not 32: with the embedding, width 64 scores 33.9 at 12k and 39.4 at 18k, above width 32's best
+      (31.7 at 36k; 25.6 at 24k), at 2.5x its time per step (0.2 s against 0.08 s on one AMD EPYC core).
 
     ``tiny``: tests (with the quick preset's condition embedding). States only (no actions), per-dimension min-max
     normalisation, windows inside a demonstration (of at most 300 steps), conditioned on their first, last or both
@@ -55,7 +57,7 @@ def kuka_preset(task: Task, preset: str) -> DiffuserConfig:
         )
     if preset == "quick":
         return DiffuserConfig(
-            ModelConfig(dim=32, dim_mults=(1, 2, 4), condition_embedding=True),
+            ModelConfig(dim=64, dim_mults=(1, 2, 4), condition_embedding=True),
             DiffusionConfig(128, 100, predict_epsilon=False, clip_denoised=True, action_weight=1.0, loss="l2"),
             replace(data, max_start=8),
             TrainConfig(steps=24_000, gradient_accumulation=1, save_every=2_000),
