@@ -8,6 +8,7 @@ import pytest
 
 from rediffuser.errors import ConfigError
 from rediffuser.experiments.kuka import experiment_preset, run_experiment
+from rediffuser.training.checkpoint import weights_digest
 
 
 def test_tiny_kuka_experiment_pairs_betas_and_resumes(tmp_path, monkeypatch, capsys):
@@ -39,6 +40,25 @@ def test_tiny_kuka_experiment_pairs_betas_and_resumes(tmp_path, monkeypatch, cap
     printed = capsys.readouterr().out
     assert "training" not in printed and "collecting" not in printed  # every model, decision and seed reused
     assert again == summary
+
+    given = experiment_preset("tiny")
+    given.diffuser = str(runs / "kuka-stacking-3-tiny-diffuser")
+    other = run_experiment("tiny", tmp_path / "given", runs, "cpu", given, progress=False)
+    printed = capsys.readouterr().out
+    assert "training the tiny Diffuser" not in printed and "collecting" in printed  # the given model, its decisions
+    digest = weights_digest(runs / "kuka-stacking-3-tiny-diffuser")
+    assert (runs / f"kuka-stacking-3-tiny-confidence-{digest[:8]}" / "checkpoint" / "meta.json").exists()
+    given_seed = json.loads((tmp_path / "given" / "seed0.json").read_text())
+    assert given_seed["settings"]["diffuser"] == seed["settings"]["diffuser"] == digest[:16]
+    for beta in ("beta=0", "beta=20"):  # the same Diffuser on the same paired episodes
+        assert other[beta]["per_seed_means"] == summary[beta]["per_seed_means"]
+
+
+def test_kuka_experiment_refuses_a_given_model_of_another_task(tmp_path):
+    config = experiment_preset("tiny")
+    config.diffuser = "shipped:maze2d-umaze-quick-diffuser"
+    with pytest.raises(ConfigError, match="not a KUKA Diffuser"):
+        run_experiment("tiny", tmp_path / "out", tmp_path / "runs", "cpu", config, progress=False)
 
 
 def test_kuka_experiment_needs_the_diffuser_baseline_and_a_known_preset(tmp_path):

@@ -186,6 +186,14 @@ def kuka(
     sampler: Annotated[str | None, typer.Option("--sampler", help="ddpm, ddim or dpm++2m.")] = None,
     sampling_steps: Annotated[int | None, typer.Option("--sampling-steps", help="Model calls of ddim / dpm.")] = None,
     decisions: Annotated[int | None, typer.Option("--decisions", help="Historical decisions (multiple of 3).")] = None,
+    diffuser: Annotated[
+        str | None,
+        typer.Option(
+            "--diffuser",
+            help="A trained KUKA Diffuser (run or checkpoint folder) instead of the preset's; it gets a confidence "
+            "model of its own.",
+        ),
+    ] = None,
     out: Annotated[
         Path | None, typer.Option("--out", help="Results folder. Default: results/kuka/experiment-<preset>.")
     ] = None,
@@ -196,7 +204,7 @@ def kuka(
 ) -> None:
     """Diffuser vs ReDiffuser with naive confidence on paired stacking episodes: Table 1's KUKA row and Table 4's
     beta ablation beside the published numbers."""
-    changes = {"episodes": episodes, "betas": betas, "decisions": decisions}
+    changes = {"episodes": episodes, "betas": betas, "decisions": decisions, "diffuser": diffuser}
     changes |= {"seeds": seeds, "sampler": sampler, "sampling_steps": sampling_steps, "precision": precision}
     run_experiment_command(kuka_experiment, "kuka", preset, out, runs, device, progress, changes)
 

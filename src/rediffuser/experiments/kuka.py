@@ -17,7 +17,6 @@ Each seed's result is written as soon as it exists and reused when the experimen
 
 from __future__ import annotations
 
-import hashlib
 import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -55,7 +54,7 @@ from rediffuser.planning.diffuser import DiffuserPlanner
 from rediffuser.planning.options import PlannerOptions
 from rediffuser.planning.rediffuser import ReDiffuserPlanner, load_rediffuser_planner
 from rediffuser.tasks import get_task
-from rediffuser.training.checkpoint import CHECKPOINT_DIR, WEIGHTS_FILE, load_checkpoint
+from rediffuser.training.checkpoint import CHECKPOINT_DIR, load_checkpoint, resolve_checkpoint_dir, weights_digest
 from rediffuser.training.runs import prepare_diffuser_run
 
 ENV = "kuka-stacking-v0"
@@ -77,6 +76,9 @@ class KukaExperimentConfig:
     confidence_preset: str = doc("quick", "preset of the confidence model")
     diffuser_overrides: tuple[str, ...] = field(default=(), metadata={"help": "overrides of the Diffuser preset"})
     dataset_size: int | None = doc(4000, "demonstrations to train on (None: the named set of 12,000)")
+    diffuser: str | None = doc(
+        None, "a trained KUKA Diffuser (run or checkpoint folder) instead of the preset's; its own confidence model"
+    )
 
 
 def experiment_preset(preset: str) -> KukaExperimentConfig:
@@ -131,7 +133,11 @@ def ensure_models(
     diffuser_config = apply_overrides(task.diffuser_preset(preset), list(config.diffuser_overrides))
     stem = DATASET if config.dataset_size is None else f"{DATASET}-{config.dataset_size}"
     diffuser_dir = runs / f"{stem}-{preset}-diffuser"
-    if not finished_run(diffuser_dir, to_dict(diffuser_config)):
+    confidence_dir = runs / f"{stem}-{preset}-confidence"
+    if config.diffuser is not None:  # the user's model as it is, and a confidence model of its own beside the preset's
+        diffuser_dir = given_diffuser(config.diffuser)
+        confidence_dir = confidence_dir.with_name(f"{confidence_dir.name}-{weights_digest(diffuser_dir)[:8]}")
+    elif not finished_run(diffuser_dir, to_dict(diffuser_config)):
         log(f"[kuka] training the {preset} Diffuser in {diffuser_dir}")
         data = load_d4rl(training_data(config, progress))
         run = prepare_diffuser_run(data, DATASET, task.name, diffuser_config, diffuser_dir, device, progress=progress)
@@ -142,13 +148,24 @@ def ensure_models(
     diffuser = build_planner("diffuser", diffuser_dir, ENV, device, options)
     assert isinstance(diffuser, DiffuserPlanner)
     decisions = _ensure_decisions(config, diffuser, diffuser_dir, out / "decisions.safetensors", progress)
-    confidence_dir = runs / f"{stem}-{preset}-confidence"
     ensure_confidence("kuka", decisions, config.confidence_preset, confidence_dir, device, progress)
     rediffuser = load_rediffuser_planner(
         diffuser, confidence_dir / CHECKPOINT_DIR, task.name,
         PlannerOptions(samples_per_horizon=config.samples_per_horizon).resolved(task, DATASET, confidence_planner=True),
     )  # fmt: skip
     return KukaModels(diffuser_dir, confidence_dir / CHECKPOINT_DIR, decisions, diffuser, rediffuser)
+
+
+def given_diffuser(path: str) -> Path:
+    """The checkpoint folder of the Diffuser given with ``--diffuser``, refused unless it is a KUKA Diffuser."""
+    folder = resolve_checkpoint_dir(path)
+    meta = load_checkpoint(folder).meta
+    if (meta.get("kind"), meta.get("task")) != ("diffuser", "kuka"):
+        raise ConfigError(
+            f"--diffuser {path} is a {meta.get('kind')} model of task {meta.get('task')}, not a KUKA Diffuser; pass a "
+            "run of 'rediffuser train diffuser --task kuka'"
+        )
+    return folder
 
 
 def _ensure_decisions(
@@ -174,8 +191,8 @@ def seed_settings(config: KukaExperimentConfig, models: KukaModels) -> dict[str,
     settings: dict[str, Any] = {key: getattr(config, key) for key in keys}
     settings = with_precision(settings, models.diffuser.precision)
     settings["decisions"] = models.decisions.fingerprint()
-    for role, folder in (("diffuser", models.diffuser_dir / CHECKPOINT_DIR), ("confidence", models.confidence_dir)):
-        settings[role] = hashlib.sha256((folder / WEIGHTS_FILE).read_bytes()).hexdigest()[:16]
+    for role, folder in (("diffuser", models.diffuser_dir), ("confidence", models.confidence_dir)):
+        settings[role] = weights_digest(folder)[:16]
     return json.loads(json.dumps(settings))
 
 
