@@ -198,11 +198,13 @@ def test_gymnasium_id_steps_and_renders():
 
 
 @pytest.mark.parametrize("horizon", [None, 128])  # whole operations, and cut to the protocol's plans
-def test_expert_plans_executed_by_the_evaluation_controller_build_full_towers(horizon):
+def test_expert_plans_executed_by_the_evaluation_controller_build_full_towers(horizon, capsys):
     batch = KukaEpisodes("kuka-stacking-v0", 1, seed=0)
     assert (batch.observations[:, list(FLAG_INDICES)] == 0).all()
     task = get_task("kuka")
-    run_episodes(ExpertPlanner(horizon=horizon), batch, task.control, torch.Generator())
+    run_episodes(ExpertPlanner(horizon=horizon), batch, task.control, torch.Generator(), progress="expert")
+    shown = capsys.readouterr().err
+    assert "expert: 100%" in shown and "3/3" in shown  # a bar of the three plan-and-execute rounds
     results = batch.results()
     assert results["raw_returns"] == [3.0]  # three stages, three operations, one tower of four
     assert results["normalized_scores"] == [100.0] and results["success_rate"] == 1.0

@@ -199,6 +199,24 @@ class _Decisions:
         return plans
 
 
+def run_stages(decide: _Decisions, batch: EpisodeBatch, stages: int, progress: str | None = None) -> None:
+    """The ``stages`` control: ``stages`` rounds of one plan per running episode, each executed to its end
+    (``progress``: a bar of the rounds with this label)."""
+    with tqdm(total=stages, desc=progress, unit="round", disable=progress is None, leave=False) as bar:
+        for _ in range(stages):
+            rows = np.flatnonzero(batch.running)
+            if rows.size == 0:
+                break
+            plans = decide(rows)
+            for t in range(max(plan.horizon for plan in plans) - 1):
+                live = batch.running[rows]
+                if not live.any():
+                    break
+                batch.step(rows[live], plan_actions(batch, [p for p, keep in zip(plans, live, strict=True) if keep], t))
+            bar.update()
+        bar.refresh()  # the final count, also for rounds faster than tqdm's refresh interval
+
+
 def run_episodes(
     planner: Planner,
     batch: EpisodeBatch,
@@ -218,16 +236,7 @@ def run_episodes(
     elif control.kind == "replan":
         decide.steps = run_replanning(decide, planner, batch, execution, progress)
     elif control.kind == "stages":
-        for _ in range(control.stages):
-            rows = np.flatnonzero(batch.running)
-            if rows.size == 0:
-                break
-            plans = decide(rows)
-            for t in range(max(plan.horizon for plan in plans) - 1):
-                live = batch.running[rows]
-                if not live.any():
-                    break
-                batch.step(rows[live], plan_actions(batch, [p for p, keep in zip(plans, live, strict=True) if keep], t))
+        run_stages(decide, batch, control.stages, progress)
     else:
         raise ConfigError(f"unknown control scheme '{control.kind}'; choose plan_once, replan or stages")
     return decide

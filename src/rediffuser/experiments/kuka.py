@@ -200,14 +200,17 @@ def beta_label(beta: float) -> str:
     return f"beta={beta:g}"
 
 
-def run_seed(seed: int, config: KukaExperimentConfig, models: KukaModels, figure: Path | None = None) -> dict[str, Any]:
+def run_seed(
+    seed: int, config: KukaExperimentConfig, models: KukaModels, figure: Path | None = None, progress: bool = False
+) -> dict[str, Any]:
     """Every beta of the ablation on the paired episodes of one seed (same block angles, same generator seed);
-    with ``figure``, renders of the first episodes' final scenes under each beta."""
+    with ``figure``, renders of the first episodes' final scenes under each beta; ``progress``: a bar per beta."""
     task = get_task("kuka")
     variants, renders = {}, {}
     for beta in config.betas:
         planner = ReDiffuserPlanner(models.diffuser, models.rediffuser.confidence, models.rediffuser.options, beta=beta)
-        result, _, batch = rollout_shard(planner, task, ENV, config.episodes, seed)
+        bar = f"seed {seed}, {beta_label(beta)}" if progress else None
+        result, _, batch = rollout_shard(planner, task, ENV, config.episodes, seed, progress=bar)
         if figure is not None:
             renders[beta_label(beta)] = [(scene.render(), score) for scene, score in
                                          zip(batch.scenes[:4], result["normalized_scores"], strict=False)]  # fmt: skip
@@ -303,7 +306,7 @@ def run_experiment(
         if result is None:
             report(f"[kuka] seed {seed}: {config.episodes} paired episodes x {len(config.betas)} betas")
             figure = out / "final-scenes.png" if seed == config.seeds[0] and is_writer() else None
-            result = store_result(path, run_seed(seed, config, models, figure), settings)
+            result = store_result(path, run_seed(seed, config, models, figure, progress), settings)
         results.append(result)
     summary = summarize(results, config)
     if not is_writer():
