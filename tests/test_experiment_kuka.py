@@ -7,7 +7,7 @@ import json
 import pytest
 
 from rediffuser.errors import ConfigError
-from rediffuser.experiments.kuka import experiment_preset, run_experiment
+from rediffuser.experiments.kuka import experiment_preset, output_suffix, run_experiment
 from rediffuser.training.checkpoint import weights_digest
 
 
@@ -52,6 +52,8 @@ def test_tiny_kuka_experiment_pairs_betas_and_resumes(tmp_path, monkeypatch, cap
     assert given_seed["settings"]["diffuser"] == seed["settings"]["diffuser"] == digest[:16]
     for beta in ("beta=0", "beta=20"):  # the same Diffuser on the same paired episodes
         assert other[beta]["per_seed_means"] == summary[beta]["per_seed_means"]
+    assert output_suffix("tiny", experiment_preset("tiny")) == ""  # the default folder of a given model is its own
+    assert output_suffix("tiny", given) == f"-diffuser-{digest[:8]}"
 
 
 def test_kuka_experiment_refuses_a_given_model_of_another_task(tmp_path):

@@ -195,7 +195,12 @@ def kuka(
         ),
     ] = None,
     out: Annotated[
-        Path | None, typer.Option("--out", help="Results folder. Default: results/kuka/experiment-<preset>.")
+        Path | None,
+        typer.Option(
+            "--out",
+            help="Results folder. Default: results/kuka/experiment-<preset> (with --diffuser: "
+            "...-<preset>-diffuser-<digest>).",
+        ),
     ] = None,
     precision: PresetPrecisionOption = None,
     runs: RunsOption = Path("runs"),

@@ -98,6 +98,12 @@ def experiment_preset(preset: str) -> KukaExperimentConfig:
     raise ConfigError(f"unknown experiment preset '{preset}'; choose quick, paper or tiny")
 
 
+def output_suffix(preset: str, config: KukaExperimentConfig) -> str:
+    """Suffix of the default experiment folder ``results/kuka/experiment-<preset><suffix>``: ``-diffuser-<digest>``
+    for a Diffuser given with ``--diffuser`` (its seeds never replace the preset model's)."""
+    return "" if config.diffuser is None else f"-diffuser-{weights_digest(given_diffuser(config.diffuser))[:8]}"
+
+
 @dataclass
 class KukaModels:
     """What the planners are built from."""
