@@ -66,13 +66,15 @@ class KukaExperimentConfig:
     """Settings of the KUKA experiment (Table 1's KUKA row, Table 4's beta ablation)."""
 
     seeds: tuple[int, ...] = doc((0, 1, 2), "evaluation seeds")
-    episodes: int = doc(20, "paired episodes per seed and beta (the paper: 100 for Diffuser, 500 for ReDiffuser)")
+    episodes: int = doc(100, "paired episodes per seed and beta (the paper: 100 for Diffuser, 500 for ReDiffuser)")
     sampler: str = doc("ddim", "sampler of every plan: ddpm (the reference), ddim or dpm++2m")
     sampling_steps: int | None = doc(10, "model calls of ddim / dpm++2m")
     precision: str = doc("fp32", PRECISION_DOC)
     decisions: int = doc(3072, "historical decisions, a multiple of 3 (the paper's 49,152)")
     samples_per_horizon: int = doc(8, "ReDiffuser's plans per horizon (the paper's 8)")
-    betas: tuple[float, ...] = doc((0.0, 4.0, 20.0), "the ablation's betas; 0 = Diffuser, 20 = the paper's ReDiffuser")
+    betas: tuple[float, ...] = doc(
+        (0.0, 1.0, 2.0, 4.0, 10.0, 20.0), "the ablation's betas (Table 4's); 0 = Diffuser, 20 = the paper's ReDiffuser"
+    )
     confidence_preset: str = doc("quick", "preset of the confidence model")
     diffuser_overrides: tuple[str, ...] = field(default=(), metadata={"help": "overrides of the Diffuser preset"})
     dataset_size: int | None = doc(4000, "demonstrations to train on (None: the named set of 12,000)")
@@ -87,8 +89,8 @@ def experiment_preset(preset: str) -> KukaExperimentConfig:
         return KukaExperimentConfig()
     if preset == "paper":
         return KukaExperimentConfig(
-            seeds=(0, 1, 2, 3, 4), episodes=100, sampler="ddpm", sampling_steps=None, decisions=49_152,
-            betas=(0.0, 1.0, 2.0, 4.0, 10.0, 20.0), confidence_preset="paper", dataset_size=None,
+            seeds=(0, 1, 2, 3, 4), sampler="ddpm", sampling_steps=None, decisions=49_152, confidence_preset="paper",
+            dataset_size=None,
         )  # fmt: skip
     if preset == "tiny":
         return KukaExperimentConfig(
