@@ -96,6 +96,17 @@ def gemm_gflops(dtype: torch.dtype, repeats: int = 5) -> float:
     return 2 * 2048**3 / seconds / 1e9
 
 
+def conv_gflops(dtype: torch.dtype, repeats: int = 3) -> float:
+    """GFLOP/s of one large kernel-5 ``conv1d`` (batch 8, 1024 -> 1024 channels, 512 steps): the rate of the
+    convolution library the U-Nets run on (oneDNN on CPUs), a second roofline beside the matrix product's. On some
+    CPUs the two differ by 2x (an AMD EPYC of 2026-12-24: MKL's sgemm 86 GFLOP/s on one core, oneDNN's convolution
+    170), so a path's fraction of the GEMM peak can exceed 1 without any FLOP-saving trick."""
+    x = torch.randn(8, 1024, 512, dtype=dtype, device=DEVICE)
+    w = torch.randn(1024, 1024, 5, dtype=dtype, device=DEVICE)
+    seconds = best_of(lambda: torch.nn.functional.conv1d(x, w, padding=2), repeats)
+    return 2 * 8 * 1024 * 1024 * 5 * 512 / seconds / 1e9
+
+
 def count_flops(fn: Callable[[], object]) -> float:
     with FlopCounterMode(display=False) as counter:
         fn()
@@ -230,6 +241,7 @@ def measure(name: str, repeats: int, gemm: dict[str, float], all_bf16: bool, com
     for path, row in rows.items():
         row["speedup_vs_baseline"] = baseline / row["ms"]
         row["fraction_of_gemm_peak"] = row["gflops_per_s"] / gemm["fp32"]
+        row["fraction_of_conv_peak"] = row["gflops_per_s"] / gemm["conv_fp32"]
         if "bf16" in gemm and "-bf16" in path:
             row["fraction_of_bf16_gemm_peak"] = row["gflops_per_s"] / gemm["bf16"]
 
@@ -321,9 +333,10 @@ def main() -> None:
     global DEVICE
     DEVICE = torch.device(args.device)
     torch.set_num_threads(args.threads)
-    gemm = {"fp32": gemm_gflops(torch.float32)}
+    gemm = {"fp32": gemm_gflops(torch.float32), "conv_fp32": conv_gflops(torch.float32)}
     if args.all_bf16 or native_bf16(DEVICE):
         gemm["bf16"] = gemm_gflops(torch.bfloat16, repeats=1)
+        gemm["conv_bf16"] = conv_gflops(torch.bfloat16, repeats=1)
     where = torch.cuda.get_device_name(DEVICE) if DEVICE.type == "cuda" else cpu_model()
     print(f"{where}, {args.threads} threads, {torch.backends.cpu.get_cpu_capability()}; GEMM 2048^2: "
           + ", ".join(f"{k} {v:.0f} GFLOP/s" for k, v in gemm.items()))  # fmt: skip
@@ -332,11 +345,11 @@ def main() -> None:
         result = measure(name, args.repeats, gemm, args.all_bf16, not args.no_compile)
         results.append(result)
         print(f"\n{name} ({result['parameters']:,} parameters, {result['candidates']} candidates)")
-        print(f"  {'path':20s} {'ms':>9s} {'speed-up':>9s} {'GFLOP/s':>8s} {'of GEMM':>8s}")
+        print(f"  {'path':20s} {'ms':>9s} {'speed-up':>9s} {'GFLOP/s':>8s} {'of GEMM':>8s} {'of conv':>8s}")
         for path, row in result["decision"].items():
             print(
                 f"  {path:20s} {row['ms']:9.1f} {row['speedup_vs_baseline']:8.2f}x {row['gflops_per_s']:8.1f} "
-                f"{row['fraction_of_gemm_peak']:7.0%}"
+                f"{row['fraction_of_gemm_peak']:7.0%} {row['fraction_of_conv_peak']:7.0%}"
             )
         train = ", ".join(f"{k} {v:.1f} ms" for k, v in result["train_step_ms"].items())
         print(f"  train step (batch 32): {train}; compile {result['compile_seconds']}")

@@ -3,11 +3,15 @@ module's fallbacks and cache, and planning with ``--conv winograd``."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
 from torch.nn import functional as F
 
+from rediffuser.assets import shipped_checkpoint
+from rediffuser.cli import main
 from rediffuser.config import DiffuserConfig, DiffusionConfig, ModelConfig
 from rediffuser.data.normalizers import fit_normalizer
 from rediffuser.diffusion import networks
@@ -16,6 +20,7 @@ from rediffuser.diffusion.networks import (
     WINOGRAD_POINTS,
     TemporalConv,
     TemporalUnet,
+    choose_conv_algorithm,
     resolve_conv_algorithm,
     set_conv_algorithm,
     winograd_conv1d,
@@ -100,9 +105,29 @@ def test_unet_outputs_agree_and_unknown_algorithms_are_refused():
         set_conv_algorithm(net, "fft")
     with pytest.raises(ConfigError, match="unknown --conv 'fft'"):
         PlannerOptions(conv="fft")
-    assert resolve_conv_algorithm("auto", torch.device("cpu")) == "winograd"
+    assert resolve_conv_algorithm("auto", torch.device("cpu")) == "auto"  # decided by a measurement there
     assert resolve_conv_algorithm("auto", torch.device("cuda")) == "direct"
     assert resolve_conv_algorithm("direct", torch.device("cpu")) == "direct"
+    with pytest.raises(ConfigError, match="decided by measuring a call"):
+        set_conv_algorithm(net, "auto")
+
+
+@pytest.mark.parametrize(
+    ("winograd_seconds", "expected"), [(1 / 1.2, "winograd"), (1 / 1.05, "direct"), (1.5, "direct")]
+)
+def test_auto_takes_winograd_only_when_a_measured_call_is_clearly_faster(monkeypatch, winograd_seconds, expected):
+    net = TemporalUnet(6, dim=32, dim_mults=(1, 4)).eval()
+    layer = next(m for m in net.modules() if isinstance(m, TemporalConv))
+    clock = [0.0]
+    monkeypatch.setattr(networks.time, "perf_counter", lambda: clock[0])
+
+    def call() -> None:  # a fake clock: each call costs what its algorithm is given to cost
+        clock[0] += winograd_seconds if layer.algorithm == "winograd" else 1.0
+
+    chosen, milliseconds = choose_conv_algorithm(net, call, repeats=2)
+    assert chosen == expected
+    assert milliseconds == pytest.approx({"direct": 1000.0, "winograd": 1000 * winograd_seconds})
+    assert {m.algorithm for m in net.modules() if isinstance(m, TemporalConv)} == {expected}  # left on the choice
 
 
 def test_a_compiled_winograd_unet_is_one_graph_that_follows_weight_updates():
@@ -188,9 +213,9 @@ def test_winograd_planning_keeps_conditions_exact_is_deterministic_and_close_to_
     normalizer = fit_normalizer("limits", np.random.default_rng(0).uniform(-1, 1, (100, 6)))
     starts, goals = np.random.default_rng(1).uniform(-0.5, 0.5, (2, 3, 4))
     plans = {}
-    for conv in ("auto", "direct"):  # both planners share one model: each sets its algorithm when it samples
+    for conv in ("winograd", "direct"):  # both planners share one model: each sets its algorithm when it samples
         planner = DiffuserPlanner(diffusion, normalizer, sampler="ddim", steps=4, conv=conv)
-        plans[planner.describe()["conv"]] = planner  # the resolved algorithm is recorded
+        plans[planner.describe()["conv"]] = planner
     assert set(plans) == {"winograd", "direct"}
     results = {conv: planner.sample(starts, goals, torch.Generator().manual_seed(0)) for conv, planner in plans.items()}
     again = plans["winograd"].sample(starts, goals, torch.Generator().manual_seed(0))
@@ -244,3 +269,27 @@ def test_a_cache_entry_keeps_its_storage_when_the_parameter_data_is_swapped():
     conv.double().float()
     for key, (held, _, _) in networks._winograd_cache.items():
         assert held.data_ptr() == key[0]
+
+
+def test_auto_planners_record_the_measured_choice_once_per_shape_and_skip_it_under_bf16():
+    diffusion = _planner_model()
+    normalizer = fit_normalizer("limits", np.random.default_rng(0).uniform(-1, 1, (100, 6)))
+    first = DiffuserPlanner(diffusion, normalizer, n_candidates=3, sampler="ddim", steps=4, conv="auto")
+    assert first.describe()["conv"] in ("direct", "winograd")  # resolved, never "auto"
+    assert set(first.conv_measured_ms) == {"direct", "winograd"}
+    again = DiffuserPlanner(diffusion, normalizer, n_candidates=3, sampler="ddim", steps=4, conv="auto")
+    assert (again.conv, again.conv_measured_ms) == (first.conv, first.conv_measured_ms)  # one measurement
+    options = {"sampler": "ddim", "steps": 4, "conv": "auto", "precision": "bf16"}
+    bf16 = DiffuserPlanner(diffusion, normalizer, n_candidates=5, **options)
+    assert (bf16.conv, bf16.conv_measured_ms) == ("direct", None)  # Winograd never runs under autocast
+
+
+def test_eval_with_auto_records_the_resolved_algorithm_and_what_it_measured(tmp_path):
+    out = tmp_path / "auto.json"
+    checkpoint = str(shipped_checkpoint("maze2d-umaze-quick-diffuser"))
+    options = ["--episodes", "1", "--seeds", "0", "--sampler", "dpm++2m", "--sampling-steps", "2", "--conv", "auto"]
+    options += ["--precision", "fp32", "--no-progress", "--no-plot", "--out", str(out)]
+    main(["eval", "--checkpoint", checkpoint, "--env", "maze2d-umaze-v1", *options])
+    result = json.loads(out.read_text())
+    assert result["planner"]["conv"] in ("direct", "winograd")
+    assert set(result["timing"]["conv_measured_ms"]) == {"direct", "winograd"}

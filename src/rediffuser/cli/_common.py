@@ -139,7 +139,8 @@ ConvOption = Annotated[
     typer.Option(
         "--conv",
         help="The denoiser's kernel-5 convolutions while planning: direct (PyTorch's), winograd (Winograd F(4, 5): "
-        "2.5x fewer multiplications, equal up to float32 rounding; fp32 only) or auto (winograd on CPUs).",
+        "2.5x fewer multiplications, equal up to float32 rounding; fp32 only) or auto (on CPUs the faster of the two, "
+        "measured on the model at startup, Winograd only when 10% faster; direct on GPUs).",
     ),
 ]
 CompileOption = Annotated[

@@ -32,6 +32,8 @@ from __future__ import annotations
 import collections
 import itertools
 import math
+import time
+from collections.abc import Callable
 
 import torch
 from torch import nn
@@ -391,22 +393,55 @@ def _(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch
     return x.new_empty(x.shape[0], weight.shape[0], x.shape[2])
 
 
+WINOGRAD_MIN_SPEEDUP = 1.10  # measured ``auto`` takes Winograd only when a call is at least this much faster
+
+
 def resolve_conv_algorithm(algorithm: str, device: torch.device) -> str:
-    """``direct`` or ``winograd`` for ``algorithm`` (:data:`CONV_ALGORITHMS`). ``auto`` is ``winograd`` on CPUs,
-    where it was measured faster on every benchmark path (``benchmarks/diffuser_speed.py``), and ``direct`` on
-    GPUs, whose cuDNN chooses its own convolution algorithms (Winograd among them)."""
+    """``direct``, ``winograd`` or (CPUs) ``auto`` for ``algorithm`` (:data:`CONV_ALGORITHMS`). On GPUs ``auto`` is
+    ``direct`` (cuDNN chooses its own convolution algorithms, Winograd among them). On CPUs it stays ``auto``, to be
+    decided by measuring a call at the shape it will run (:func:`choose_conv_algorithm`; the planners do): which
+    one is faster depends on the CPU's convolution library, not on its instruction set alone. Measured
+    (``benchmarks/diffuser_speed.py``, ``benchmarks/locomotion_step.py``, one core each): Winograd 1.37x faster
+    than direct per umaze DDPM decision on an AVX2-only AMD EPYC, 1.27x on an Intel Xeon with AMX, and 0.88x
+    (slower) on an AMD EPYC with AVX-512 (Zen 5), whose hopper lockstep step was 0.83x."""
     if algorithm not in CONV_ALGORITHMS:
         raise ConfigError(f"unknown convolution algorithm '{algorithm}'; choose one of {', '.join(CONV_ALGORITHMS)}")
-    if algorithm == "auto":
-        return "winograd" if torch.device(device).type == "cpu" else "direct"
+    if algorithm == "auto" and torch.device(device).type != "cpu":
+        return "direct"
     return algorithm
 
 
+def choose_conv_algorithm(
+    model: nn.Module, call: Callable[[], object], repeats: int = 3
+) -> tuple[str, dict[str, float]]:
+    """Time ``call`` (one forward of ``model`` at the shape it will run) with direct and with Winograd
+    convolutions, round-robin after one warm-up each, and return the faster algorithm with the best milliseconds
+    of each. Winograd is chosen only when at least :data:`WINOGRAD_MIN_SPEEDUP` faster, so that a close race on a
+    busy machine settles the same way (and on the PyTorch numerics) run after run. Leaves ``model`` on the
+    chosen algorithm."""
+    best = dict.fromkeys(("direct", "winograd"), float("inf"))
+    with torch.inference_mode():
+        for algorithm in best:
+            set_conv_algorithm(model, algorithm)
+            call()
+        for _ in range(repeats):
+            for algorithm in best:
+                set_conv_algorithm(model, algorithm)
+                start = time.perf_counter()
+                call()
+                best[algorithm] = min(best[algorithm], time.perf_counter() - start)
+    chosen = "winograd" if best["direct"] >= WINOGRAD_MIN_SPEEDUP * best["winograd"] else "direct"
+    set_conv_algorithm(model, chosen)
+    return chosen, {algorithm: 1000 * seconds for algorithm, seconds in best.items()}
+
+
 def set_conv_algorithm(model: nn.Module, algorithm: str) -> nn.Module:
-    """Run every :class:`TemporalConv` of ``model`` with ``algorithm`` (:data:`CONV_ALGORITHMS`, ``auto`` resolved
-    for the model's device). Returns ``model``."""
+    """Run every :class:`TemporalConv` of ``model`` with ``algorithm`` (``direct`` or ``winograd``; ``auto`` only
+    where it resolves without a measurement, i.e. on GPUs: see :func:`choose_conv_algorithm`). Returns ``model``."""
     parameter = next(model.parameters(), None)
     algorithm = resolve_conv_algorithm(algorithm, torch.device("cpu") if parameter is None else parameter.device)
+    if algorithm == "auto":
+        raise ConfigError("conv 'auto' on a CPU is decided by measuring a call: use choose_conv_algorithm")
     for module in model.modules():
         if isinstance(module, TemporalConv):
             module.algorithm = algorithm

@@ -360,6 +360,9 @@ def evaluate(
         },
     }
     payload["timing"] |= _pooled_timing([r["timing"] for r in per_seed])
+    diffuser = getattr(planner, "diffuser", planner)  # ReDiffuser plans through its Diffuser
+    if getattr(diffuser, "conv_measured_ms", None) is not None:  # what --conv auto measured to choose
+        payload["timing"]["conv_measured_ms"] = diffuser.conv_measured_ms
     if world > 1:
         payload["ranks"] = world
     return payload

@@ -77,10 +77,6 @@ def build_planner(
     _require_task(meta, task, env_name, checkpoint)
     options = options.resolved(task, meta["dataset"]["name"], confidence_planner=planner == "rediffuser")
     guide = None if options.value is None else value_guide(options.value, meta, options, device)
-    if options.compile:  # the batch shrinks as episodes end: static first, then one dynamic-batch graph
-        compile_module(diffusion.model, dynamic=None)
-        if guide is not None:
-            compile_module(guide.value.model, dynamic=None)  # type: ignore[union-attr]
     diffuser = DiffuserPlanner(
         diffusion,
         normalizer_from_dict(meta["normalizer"]),
@@ -89,8 +85,12 @@ def build_planner(
         steps=options.steps,
         guide=guide,
         precision=task.precision(options.precision, device, use="planning"),
-        conv=options.conv,
+        conv=options.conv,  # ``auto`` measured here, on the eager model
     )
+    if options.compile:  # the batch shrinks as episodes end: static first, then one dynamic-batch graph
+        compile_module(diffusion.model, dynamic=None)
+        if guide is not None:
+            compile_module(guide.value.model, dynamic=None)  # type: ignore[union-attr]
     if planner == "diffuser":
         return diffuser
     if options.confidence is None:

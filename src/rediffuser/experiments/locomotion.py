@@ -142,10 +142,12 @@ def experiment_preset(preset: str) -> LocomotionExperimentConfig:
     scale cost 16 points (57.3 guided against 73.6 unguided at 30k steps, ``results/locomotion/README.md``), and a
     zero scale skips the value gradients (3.45x cheaper per decision).
 
-    It plans with Winograd convolutions on CPUs (``conv="auto"``): 1.14x per hopper decision step, 1.34x with
-    ``compile`` (``benchmarks/locomotion_step.py``). Compiling is left off by default until it is measured on a quiet
-    core with its compile time and a shrinking batch (two compilations of a few minutes each on one AMD core, then
-    about 1.3x per decision on a shared core: ``DEVELOPMENT.md``).
+    It plans with the faster convolutions measured on the CPU (``conv="auto"``): Winograd on the AVX2-only AMD
+    EPYC, 1.14x per hopper decision step there, 1.34x with ``compile``; direct on the AVX-512 AMD EPYC (Zen 5),
+    where Winograd measured 0.83x (``benchmarks/locomotion_step.py``). The committed quick seeds ran Winograd
+    (their ``settings.conv``); ``--conv winograd`` reproduces and resumes them on any CPU. Compiling is left off by
+    default until it is measured on a quiet core with its compile time and a shrinking batch (two compilations of a
+    few minutes each on one AMD core, then about 1.3x per decision on a shared core: ``DEVELOPMENT.md``).
 
     Both the quick and the paper preset score candidates with the ``reference`` confidence preset: the published
     (k, scaling) of every dataset were chosen with the reference code's distance (Euclidean, raw states), and on the

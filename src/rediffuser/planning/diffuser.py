@@ -11,10 +11,14 @@ import torch
 
 from rediffuser.data.normalizers import Normalizer
 from rediffuser.diffusion.gaussian import GaussianDiffusion, Guide, Sampler, SampleResult, apply_conditions
-from rediffuser.diffusion.networks import resolve_conv_algorithm, set_conv_algorithm
+from rediffuser.diffusion.networks import choose_conv_algorithm, resolve_conv_algorithm, set_conv_algorithm
 from rediffuser.errors import ConfigError
 from rediffuser.hardware import autocast, resolve_precision
 from rediffuser.planning.base import Plan
+
+# ``conv="auto"`` choices measured in this process: (model class, parameter shapes, rows, horizon, device) ->
+# (algorithm, best milliseconds of each algorithm)
+_CONV_CHOICES: dict[tuple[Any, ...], tuple[str, dict[str, float]]] = {}
 
 
 class DiffuserPlanner:
@@ -29,8 +33,10 @@ class DiffuserPlanner:
         guide: value guidance settings (locomotion).
         precision: ``fp32`` or ``bf16`` (autocast while sampling; results are fp32); ``auto`` is fp32 here, where no
             task's bf16 check is known (:func:`rediffuser.evaluation.loading.build_planner` resolves it per task).
-        conv: the denoiser's convolution algorithm, ``direct``, ``winograd`` or ``auto``
-            (:func:`~rediffuser.diffusion.networks.resolve_conv_algorithm`); the resolved one is recorded.
+        conv: the denoiser's convolution algorithm, ``direct``, ``winograd`` or ``auto``: on CPUs the faster of the
+            two for one denoiser call of ``n_candidates`` rows, measured here once
+            (:func:`~rediffuser.diffusion.networks.choose_conv_algorithm`; the times in ``conv_measured_ms``);
+            the resolved one is recorded.
     """
 
     name = "diffuser"
@@ -58,8 +64,31 @@ class DiffuserPlanner:
         self.horizon = diffusion.horizon if horizon is None else horizon
         self.guide = guide
         self.precision = resolve_precision(precision, self.device, quality_checked=False)  # no task known here
-        self.conv = resolve_conv_algorithm(conv, self.device)  # set on the (possibly shared) model at every call
         diffusion.timesteps(sampler, steps)  # validate the sampler settings up front
+        self.conv_measured_ms: dict[str, float] | None = None
+        self.conv = resolve_conv_algorithm(conv, self.device)  # set on the (possibly shared) model at every call
+        if self.conv == "auto":
+            self.conv = self._measure_conv()
+
+    def _measure_conv(self) -> str:
+        """``auto`` on a CPU: Winograd never runs under bf16 autocast, so ``direct`` there; otherwise time one
+        denoiser call of ``n_candidates`` rows at the top diffusion step both ways (a fixed input). Measured once per
+        process for a shape (:data:`_CONV_CHOICES`), so that planners of one model, and runs compared within one
+        process, plan with the same numerics."""
+        if self.precision == "bf16":
+            return "direct"
+        diffusion = self.diffusion
+        rows = self.n_candidates
+        shapes = tuple(tuple(p.shape) for p in diffusion.model.parameters())
+        key = (type(diffusion.model).__name__, shapes, rows, self.horizon, str(self.device))
+        if key not in _CONV_CHOICES:
+            generator = torch.Generator(self.device).manual_seed(0)
+            x = torch.randn(rows, self.horizon, diffusion.transition_dim, generator=generator, device=self.device)
+            t = torch.full((rows,), diffusion.n_timesteps - 1, dtype=torch.long, device=self.device)
+            conditions = {0: x[:, 0, diffusion.action_dim :]}
+            _CONV_CHOICES[key] = choose_conv_algorithm(diffusion.model, lambda: diffusion.network(x, t, conditions))
+        chosen, self.conv_measured_ms = _CONV_CHOICES[key]
+        return chosen
 
     @property
     def device(self) -> torch.device:

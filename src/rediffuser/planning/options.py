@@ -65,7 +65,8 @@ class PlannerOptions:
         compile: ``torch.compile`` the denoiser (and the value network) before planning.
         conv: the denoiser's kernel-5 convolutions, ``direct`` (PyTorch's), ``winograd`` (F(4, 5), fewer
             multiplications; :func:`rediffuser.diffusion.networks.winograd_conv1d`; equal up to float32 rounding)
-            or ``auto`` (winograd on CPUs); ``direct`` by default, the numerics every committed result ran with.
+            or ``auto`` (on CPUs the faster of the two, measured on the model when the planner is built; direct on
+            GPUs); ``direct`` by default, the numerics every committed result ran with.
     """
 
     sampler: str = "ddpm"
