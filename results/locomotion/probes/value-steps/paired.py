@@ -1,0 +1,78 @@
+"""Pair the probe's points with the nine-dataset experiment's Diffuser episodes (same reset states); summarise.
+
+``--tag value-plus20k`` (the default): the 30k-step value models of ``run_point.sh``; ``--tag first-candidate``: the
+one unranked candidate of ``run_first_candidate.sh``.
+
+    python results/locomotion/probes/value-steps/paired.py walker2d-medium-replay-v2 walker2d-medium-expert-v2
+
+For every dataset and every seed with a point (``DATASET-TAG-seedS.json``), the per-episode normalized
+scores beside the experiment's (``../../experiment-quick/DATASET/seedS.json``, variant ``diffuser``: the 10k-step
+value); prints a table and writes ``summary-TAG.json`` here: per seed the two means, and over all episodes the mean
+paired difference with its standard error and the count of better episodes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from rediffuser._io import write_json_atomic
+
+HERE = Path(__file__).parent
+EXPERIMENT = HERE.parent.parent / "experiment-quick"
+
+
+def paired(dataset: str, tag: str) -> dict:
+    seeds, new_all, old_all = [], [], []
+    for point in sorted(HERE.glob(f"{dataset}-{tag}-seed*.json")):
+        seed = int(point.stem.rsplit("seed", 1)[1])
+        new = json.loads(point.read_text())["per_seed"][0]["normalized_scores"]
+        old = json.loads((EXPERIMENT / dataset / f"seed{seed}.json").read_text())["variants"]["diffuser"]
+        old = old["normalized_scores"]
+        if len(new) != len(old):
+            raise SystemExit(f"{point}: {len(new)} episodes against the experiment's {len(old)}")
+        seeds.append({"seed": seed, "point": float(np.mean(new)), "experiment": float(np.mean(old))})
+        new_all += new
+        old_all += old
+    if not seeds:
+        raise SystemExit(f"no points for {dataset} ({tag}) in {HERE}")
+    difference = np.asarray(new_all) - np.asarray(old_all)
+    return {
+        "dataset": dataset,
+        "seeds": seeds,
+        "episodes": len(difference),
+        "point_mean": float(np.mean(new_all)),
+        "experiment_mean": float(np.mean(old_all)),
+        "paired_difference": float(difference.mean()),
+        "paired_standard_error": float(difference.std(ddof=1) / np.sqrt(len(difference))),
+        "better_episodes": int((difference > 0).sum()),
+        "spread_of_seed_means": {
+            "point": float(np.std([s["point"] for s in seeds], ddof=1)) if len(seeds) > 1 else None,
+            "experiment": float(np.std([s["experiment"] for s in seeds], ddof=1)) if len(seeds) > 1 else None,
+        },
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("datasets", nargs="+")
+    parser.add_argument("--tag", default="value-plus20k")
+    args = parser.parse_args()
+    rows = [paired(dataset, args.tag) for dataset in args.datasets]
+    print(f"| dataset | seeds: {args.tag} / experiment | {args.tag} | experiment | paired | better |")
+    print("|---|---|---|---|---|---|")
+    for row in rows:
+        per_seed = ", ".join(f"{s['point']:.1f} / {s['experiment']:.1f}" for s in row["seeds"])
+        print(
+            f"| {row['dataset']} | {per_seed} | {row['point_mean']:.1f} | {row['experiment_mean']:.1f} | "
+            f"{row['paired_difference']:+.1f} ± {row['paired_standard_error']:.1f} | "
+            f"{row['better_episodes']} of {row['episodes']} |"
+        )
+    write_json_atomic(HERE / f"summary-{args.tag}.json", {"tag": args.tag, "rows": rows})
+
+
+if __name__ == "__main__":
+    main()
