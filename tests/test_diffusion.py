@@ -12,6 +12,7 @@ from rediffuser.diffusion.factory import build_diffusion
 from rediffuser.diffusion.gaussian import (
     GaussianDiffusion,
     Guide,
+    ValueDiffusion,
     condition_features,
     cosine_beta_schedule,
     loss_weights,
@@ -91,6 +92,28 @@ def test_top_step_fraction_draws_that_share_of_training_steps_from_the_top_tenth
     assert int(half.min()) == 0 and int(half.max()) == 99
     with pytest.raises(ConfigError, match="top_step_fraction"):
         GaussianDiffusion(_ZeroDenoiser(), horizon=16, observation_dim=4, action_dim=2, top_step_fraction=1.0)
+
+
+def test_clean_step_fraction_draws_that_share_of_value_training_steps_at_step_zero():
+    network = torch.nn.Identity()
+
+    def steps(fraction):
+        value = ValueDiffusion(network, observation_dim=4, action_dim=2, n_diffusion_steps=100,
+                               clean_step_fraction=fraction)  # fmt: skip
+        return noisy_training_input(value, torch.zeros(4000, 16, 6), {}, torch.Generator().manual_seed(0))[1]
+
+    uniform, most = steps(0.0), steps(0.75)
+    assert 0.0 < float((uniform == 0).float().mean()) < 0.03  # one step in a hundred
+    assert 0.74 < float((most == 0).float().mean()) < 0.79  # three quarters at step 0, plus the uniform hundredth
+    assert int(most.max()) == 99
+    # the uniform draws come first in the stream: the steps that are not moved to 0 are the uniform draw's
+    kept = most != 0
+    assert torch.equal(most[kept], uniform[kept])
+    with pytest.raises(ConfigError, match="clean_step_fraction"):
+        ValueDiffusion(network, 4, 2, 100, clean_step_fraction=1.0)
+    with pytest.raises(ConfigError, match="below 1"):
+        GaussianDiffusion(_ZeroDenoiser(), horizon=16, observation_dim=4, action_dim=2, top_step_fraction=0.5,
+                          clean_step_fraction=0.5)  # fmt: skip
 
 
 def _conditions(batch=4, horizon=16):

@@ -511,6 +511,12 @@ def test_warm_start_begins_from_the_sources_ema_and_refuses_other_models(tmp_pat
     wider = _run(tmp_path, "wider", apply_overrides(_config(steps=20), ["model.dim=24"]))
     with pytest.raises(CheckpointError, match="another model configuration"):
         wider.trainer.warm_start(exported)
+    # which steps are trained on may change (fine-tuning at step 0); what the model computes may not
+    clean = _run(tmp_path, "clean", apply_overrides(_config(steps=20), ["diffusion.clean_step_fraction=0.5"]))
+    assert clean.trainer.warm_start(exported)
+    velocity = _run(tmp_path, "velocity", apply_overrides(_config(steps=20), ["diffusion.predict_velocity=true"]))
+    with pytest.raises(CheckpointError, match="another diffusion configuration"):
+        velocity.trainer.warm_start(exported)
     other_data = _run(tmp_path, "other", _config(steps=20), data=locomotion_like(seed=5))
     with pytest.raises(CheckpointError, match="other data"):
         other_data.trainer.warm_start(exported)

@@ -58,6 +58,11 @@ class DiffusionConfig:
         "fraction of training samples whose diffusion step is drawn from the top tenth of the schedule, where only "
         "the conditions tell x_0 (0: uniform, DDPM's)",
     )
+    clean_step_fraction: float = doc(
+        0.0,
+        "fraction of training samples drawn at diffusion step 0, the all-but-clean window where a value model ranks "
+        "finished candidates (guide scale 0); 0: uniform, the reference's",
+    )
 
 
 @dataclass

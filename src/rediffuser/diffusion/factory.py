@@ -32,6 +32,7 @@ def build_diffusion(config: DiffuserConfig, observation_dim: int, action_dim: in
         observation_weight=config.diffusion.observation_weight,
         observation_weight_from=config.diffusion.observation_weight_from,
         top_step_fraction=config.diffusion.top_step_fraction,
+        clean_step_fraction=config.diffusion.clean_step_fraction,
     )
 
 
@@ -40,4 +41,10 @@ def build_value(config: ValueConfig, observation_dim: int, action_dim: int) -> V
     network = ValueNetwork(
         observation_dim + action_dim, config.diffusion.horizon, config.model.dim, config.model.dim_mults
     )
-    return ValueDiffusion(network, observation_dim, action_dim, config.diffusion.n_diffusion_steps)
+    return ValueDiffusion(
+        network,
+        observation_dim,
+        action_dim,
+        config.diffusion.n_diffusion_steps,
+        clean_step_fraction=config.diffusion.clean_step_fraction,
+    )

@@ -85,7 +85,8 @@ def noisy_training_input(
     shard: tuple[int, int] = (0, 1),
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Forward noising (DDPM Eq. 4): draw ``t ~ U{0..T-1}`` and ``eps``, return ``(x_t, t, eps)``; with the module's
-    ``top_step_fraction`` > 0, that share of the steps comes from the top tenth of the schedule instead.
+    ``top_step_fraction`` > 0, that share of the steps comes from the top tenth of the schedule instead, and with its
+    ``clean_step_fraction`` > 0 that share is step 0 (each drawn only when set: the default stream is DDPM's).
 
     The conditions are inpainted into ``x_t``. ``module`` carries the schedule buffers (``n_timesteps``,
     ``sqrt_alphas_cumprod``, ...). With ``shard = (rank, world)``, ``x0`` is that slice of a global batch of
@@ -102,10 +103,25 @@ def noisy_training_input(
         top = torch.randint(low, module.n_timesteps, (batch * world,), generator=generator, device=generator.device)
         pick = torch.rand(batch * world, generator=generator, device=generator.device) < top_fraction
         t = torch.where(pick, top, t)
+    clean_fraction = getattr(module, "clean_step_fraction", 0.0)
+    if clean_fraction > 0:
+        pick = torch.rand(batch * world, generator=generator, device=generator.device) < clean_fraction
+        t = torch.where(pick, torch.zeros_like(t), t)
     t = t[rows].to(x0.device)
     noise = noise_like((batch * world, *x0.shape[1:]), generator, x0.device)[rows]
     x_t = _at(module.sqrt_alphas_cumprod, t) * x0 + _at(module.sqrt_one_minus_alphas_cumprod, t) * noise
     return apply_training_conditions(x_t, conditions, module.action_dim), t, noise
+
+
+def step_fractions(top: float, clean: float) -> tuple[float, float]:
+    """Check the shares of training steps drawn from the top tenth and at step 0 (:func:`noisy_training_input`):
+    each in [0, 1) and together below 1, so that some steps stay uniform."""
+    for name, value in (("top_step_fraction", top), ("clean_step_fraction", clean)):
+        if not 0.0 <= value < 1.0:
+            raise ConfigError(f"{name} must be in [0, 1), got {value}")
+    if top + clean >= 1.0:
+        raise ConfigError(f"top_step_fraction + clean_step_fraction must be below 1, got {top} + {clean}")
+    return top, clean
 
 
 def apply_conditions(x: torch.Tensor, conditions: Conditions, action_dim: int) -> torch.Tensor:
@@ -251,11 +267,10 @@ class GaussianDiffusion(nn.Module):
         observation_weight: float = 1.0,
         observation_weight_from: int = 0,
         top_step_fraction: float = 0.0,
+        clean_step_fraction: float = 0.0,
     ) -> None:
         super().__init__()
-        if not 0.0 <= top_step_fraction < 1.0:
-            raise ConfigError(f"top_step_fraction must be in [0, 1), got {top_step_fraction}")
-        self.top_step_fraction = top_step_fraction
+        self.top_step_fraction, self.clean_step_fraction = step_fractions(top_step_fraction, clean_step_fraction)
         if n_diffusion_steps < 1:
             raise ConfigError(f"n_diffusion_steps must be at least 1, got {n_diffusion_steps}")
         self.model = model
@@ -517,8 +532,16 @@ class ValueDiffusion(nn.Module):
     ``J(x, t)`` (the guide used by :meth:`GaussianDiffusion.sample`).
     """
 
-    def __init__(self, model: nn.Module, observation_dim: int, action_dim: int, n_diffusion_steps: int) -> None:
+    def __init__(
+        self,
+        model: nn.Module,
+        observation_dim: int,
+        action_dim: int,
+        n_diffusion_steps: int,
+        clean_step_fraction: float = 0.0,
+    ) -> None:
         super().__init__()
+        _, self.clean_step_fraction = step_fractions(0.0, clean_step_fraction)
         self.model = model
         self.observation_dim = observation_dim
         self.action_dim = action_dim

@@ -425,8 +425,10 @@ class Trainer:
     def warm_start(self, source: str | os.PathLike[str]) -> bool:
         """Start this fresh run from the weights of the checkpoint at ``source`` (a run or a planning copy of the
         same kind, architecture, dataset and normalizer): the model and its EMA both take the source's EMA weights;
-        the optimizer, the step count and the random streams start afresh. Recorded as ``initialized_from`` in
-        the run's meta. A run that resumes keeps its own state: returns False and changes nothing."""
+        the optimizer, the step count and the random streams start afresh; the shares of training steps drawn
+        from the top of the schedule or at step 0 (:data:`WARM_START_MAY_CHANGE`) may differ from the source's.
+        Recorded as ``initialized_from`` in the run's meta. A run that resumes keeps its own state: returns False
+        and changes nothing."""
         if self.step > 0:
             return False
         checkpoint = load_checkpoint(source)
@@ -438,7 +440,8 @@ class Trainer:
                     f"'{checkpoint.meta.get('task')}'; this run trains a {mine.get('kind')} of '{mine.get('task')}'"
                 )
         for section in ("model", "diffusion"):
-            if not same_run_setting(checkpoint.meta["config"].get(section), mine["config"].get(section)):
+            theirs, ours = (_without_step_shares(m["config"].get(section)) for m in (checkpoint.meta, mine))
+            if not same_run_setting(theirs, ours):
                 raise CheckpointError(
                     f"--init-from {source} has another {section} configuration than this run; train with its "
                     f"preset and --set options, or start without --init-from"
@@ -635,6 +638,16 @@ def same_run_setting(stored: Any, current: Any) -> bool:
                 return False
         return True
     return stored == current
+
+
+# diffusion settings that say which steps a run trains on, not what the model computes: a warm start may change them
+WARM_START_MAY_CHANGE = ("top_step_fraction", "clean_step_fraction")
+
+
+def _without_step_shares(section: Any) -> Any:
+    if not isinstance(section, dict):
+        return section
+    return {key: value for key, value in section.items() if key not in WARM_START_MAY_CHANGE}
 
 
 def _without_name(dataset: dict[str, Any]) -> dict[str, Any]:

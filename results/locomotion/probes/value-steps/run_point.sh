@@ -10,6 +10,8 @@
 # A point: the Diffuser planner alone as the experiment's Diffuser half (64 unguided candidates ranked by value,
 # DPM-Solver++(2M) 5, Winograd), the experiment's reset states of that seed, 10 episodes, one pinned core:
 #   bash results/locomotion/probes/value-steps/run_point.sh DATASET STEPS [SEED] [CORE]
+# DIFFUSER=shipped:NAME for a dataset whose experiment Diffuser ships (hopper-medium-v2:
+# shipped:hopper-medium-quick-diffuser).
 # Writes results/locomotion/probes/value-steps/DATASET-value-plusSTEPSk-seedSEED.json (and .png); every episode is
 # paired with the Diffuser half of ../../experiment-quick/DATASET/seedSEED.json (the 10k-step value).
 set -euo pipefail
@@ -17,7 +19,8 @@ cd "$(dirname "$0")/../../../.."
 dataset=$1 steps=$2 seed=${3:-0} core=${4:-0}
 export OMP_NUM_THREADS=1
 value=runs/$dataset-quick-value-plus$((steps / 1000))k
-taskset -c "$core" rediffuser eval --checkpoint "runs/$dataset-quick-diffuser" --value "$value" \
+diffuser=${DIFFUSER:-runs/$dataset-quick-diffuser}
+taskset -c "$core" rediffuser eval --checkpoint "$diffuser" --value "$value" \
   --planner diffuser --env "$dataset" --seeds "$seed" --episodes 10 --candidates 64 --sampler dpm++2m \
   --sampling-steps 5 --conv winograd --guide-scale 0 --no-progress \
   --out "results/locomotion/probes/value-steps/$dataset-value-plus$((steps / 1000))k-seed$seed.json"
