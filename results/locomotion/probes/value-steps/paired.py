@@ -1,7 +1,9 @@
 """Pair the probe's points with the nine-dataset experiment's Diffuser episodes (same reset states); summarise.
 
 ``--tag value-plus20k`` (the default): the 30k-step value models of ``run_point.sh``; ``--tag first-candidate``: the
-one unranked candidate of ``run_first_candidate.sh``.
+one unranked candidate of ``run_first_candidate.sh``; ``--tag value-cleanNk``: the values of ``run_clean.sh``
+trained mostly at step 0; ``--tag value-seedS``: the quick value retrained with training seed S
+(``run_value_seed.sh``); ``--tag candidates256``: ``run_candidates.sh``.
 
     python results/locomotion/probes/value-steps/paired.py walker2d-medium-replay-v2 walker2d-medium-expert-v2
 
