@@ -10,7 +10,9 @@ trained mostly at step 0; ``--tag value-seedS``: the quick value retrained with 
 For every dataset and every seed with a point (``DATASET-TAG-seedS.json``), the per-episode normalized
 scores beside the experiment's (``../../experiment-quick/DATASET/seedS.json``, variant ``diffuser``: the 10k-step
 value); prints a table and writes ``summary-TAG.json`` here: per seed the two means, and over all episodes the mean
-paired difference with its standard error and the count of better episodes.
+paired difference with its standard error and the count of better episodes. ``--against TAG`` pairs with another
+tag's points instead (``value-10k``: the experiment's own value through the probe's path on the probe's machine,
+the control; writes ``summary-TAG-against-OTHER.json``).
 """
 
 from __future__ import annotations
@@ -27,13 +29,24 @@ HERE = Path(__file__).parent
 EXPERIMENT = HERE.parent.parent / "experiment-quick"
 
 
-def paired(dataset: str, tag: str) -> dict:
+def baseline_scores(dataset: str, seed: int, against: str | None) -> list[float] | None:
+    """The experiment's Diffuser episodes of ``seed``, or those of the probe point ``against`` (None if missing)."""
+    if against is None:
+        return json.loads((EXPERIMENT / dataset / f"seed{seed}.json").read_text())["variants"]["diffuser"][
+            "normalized_scores"
+        ]
+    path = HERE / f"{dataset}-{against}-seed{seed}.json"
+    return json.loads(path.read_text())["per_seed"][0]["normalized_scores"] if path.exists() else None
+
+
+def paired(dataset: str, tag: str, against: str | None = None) -> dict:
     seeds, new_all, old_all = [], [], []
     for point in sorted(HERE.glob(f"{dataset}-{tag}-seed*.json")):
         seed = int(point.stem.rsplit("seed", 1)[1])
         new = json.loads(point.read_text())["per_seed"][0]["normalized_scores"]
-        old = json.loads((EXPERIMENT / dataset / f"seed{seed}.json").read_text())["variants"]["diffuser"]
-        old = old["normalized_scores"]
+        old = baseline_scores(dataset, seed, against)
+        if old is None:
+            continue  # the baseline point of this seed is not there (yet)
         if len(new) != len(old):
             raise SystemExit(f"{point}: {len(new)} episodes against the experiment's {len(old)}")
         seeds.append({"seed": seed, "point": float(np.mean(new)), "experiment": float(np.mean(old))})
@@ -62,9 +75,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("datasets", nargs="+")
     parser.add_argument("--tag", default="value-plus20k")
+    parser.add_argument(
+        "--against",
+        default=None,
+        help="pair with this probe tag's points (same machine and path, e.g. value-10k) instead of the experiment",
+    )
     args = parser.parse_args()
-    rows = [paired(dataset, args.tag) for dataset in args.datasets]
-    print(f"| dataset | seeds: {args.tag} / experiment | {args.tag} | experiment | paired | better |")
+    rows = [paired(dataset, args.tag, args.against) for dataset in args.datasets]
+    baseline = args.against or "experiment"
+    print(f"| dataset | seeds: {args.tag} / {baseline} | {args.tag} | {baseline} | paired | better |")
     print("|---|---|---|---|---|---|")
     for row in rows:
         per_seed = ", ".join(f"{s['point']:.1f} / {s['experiment']:.1f}" for s in row["seeds"])
@@ -73,7 +92,8 @@ def main() -> None:
             f"{row['paired_difference']:+.1f} ± {row['paired_standard_error']:.1f} | "
             f"{row['better_episodes']} of {row['episodes']} |"
         )
-    write_json_atomic(HERE / f"summary-{args.tag}.json", {"tag": args.tag, "rows": rows})
+    name = f"summary-{args.tag}" + (f"-against-{args.against}" if args.against else "")
+    write_json_atomic(HERE / f"{name}.json", {"tag": args.tag, "against": baseline, "rows": rows})
 
 
 if __name__ == "__main__":
