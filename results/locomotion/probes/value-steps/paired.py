@@ -29,22 +29,22 @@ HERE = Path(__file__).parent
 EXPERIMENT = HERE.parent.parent / "experiment-quick"
 
 
-def baseline_scores(dataset: str, seed: int, against: str | None) -> list[float] | None:
+def baseline_scores(dataset: str, seed: int, against: str | None, points: Path = HERE) -> list[float] | None:
     """The experiment's Diffuser episodes of ``seed``, or those of the probe point ``against`` (None if missing)."""
     if against is None:
         return json.loads((EXPERIMENT / dataset / f"seed{seed}.json").read_text())["variants"]["diffuser"][
             "normalized_scores"
         ]
-    path = HERE / f"{dataset}-{against}-seed{seed}.json"
+    path = points / f"{dataset}-{against}-seed{seed}.json"
     return json.loads(path.read_text())["per_seed"][0]["normalized_scores"] if path.exists() else None
 
 
-def paired(dataset: str, tag: str, against: str | None = None) -> dict:
+def paired(dataset: str, tag: str, against: str | None = None, points: Path = HERE) -> dict:
     seeds, new_all, old_all = [], [], []
-    for point in sorted(HERE.glob(f"{dataset}-{tag}-seed*.json")):
+    for point in sorted(points.glob(f"{dataset}-{tag}-seed*.json")):
         seed = int(point.stem.rsplit("seed", 1)[1])
         new = json.loads(point.read_text())["per_seed"][0]["normalized_scores"]
-        old = baseline_scores(dataset, seed, against)
+        old = baseline_scores(dataset, seed, against, points)
         if old is None:
             continue  # the baseline point of this seed is not there (yet)
         if len(new) != len(old):
@@ -53,7 +53,7 @@ def paired(dataset: str, tag: str, against: str | None = None) -> dict:
         new_all += new
         old_all += old
     if not seeds:
-        raise SystemExit(f"no points for {dataset} ({tag}) in {HERE}")
+        raise SystemExit(f"no points for {dataset} ({tag}) in {points}")
     difference = np.asarray(new_all) - np.asarray(old_all)
     return {
         "dataset": dataset,
@@ -80,8 +80,11 @@ def main() -> None:
         default=None,
         help="pair with this probe tag's points (same machine and path, e.g. value-10k) instead of the experiment",
     )
+    parser.add_argument(
+        "--points", type=Path, default=HERE, help="the folder of the points (and of the summary written); default: here"
+    )
     args = parser.parse_args()
-    rows = [paired(dataset, args.tag, args.against) for dataset in args.datasets]
+    rows = [paired(dataset, args.tag, args.against, args.points) for dataset in args.datasets]
     baseline = args.against or "experiment"
     print(f"| dataset | seeds: {args.tag} / {baseline} | {args.tag} | {baseline} | paired | better |")
     print("|---|---|---|---|---|---|")
@@ -93,7 +96,7 @@ def main() -> None:
             f"{row['better_episodes']} of {row['episodes']} |"
         )
     name = f"summary-{args.tag}" + (f"-against-{args.against}" if args.against else "")
-    write_json_atomic(HERE / f"{name}.json", {"tag": args.tag, "against": baseline, "rows": rows})
+    write_json_atomic(args.points / f"{name}.json", {"tag": args.tag, "against": baseline, "rows": rows})
 
 
 if __name__ == "__main__":
