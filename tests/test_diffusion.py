@@ -439,3 +439,54 @@ def test_planning_compilation_compiles_twice_as_the_batch_shrinks():
     assert second == 2 * first and later == [second, second]  # compiled at 6 and at 5, never again
     static = graphs_after_each_batch(False)
     assert static == [first * k for k in (1, 2, 3, 4)]  # training's setting: every batch size compiles
+
+
+def _planner(elite: int, candidates: int = 8, guided: bool = True):
+    from rediffuser.data.normalizers import GaussianNormalizer
+    from rediffuser.planning.diffuser import DiffuserPlanner
+
+    diffusion = GaussianDiffusion(_ShrinkDenoiser(), horizon=16, observation_dim=4, action_dim=2, n_diffusion_steps=20)
+    normalizer = GaussianNormalizer(shift=np.full(6, 0.5), scale=np.full(6, 2.0))
+
+    def value(x, t):  # prefers a large first action component
+        return x[:, 0, :1]
+
+    guide = Guide(value=value, scale=0.0, n_guide_steps=2, t_stopgrad=0) if guided else None
+    return DiffuserPlanner(diffusion, normalizer, candidates, "dpm++2m", 5, guide=guide, elite=elite)
+
+
+def test_elite_executes_the_mean_first_action_of_the_best_candidates_by_value():
+    observations = np.zeros((3, 4), np.float32)
+    best_only = _planner(elite=1).plan(observations, None, torch.Generator().manual_seed(0))
+    elite = _planner(elite=3).plan(observations, None, torch.Generator().manual_seed(0))
+    for one, three in zip(best_only, elite, strict=True):
+        assert np.array_equal(one.candidates, three.candidates) and one.chosen == three.chosen
+        assert np.array_equal(one.actions, one.candidates[one.chosen, :, :2])  # elite 1: the best one's, exactly
+        top3 = np.argsort(-one.values)[:3]
+        np.testing.assert_allclose(three.actions[0], one.candidates[top3, 0, :2].mean(axis=0), rtol=1e-6)
+        assert np.array_equal(three.actions[1:], one.actions[1:])
+        assert np.array_equal(three.observations, one.observations)
+        assert three.actions[0, 0] < one.actions[0, 0]  # the best by value has the largest first component
+    everyone = _planner(elite=8).plan(observations, None, torch.Generator().manual_seed(0))
+    np.testing.assert_allclose(everyone[0].actions[0], best_only[0].candidates[:, 0, :2].mean(axis=0), rtol=1e-6)
+
+
+def test_elite_mean_action_ranks_by_value_and_keeps_ties_in_order():
+    from rediffuser.planning.diffuser import elite_mean_action
+
+    actions = np.array([[0.0, 1.0], [2.0, 3.0], [4.0, 5.0], [6.0, 7.0]])
+    np.testing.assert_array_equal(elite_mean_action(actions, np.array([0.1, 0.9, 0.5, 0.9]), 2), [4.0, 5.0])
+    np.testing.assert_array_equal(elite_mean_action(actions, np.array([0.1, 0.9, 0.5, 0.9]), 1), [2.0, 3.0])
+
+
+@pytest.mark.parametrize(
+    "elite,candidates,guided,message",
+    [(0, 8, True, "--elite must be in"), (9, 8, True, "--elite must be in"), (2, 8, False, "pass a value model")],
+)
+def test_impossible_elite_settings_are_refused(elite, candidates, guided, message):
+    from rediffuser.planning.options import PlannerOptions
+
+    with pytest.raises(ConfigError, match=message):
+        _planner(elite, candidates, guided)
+    with pytest.raises(ConfigError, match=message):
+        PlannerOptions(candidates=candidates, elite=elite, value="value-run" if guided else None)

@@ -172,6 +172,9 @@ def test_eval_cli_writes_json_table_and_plot(umaze_run, tmp_path, capsys):
         (["--episodes", "0"], "--episodes must be at least 1"),
         (["--checkpoint", "/nonexistent/run"], "no checkpoint at"),
         (["--planner", "magic"], "unknown planner 'magic'"),
+        (["--candidates", "4", "--elite", "2"], "--elite averages the best candidates by value"),
+        (["--elite", "2"], "--elite must be in [1, --candidates = 1], got 2"),
+        (["--planner", "rediffuser", "--candidates", "4", "--value", "v", "--elite", "2"], "--elite applies to the"),
     ],
 )
 def test_eval_bad_input_is_one_line_and_exit_2(umaze_run, tmp_path, capsys, extra, message):

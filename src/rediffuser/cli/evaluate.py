@@ -92,6 +92,14 @@ def evaluate(
         ),
     ] = None,
     scaling: ScalingOption = None,
+    elite: Annotated[
+        int,
+        typer.Option(
+            "--elite",
+            help="Diffuser planner with --value: execute the mean first action of the K best candidates by value "
+            "(1: the best one's, the paper's).",
+        ),
+    ] = 1,
     precision: PrecisionOption = "fp32",
     compile_: CompileOption = False,
     conv: ConvOption = "auto",
@@ -145,6 +153,7 @@ def evaluate(
         precision=precision,
         compile=compile_,
         conv=conv,
+        elite=elite,
     )
     execution = Execution(execute_actions, gate_confidence)
     task = task_of_env(env)

@@ -66,6 +66,11 @@ def build_planner(
     if planner not in PLANNERS:
         raise ConfigError(f"unknown planner '{planner}'; choose one of {', '.join(PLANNERS)}")
     options = options or PlannerOptions()
+    if planner != "diffuser" and options.elite > 1:
+        raise ConfigError(
+            f"--elite applies to the diffuser planner: the {planner} planner executes one candidate's action; "
+            "drop --elite or use --planner diffuser"
+        )
     task = task_of_env(env_name)
     if planner == "bc":
         from rediffuser.baselines.bc import load_bc_policy
@@ -86,6 +91,7 @@ def build_planner(
         guide=guide,
         precision=task.precision(options.precision, device, use="planning"),
         conv=options.conv,  # ``auto`` measured here, on the eager model
+        elite=options.elite,
     )
     if options.compile:  # the batch shrinks as episodes end: static first, then one dynamic-batch graph
         compile_module(diffusion.model, dynamic=None)

@@ -37,6 +37,8 @@ class DiffuserPlanner:
             two for one denoiser call of ``n_candidates`` rows, measured here once
             (:func:`~rediffuser.diffusion.networks.choose_conv_algorithm`; the times in ``conv_measured_ms``);
             the resolved one is recorded.
+        elite: the first planned action is the mean first action of the ``elite`` best candidates by value
+            (:func:`elite_mean_action`; needs a guide); 1: the best candidate's own, as the paper.
     """
 
     name = "diffuser"
@@ -52,9 +54,12 @@ class DiffuserPlanner:
         guide: Guide | None = None,
         precision: str = "fp32",
         conv: str = "direct",
+        elite: int = 1,
     ) -> None:
         if n_candidates < 1:
             raise ConfigError(f"n_candidates must be at least 1, got {n_candidates}")
+        check_elite(elite, n_candidates, has_value=guide is not None)
+        self.elite = elite
         self.diffusion = diffusion
         self.normalizer = normalizer
         self.state_normalizer = normalizer.select(slice(diffusion.action_dim, None))
@@ -112,6 +117,7 @@ class DiffuserPlanner:
             },
             "precision": self.precision,
             "conv": self.conv,
+            "elite": self.elite,
         }
 
     def conditions(self, observations: np.ndarray, goals: np.ndarray | None, horizon: int) -> dict[int, torch.Tensor]:
@@ -167,10 +173,13 @@ class DiffuserPlanner:
         for episode, index in enumerate(chosen):
             group = slice(episode * self.n_candidates, (episode + 1) * self.n_candidates)
             best = trajectories[index]
+            actions = best[:, :action_dim].copy()
+            if self.elite > 1 and values is not None:
+                actions[0] = elite_mean_action(trajectories[group, 0, :action_dim], values[group], self.elite)
             plans.append(
                 Plan(
                     observations=best[:, action_dim:],
-                    actions=best[:, :action_dim],
+                    actions=actions,
                     horizon=self.horizon,
                     candidates=trajectories[group],
                     chosen=int(index - group.start),
@@ -179,3 +188,23 @@ class DiffuserPlanner:
                 )
             )
         return plans
+
+
+def check_elite(elite: int, n_candidates: int, has_value: bool) -> None:
+    """Refuse an elite size outside ``[1, n_candidates]``, or above 1 without values to rank by."""
+    if not 1 <= elite <= n_candidates:
+        raise ConfigError(f"--elite must be in [1, --candidates = {n_candidates}], got {elite}")
+    if elite > 1 and not has_value:
+        raise ConfigError("--elite averages the best candidates by value: pass a value model with --value RUN")
+
+
+def elite_mean_action(first_actions: np.ndarray, values: np.ndarray, elite: int) -> np.ndarray:
+    """The mean of the first actions ``[K, A]`` of the ``elite`` candidates with the highest ``values`` ``[K]``.
+
+    The elite mean of the cross-entropy method and of MPPI (Williams et al. 2017, "Information Theoretic MPC for
+    Model-Based Reinforcement Learning"), with uniform weights: the executed action keeps the value ranking's
+    preference while its sampling noise, that of the behaviour policy the Diffuser imitates, falls by up to
+    sqrt(elite). Ties keep the candidates' order; ``elite = 1`` is the best candidate's first action exactly.
+    """
+    best = np.argsort(-np.asarray(values), kind="stable")[:elite]
+    return np.asarray(first_actions)[best].mean(axis=0)

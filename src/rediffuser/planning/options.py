@@ -11,6 +11,7 @@ from rediffuser.diffusion.gaussian import SAMPLERS
 from rediffuser.diffusion.networks import CONV_ALGORITHMS
 from rediffuser.errors import ConfigError
 from rediffuser.hardware import check_precision
+from rediffuser.planning.diffuser import check_elite
 from rediffuser.planning.selection import SELECTIONS, check_beta
 from rediffuser.tasks import Task
 
@@ -67,6 +68,8 @@ class PlannerOptions:
             multiplications; :func:`rediffuser.diffusion.networks.winograd_conv1d`; equal up to float32 rounding)
             or ``auto`` (on CPUs the faster of the two, measured on the model when the planner is built; direct on
             GPUs); ``direct`` by default, the numerics every committed result ran with.
+        elite: the Diffuser planner executes the mean first action of the ``elite`` best candidates by value
+            (:func:`rediffuser.planning.diffuser.elite_mean_action`; beyond the paper); 1: the best one's.
     """
 
     sampler: str = "ddpm"
@@ -84,6 +87,7 @@ class PlannerOptions:
     precision: str = "fp32"
     compile: bool = False
     conv: str = "direct"
+    elite: int = 1
 
     def __post_init__(self) -> None:  # checked before any checkpoint is read
         if self.sampler not in SAMPLERS:
@@ -95,6 +99,7 @@ class PlannerOptions:
             raise ConfigError(f"unknown --conv '{self.conv}'; choose one of {', '.join(CONV_ALGORITHMS)}")
         if self.candidates < 1:
             raise ConfigError(f"--candidates must be at least 1, got {self.candidates}")
+        check_elite(self.elite, self.candidates, has_value=self.value is not None)
         if self.selection is not None and self.selection not in SELECTIONS:
             raise ConfigError(f"unknown selection rule '{self.selection}'; choose one of {', '.join(SELECTIONS)}")
         if self.selection is not None:
