@@ -32,9 +32,10 @@ EXPERIMENT = HERE.parent.parent / "experiment-quick"
 def baseline_scores(dataset: str, seed: int, against: str | None, points: Path = HERE) -> list[float] | None:
     """The experiment's Diffuser episodes of ``seed``, or those of the probe point ``against`` (None if missing)."""
     if against is None:
-        return json.loads((EXPERIMENT / dataset / f"seed{seed}.json").read_text())["variants"]["diffuser"][
-            "normalized_scores"
-        ]
+        path = EXPERIMENT / dataset / f"seed{seed}.json"
+        if not path.exists():  # a held-out seed the experiment did not run
+            return None
+        return json.loads(path.read_text())["variants"]["diffuser"]["normalized_scores"]
     path = points / f"{dataset}-{against}-seed{seed}.json"
     return json.loads(path.read_text())["per_seed"][0]["normalized_scores"] if path.exists() else None
 
