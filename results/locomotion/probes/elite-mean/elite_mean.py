@@ -34,7 +34,7 @@ from rediffuser.evaluation.harness import evaluate
 from rediffuser.evaluation.loading import build_planner
 from rediffuser.hardware import machine
 from rediffuser.planning.base import Plan
-from rediffuser.planning.diffuser import DiffuserPlanner
+from rediffuser.planning.diffuser import DiffuserPlanner, elite_mean_action
 from rediffuser.planning.options import GuideOptions, PlannerOptions
 
 HERE = Path(__file__).parent
@@ -45,9 +45,8 @@ def elite_mean(plan: Plan, top: int) -> Plan:
     """``plan`` with its first action replaced by the mean first action of its ``top`` best candidates by value."""
     if plan.values is None:
         raise SystemExit("the elite mean needs the candidates' values (a value model)")
-    best = np.argsort(-plan.values, kind="stable")[:top]
     actions = plan.actions.copy()
-    actions[0] = plan.candidates[best, 0, : actions.shape[1]].mean(axis=0)
+    actions[0] = elite_mean_action(plan.candidates[:, 0, : actions.shape[1]], plan.values, top)
     plan.actions = actions
     plan.info["elite"] = top
     return plan
