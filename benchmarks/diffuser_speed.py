@@ -276,6 +276,10 @@ def measure(name: str, repeats: int, gemm: dict[str, float], all_bf16: bool, com
         compiled_step()
         train_compile_seconds = time.perf_counter() - began
         train["fp32-compiled"] = 1000 * best_of(compiled_step, max(repeats, 5))
+        if all_bf16 or native_bf16(DEVICE):  # compiled under autocast: ``train --compile --precision bf16``
+            compiled_bf16_step = train_step(bf16=True)
+            compiled_bf16_step()
+            train["bf16-compiled"] = 1000 * best_of(compiled_bf16_step, max(repeats, 5))
     reference_train, reference_decision = REFERENCE_MS[name]
     return {
         "setting": name,

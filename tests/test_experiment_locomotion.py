@@ -411,3 +411,25 @@ def test_confidence_model_folders_and_default_experiment_folders_are_named_by_th
         check_experiment_settings(with_changes(quick, {"scaling": -1.0}))
     # named by the experiment preset, not by its default: a switch of the default keeps every folder's name
     assert _confidence_suffix("quick", with_changes(experiment_preset("paper"), {"confidence_preset": "quick"})) == ""
+
+
+def test_elite_changes_only_the_diffuser_half_in_its_own_folder(tmp_path, monkeypatch):
+    monkeypatch.setenv("REDIFFUSER_DATA", str(tmp_path / "data"))
+    runs, tiny = tmp_path / "runs", experiment_preset("tiny")
+    elite = with_changes(tiny, {"elite": 2})
+    assert output_suffix("tiny", tiny) == "" and output_suffix("tiny", elite) == "-elite-2"
+    for k, message in ((5, "--elite 5 exceeds --candidates 4"), (0, "--elite must be at least 1")):
+        with pytest.raises(ConfigError, match=message):
+            run_experiment("tiny", tmp_path / "bad", runs, "cpu", with_changes(tiny, {"elite": k}), progress=False)
+    assert not (tmp_path / "bad").exists() and not runs.exists()  # refused before any model is trained
+    tiny = dataclasses.replace(tiny, seeds=(0,))
+    run_experiment("tiny", tmp_path / "best", runs, "cpu", tiny, progress=False, bc_dir=None)
+    run_experiment("tiny", tmp_path / "mean", runs, "cpu", dataclasses.replace(elite, seeds=(0,)), progress=False)
+    best, mean = (json.loads((tmp_path / f / "hopper-medium-v2" / "seed0.json").read_text()) for f in ("best", "mean"))
+    assert "elite" not in best["settings"] and mean["settings"]["elite"] == 2  # the stored seeds keep their key
+    for key in ("raw_returns", "lengths", "executed_confidences"):  # ReDiffuser plans and executes as before
+        assert mean["variants"]["rediffuser"][key] == best["variants"]["rediffuser"][key]
+    assert mean["variants"]["diffuser"]["raw_returns"] != best["variants"]["diffuser"]["raw_returns"]  # other actions
+    assert "the Diffuser executing the mean first action of its 2 best" in (tmp_path / "mean" / "tables.md").read_text()
+    with pytest.raises(ConfigError, match="elite"):  # another experiment: a folder of elite 1 is refused
+        run_experiment("tiny", tmp_path / "best", runs, "cpu", dataclasses.replace(elite, seeds=(0,)), progress=False)

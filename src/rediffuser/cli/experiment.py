@@ -97,7 +97,7 @@ def locomotion(
         typer.Option(
             "--out",
             help="Results folder. Default: results/locomotion/experiment-<preset>, plus -dataset-states, "
-            "-<confidence preset>, -top-k-K and -scaling-S where those differ from the preset's.",
+            "-<confidence preset>, -top-k-K, -scaling-S and -elite-K where those differ from the preset's.",
         ),
     ] = None,
     precision: PresetPrecisionOption = None,
@@ -154,6 +154,15 @@ def locomotion(
             "Default: the dataset's published one.",
         ),
     ] = None,
+    elite: Annotated[
+        int | None,
+        typer.Option(
+            "--elite",
+            help="The Diffuser half executes the mean first action of its K best candidates by value (beyond the "
+            "paper; ReDiffuser and the decisions unchanged); another experiment: the default --out gains -elite-K. "
+            "Default 1: the best candidate's, as the paper.",
+        ),
+    ] = None,
     jobs: Annotated[
         int,
         typer.Option(
@@ -171,7 +180,7 @@ def locomotion(
     changes |= {"seeds": seeds, "sampler": sampler, "sampling_steps": sampling_steps, "precision": precision}
     changes |= {"guide_scale": guide_scale, "diffuser": diffuser, "value": value}
     changes |= {"conv": conv, "compile": compile_networks, "decision_states": decision_states}
-    changes |= {"confidence_preset": confidence_preset, "top_k": top_k, "scaling": scaling}
+    changes |= {"confidence_preset": confidence_preset, "top_k": top_k, "scaling": scaling, "elite": elite}
     run_experiment_command(locomotion_experiment, "locomotion", preset, out, runs, device, progress, changes, jobs=jobs)
 
 

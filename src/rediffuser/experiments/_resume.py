@@ -26,7 +26,7 @@ from rediffuser.training.checkpoint import CHECKPOINT_DIR, WEIGHTS_FILE, load_ch
 from rediffuser.training.trainer import same_run_setting
 
 COUNTS = ("episodes", "candidates", "decisions", "keep", "max_episode_steps", "top_k", "samples_per_horizon",
-          "samples_per_condition", "dataset_size")  # fmt: skip
+          "samples_per_condition", "dataset_size", "elite")  # fmt: skip
 """An experiment config's fields (those it has) that must be at least 1 where set."""
 
 
@@ -54,7 +54,7 @@ def check_experiment_settings(config: Any) -> None:
     if scaling is not None and not (math.isfinite(scaling) and scaling >= 0):
         raise ConfigError(f"--scaling must be a number >= 0 (0: the Diffuser exactly), got {scaling}")
     candidates = getattr(config, "candidates", None)
-    for name in ("keep", "top_k"):
+    for name in ("keep", "top_k", "elite"):
         value = getattr(config, name, None)
         if candidates is not None and value is not None and value > candidates:
             raise ConfigError(f"--{name.replace('_', '-')} {value} exceeds --candidates {candidates}; lower it")

@@ -125,6 +125,11 @@ class LocomotionExperimentConfig:
     )
     top_k: int | None = doc(None, "value-embedded planning's k (None: the dataset's published one)")
     scaling: float | None = doc(None, "value-embedded planning's scaling (None: the dataset's published one)")
+    elite: int = doc(
+        1,
+        "the Diffuser half executes the mean first action of its elite best candidates by value (beyond the paper; "
+        "1: the best one's, as the paper); ReDiffuser and the decisions are unchanged",
+    )
     diffuser: str | None = doc(
         None, "a trained Diffuser (run, checkpoint or shipped:NAME) instead of the preset's; one dataset only"
     )
@@ -292,7 +297,7 @@ def _decisions_suffix(preset: str, config: LocomotionExperimentConfig) -> str:
     return suffix
 
 
-IDENTITY = ("confidence_preset", "decision_states", "top_k", "scaling")
+IDENTITY = ("confidence_preset", "decision_states", "top_k", "scaling", "elite")
 """The config fields that make another experiment (its own folder: see :func:`output_suffix`) rather than a changed
 run of this one."""
 
@@ -300,8 +305,8 @@ run of this one."""
 def output_suffix(preset: str, config: LocomotionExperimentConfig) -> str:
     """Suffix of the default experiment folder ``results/locomotion/experiment-<preset><suffix>`` for the
     :data:`IDENTITY` fields that differ from the preset's: ``-<states>-states``, ``-<confidence preset>``,
-    ``-top-k-<k>``, ``-scaling-<scaling>`` (e.g. ``experiment-quick-quick``: the quick preset with the quick
-    confidence preset)."""
+    ``-top-k-<k>``, ``-scaling-<scaling>``, ``-elite-<K>`` (e.g. ``experiment-quick-quick``: the quick preset with
+    the quick confidence preset)."""
     suffix = _states_suffix(config)  # every preset collects at reset states; refuses an unknown state set
     default = experiment_preset(preset)
     if config.confidence_preset != default.confidence_preset:
@@ -310,6 +315,8 @@ def output_suffix(preset: str, config: LocomotionExperimentConfig) -> str:
         suffix += f"-top-k-{config.top_k}"
     if config.scaling != default.scaling:
         suffix += f"-scaling-{config.scaling:g}"
+    if config.elite != default.elite:
+        suffix += f"-elite-{config.elite}"
     return suffix
 
 
@@ -347,6 +354,7 @@ def _diffuser_planner(
         precision=config.precision,
         conv=config.conv,
         compile=config.compile,
+        elite=config.elite,
     )
     planner = build_planner("diffuser", diffuser_dir, task.env_ids[0], device, options)
     assert isinstance(planner, DiffuserPlanner)
@@ -393,6 +401,8 @@ def seed_settings(config: LocomotionExperimentConfig, models: DatasetModels) -> 
         settings["guide_scale"] = config.guide_scale
     if models.diffuser.conv != "direct":  # direct convolutions keep the settings earlier results were stored with
         settings["conv"] = models.diffuser.conv
+    if models.diffuser.elite != 1:  # the paper's single best keeps the settings earlier results were stored with
+        settings["elite"] = models.diffuser.elite
     settings["rediffuser"] = {k: models.rediffuser.describe()[k] for k in ("beta", "top_k", "selection")}
     if config.decision_states != "reset":  # reset states keep the settings earlier results were stored with
         settings["decision_states"] = config.decision_states
@@ -640,7 +650,8 @@ def table_markdown(summary: dict[str, Any], preset: str, config: LocomotionExper
         + (f", historical decisions at {config.decision_states} states" if config.decision_states != "reset" else "")
         + f", confidence preset {config.confidence_preset}"
         + (f", top k {config.top_k} on every dataset" if config.top_k is not None else "")
-        + (f", scaling {config.scaling:g} on every dataset" if config.scaling is not None else ""),
+        + (f", scaling {config.scaling:g} on every dataset" if config.scaling is not None else "")
+        + (f", the Diffuser executing the mean first action of its {config.elite} best" if config.elite > 1 else ""),
         "",
         "| dataset | seeds x episodes | BC (ours) | Diffuser (ours) | ReDiffuser (ours) | "
         "BC / Diffuser / ReDiffuser (paper) | ms per decision, batched (Diffuser / ReDiffuser) |",
