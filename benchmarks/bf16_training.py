@@ -8,6 +8,9 @@ other on the same core(s). The tolerance: the mean loss over the second half of 
 
     python benchmarks/bf16_training.py --dataset maze2d-umaze-v1 --steps 2000 --threads 1 \\
         --out benchmarks/results/bf16_training.json
+
+``--compile`` trains the bf16 run with ``--compile`` too (torch.compile of the denoiser's forward; the fp32 run stays
+eager, the baseline), so the comparison is the fastest bf16 path against fp32 eager.
 """
 
 from __future__ import annotations
@@ -27,12 +30,14 @@ from _common import write_result
 from rediffuser.hardware import machine, native_bf16
 
 
-def train(dataset: str, preset: str, steps: int, precision: str, seed: int, threads: int, out: Path) -> dict:
+def train(
+    dataset: str, preset: str, steps: int, precision: str, seed: int, threads: int, out: Path, compile_: bool = False
+) -> dict:
     """Train one run through the command line; its logged losses and wall time."""
     command = [
         sys.executable, "-m", "rediffuser", "train", "diffuser", "--dataset", dataset, "--preset", preset,
         "--steps", str(steps), "--seed", str(seed), "--precision", precision, "--out", str(out), "--no-progress",
-    ]  # fmt: skip
+    ] + (["--compile"] if compile_ else [])  # fmt: skip
     env = dict(os.environ, OMP_NUM_THREADS=str(threads))
     began = time.perf_counter()
     subprocess.run(command, check=True, env=env, stdout=subprocess.DEVNULL)
@@ -82,14 +87,17 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--tolerance", type=float, default=0.05)
+    parser.add_argument("--compile", action="store_true", help="compile the bf16 run (the fp32 run stays eager)")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/bf16_training.json"))
     args = parser.parse_args()
     runs = {}
     with tempfile.TemporaryDirectory() as scratch:
         for precision in ("fp32", "bf16"):
+            compiled = args.compile and precision == "bf16"
             runs[precision] = train(
-                args.dataset, args.preset, args.steps, precision, args.seed, args.threads, Path(scratch) / precision
-            )
+                args.dataset, args.preset, args.steps, precision, args.seed, args.threads, Path(scratch) / precision,
+                compiled,
+            )  # fmt: skip
             print(f"{precision}: {runs[precision]['wall_seconds']:.0f} s, final loss {runs[precision]['loss'][-1]:.4f}")
     comparison = compare(runs["fp32"], runs["bf16"], args.tolerance)
     half = comparison["second_half_mean_loss"]
@@ -100,7 +108,9 @@ def main() -> None:
     )
     payload = {
         "command": f"python benchmarks/bf16_training.py --dataset {args.dataset} --preset {args.preset} "
-        f"--steps {args.steps} --seed {args.seed} --threads {args.threads} --tolerance {args.tolerance}",
+        f"--steps {args.steps} --seed {args.seed} --threads {args.threads} --tolerance {args.tolerance}"
+        + (" --compile" if args.compile else ""),
+        "bf16_compiled": args.compile,
         "machine": {
             **machine(),
             "capability": torch.backends.cpu.get_cpu_capability(),
