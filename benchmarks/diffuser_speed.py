@@ -122,8 +122,7 @@ def _kind_steps(path: str) -> tuple[str, int | None]:
 
 
 def _conv(path: str) -> str:
-    path = path.removesuffix("-compiled")
-    return next((conv for conv in ("winograd", "channels-last") if path.endswith(f"-{conv}")), "direct")
+    return "winograd" if path.endswith("-winograd") else "direct"
 
 
 def build(name: str):
@@ -180,19 +179,16 @@ def measure(name: str, repeats: int, gemm: dict[str, float], all_bf16: bool, com
         "ddpm": decision("ddpm", None, reference=True),
         "ddpm-fast": decision("ddpm", None),
         "ddpm-winograd": decision("ddpm", None, conv="winograd"),
-        "ddpm-channels-last": decision("ddpm", None, conv="channels-last"),
     }
     time_bf16 = all_bf16 or native_bf16(DEVICE)
     if time_bf16:
         paths["ddpm-bf16"] = decision("ddpm", None, bf16=True)
-        paths["ddpm-bf16-channels-last"] = decision("ddpm", None, bf16=True, conv="channels-last")
     for steps in s["fast"]:
         paths[f"ddim-{steps}"] = decision("ddim", steps)
         paths[f"dpm++2m-{steps}"] = decision("dpm++2m", steps)
         paths[f"dpm++2m-{steps}-winograd"] = decision("dpm++2m", steps, conv="winograd")
         if time_bf16:
             paths[f"dpm++2m-{steps}-bf16"] = decision("dpm++2m", steps, bf16=True)
-            paths[f"dpm++2m-{steps}-bf16-channels-last"] = decision("dpm++2m", steps, bf16=True, conv="channels-last")
 
     def guide_flops(path: str) -> float:
         """FLOPs of the value gradients of a guided call (counted apart: the counter cannot see autograd.grad)."""
@@ -240,8 +236,6 @@ def measure(name: str, repeats: int, gemm: dict[str, float], all_bf16: bool, com
         rows["ddpm-winograd-compiled"] = compiled_row(decision("ddpm", None, conv="winograd"), time.perf_counter())
         if time_bf16:  # the compiled forward again under autocast (inductor compiles a bf16 graph)
             rows["ddpm-bf16-compiled"] = compiled_row(decision("ddpm", None, bf16=True), time.perf_counter())
-            channels_last = decision("ddpm", None, bf16=True, conv="channels-last")
-            rows["ddpm-bf16-channels-last-compiled"] = compiled_row(channels_last, time.perf_counter())
         diffusion, guide, conditions = build(name)  # eager again for the training step
     baseline = rows["ddpm"]["ms"]
     for path, row in rows.items():
@@ -257,10 +251,9 @@ def measure(name: str, repeats: int, gemm: dict[str, float], all_bf16: bool, com
     train_conditions = {0: x0[:, 0, s["act"] :]}
     noise = generator(0)
 
-    def train_step(bf16: bool = False, reference: bool = False, conv: str = "direct") -> Callable[[], None]:
+    def train_step(bf16: bool = False, reference: bool = False) -> Callable[[], None]:
         def run() -> None:
             set_reference(reference)
-            set_conv_algorithm(diffusion.model, conv)
             optimizer = reference_optimizer if reference else trainer_optimizer
             with torch.autocast(DEVICE.type, dtype=torch.bfloat16, enabled=bf16):
                 loss = diffusion.loss(x0, train_conditions, noise)
@@ -272,10 +265,8 @@ def measure(name: str, repeats: int, gemm: dict[str, float], all_bf16: bool, com
 
     diffusion.train()
     train_paths = {"fp32-reference": train_step(reference=True), "fp32": train_step()}
-    train_paths["fp32-channels-last"] = train_step(conv="channels-last")
     if all_bf16 or native_bf16(DEVICE):
         train_paths["bf16"] = train_step(bf16=True)
-        train_paths["bf16-channels-last"] = train_step(bf16=True, conv="channels-last")
     train = {path: 1000 * seconds for path, seconds in round_robin(train_paths, max(repeats, 5)).items()}
     train_compile_seconds = None
     if compile_paths:  # the Trainer's step with its forward compiled (``train --compile``); backward by AOTAutograd
@@ -289,9 +280,6 @@ def measure(name: str, repeats: int, gemm: dict[str, float], all_bf16: bool, com
             compiled_bf16_step = train_step(bf16=True)
             compiled_bf16_step()
             train["bf16-compiled"] = 1000 * best_of(compiled_bf16_step, max(repeats, 5))
-            compiled_bf16_step = train_step(bf16=True, conv="channels-last")
-            compiled_bf16_step()
-            train["bf16-channels-last-compiled"] = 1000 * best_of(compiled_bf16_step, max(repeats, 5))
     reference_train, reference_decision = REFERENCE_MS[name]
     return {
         "setting": name,

@@ -271,18 +271,17 @@ def test_a_cache_entry_keeps_its_storage_when_the_parameter_data_is_swapped():
         assert held.data_ptr() == key[0]
 
 
-def test_auto_planners_record_the_measured_choice_once_per_shape_and_precision():
+def test_auto_planners_record_the_measured_choice_once_per_shape_and_skip_it_under_bf16():
     diffusion = _planner_model()
     normalizer = fit_normalizer("limits", np.random.default_rng(0).uniform(-1, 1, (100, 6)))
     first = DiffuserPlanner(diffusion, normalizer, n_candidates=3, sampler="ddim", steps=4, conv="auto")
-    assert first.describe()["conv"] in networks.CPU_CONV_ALGORITHMS  # resolved, never "auto"
-    assert set(first.conv_measured_ms) == set(networks.CPU_CONV_ALGORITHMS)
+    assert first.describe()["conv"] in ("direct", "winograd")  # resolved, never "auto"
+    assert set(first.conv_measured_ms) == {"direct", "winograd"}
     again = DiffuserPlanner(diffusion, normalizer, n_candidates=3, sampler="ddim", steps=4, conv="auto")
     assert (again.conv, again.conv_measured_ms) == (first.conv, first.conv_measured_ms)  # one measurement
     options = {"sampler": "ddim", "steps": 4, "conv": "auto", "precision": "bf16"}
     bf16 = DiffuserPlanner(diffusion, normalizer, n_candidates=5, **options)
-    assert bf16.conv in ("direct", "channels-last")  # Winograd never runs under autocast: not measured
-    assert set(bf16.conv_measured_ms) == {"direct", "channels-last"}
+    assert (bf16.conv, bf16.conv_measured_ms) == ("direct", None)  # Winograd never runs under autocast
 
 
 def test_eval_with_auto_records_the_resolved_algorithm_and_what_it_measured(tmp_path):
@@ -292,75 +291,5 @@ def test_eval_with_auto_records_the_resolved_algorithm_and_what_it_measured(tmp_
     options += ["--precision", "fp32", "--no-progress", "--no-plot", "--out", str(out)]
     main(["eval", "--checkpoint", checkpoint, "--env", "maze2d-umaze-v1", *options])
     result = json.loads(out.read_text())
-    assert result["planner"]["conv"] in networks.CPU_CONV_ALGORITHMS
-    assert set(result["timing"]["conv_measured_ms"]) == set(networks.CPU_CONV_ALGORITHMS)
-
-
-def test_channels_last_convolutions_are_the_direct_function_and_gradients_in_float64():
-    torch.manual_seed(0)
-    net = TemporalUnet(6, dim=8, dim_mults=(1, 2, 4)).double()
-    x, t = torch.randn(3, 16, 6, dtype=torch.float64), torch.tensor([0, 4, 9])
-    outputs, gradients = {}, {}
-    for conv in ("direct", "channels-last"):
-        net.zero_grad()
-        outputs[conv] = set_conv_algorithm(net, conv)(x, t)
-        outputs[conv].square().sum().backward()  # the training path: conv2d's backward
-        gradients[conv] = [p.grad.clone() for p in net.parameters()]
-    torch.testing.assert_close(outputs["channels-last"], outputs["direct"], rtol=0, atol=1e-12)
-    for got, expected in zip(gradients["channels-last"], gradients["direct"], strict=True):
-        torch.testing.assert_close(got, expected, rtol=0, atol=1e-10)
-    layer = next(m for m in net.modules() if isinstance(m, TemporalConv))
-    images = x.transpose(1, 2).unsqueeze(2).contiguous(memory_format=torch.channels_last)
-    assert images.is_contiguous(memory_format=torch.channels_last)  # the conv2d input that oneDNN's nhwc kernels take
-    direct = F.conv1d(x.transpose(1, 2), layer.weight, layer.bias, padding=2)
-    channels_last = networks.channels_last_conv1d(x.transpose(1, 2), layer.weight, layer.bias, 2)
-    assert channels_last.shape == direct.shape == (3, 8, 16)
-    torch.testing.assert_close(channels_last, direct, rtol=0, atol=1e-12)
-
-
-def test_channels_last_under_bf16_autocast_stays_close_to_float32():
-    torch.manual_seed(0)
-    net = TemporalUnet(6, dim=32, dim_mults=(1, 4)).eval()
-    x, t = torch.randn(4, 32, 6), torch.tensor([1, 3, 5, 7])
-    with torch.inference_mode():
-        reference = set_conv_algorithm(net, "direct")(x, t)
-        with torch.autocast("cpu", dtype=torch.bfloat16):
-            direct = net(x, t).float()
-            channels_last = set_conv_algorithm(net, "channels-last")(x, t).float()
-    scale = reference.abs().max()
-    assert (channels_last - reference).abs().max() < 0.05 * scale  # bf16 rounding, as the direct bf16 path's
-    assert (direct - reference).abs().max() < 0.05 * scale
-
-
-@pytest.mark.parametrize(("seconds", "expected"), [((1.0, 0.9, 0.8), "channels-last"), ((1.0, 0.8, 0.95), "winograd"),
-                                                   ((1.0, 0.95, 0.94), "direct")])  # fmt: skip
-def test_auto_takes_the_fastest_of_three_only_when_clearly_faster_than_direct(monkeypatch, seconds, expected):
-    net = TemporalUnet(6, dim=32, dim_mults=(1, 4)).eval()
-    layer = next(m for m in net.modules() if isinstance(m, TemporalConv))
-    clock = [0.0]
-    monkeypatch.setattr(networks.time, "perf_counter", lambda: clock[0])
-    cost = dict(zip(networks.CPU_CONV_ALGORITHMS, seconds, strict=True))
-
-    def call() -> None:
-        clock[0] += cost[layer.algorithm]
-
-    chosen, milliseconds = choose_conv_algorithm(net, call, repeats=2, algorithms=networks.CPU_CONV_ALGORITHMS)
-    assert chosen == expected and set(milliseconds) == {"direct", "winograd", "channels-last"}
-    with pytest.raises(ConfigError, match="choose among direct"):
-        choose_conv_algorithm(net, call, algorithms=("winograd", "direct"))
-
-
-def test_a_bf16_planner_measures_direct_against_channels_last_and_records_it():
-    diffusion = _planner_model()
-    normalizer = fit_normalizer("limits", np.random.default_rng(0).uniform(-1, 1, (100, 6)))
-    planner = DiffuserPlanner(diffusion, normalizer, sampler="ddim", steps=2, conv="auto", precision="bf16")
-    assert set(planner.conv_measured_ms) == {"direct", "channels-last"}  # Winograd never runs under autocast
-    assert planner.describe()["conv"] in ("direct", "channels-last") and planner.describe()["precision"] == "bf16"
-    fp32 = DiffuserPlanner(diffusion, normalizer, sampler="ddim", steps=2, conv="auto")
-    assert set(fp32.conv_measured_ms) == {"direct", "winograd", "channels-last"}  # another precision, measured again
-    planner = DiffuserPlanner(diffusion, normalizer, sampler="ddim", steps=2, conv="channels-last")
-    starts, goals = np.random.default_rng(1).uniform(-0.5, 0.5, (2, 3, 4))
-    result = planner.sample(starts, goals, torch.Generator().manual_seed(0))
-    conditions = planner.conditions(starts, goals, 16)
-    assert torch.equal(result.trajectories[:, 0, 2:], conditions[0])  # inpainting stays exact
-    assert torch.equal(result.trajectories[:, 15, 2:], conditions[15])
+    assert result["planner"]["conv"] in ("direct", "winograd")
+    assert set(result["timing"]["conv_measured_ms"]) == {"direct", "winograd"}

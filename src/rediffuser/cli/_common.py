@@ -138,10 +138,9 @@ ConvOption = Annotated[
     str,
     typer.Option(
         "--conv",
-        help="The denoiser's kernel-5 convolutions while planning: direct (PyTorch's conv1d), winograd (Winograd "
-        "F(4, 5): 2.5x fewer multiplications, equal up to float32 rounding; fp32 only), channels-last (a 2-D "
-        "convolution in channels-last memory: oneDNN's nhwc kernels) or auto (on CPUs the fastest, measured on the "
-        "model at startup at the run's precision, another than direct only when 10% faster; direct on GPUs).",
+        help="The denoiser's kernel-5 convolutions while planning: direct (PyTorch's), winograd (Winograd F(4, 5): "
+        "2.5x fewer multiplications, equal up to float32 rounding; fp32 only) or auto (on CPUs the faster of the two, "
+        "measured on the model at startup, Winograd only when 10% faster; direct on GPUs).",
     ),
 ]
 CompileOption = Annotated[

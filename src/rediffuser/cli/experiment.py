@@ -105,8 +105,8 @@ def locomotion(
         str | None,
         typer.Option(
             "--conv",
-            help="The denoiser's kernel-5 convolutions: direct, winograd, channels-last (all equal up to float "
-            "rounding) or auto (on CPUs the fastest, measured at startup). Default: the preset's (quick: auto).",
+            help="The denoiser's kernel-5 convolutions: direct, winograd (equal up to float32 rounding) or auto "
+            "(winograd on CPUs). Default: the preset's (quick: auto).",
         ),
     ] = None,
     compile_networks: Annotated[

@@ -13,10 +13,8 @@ benchmark's baseline).
 
 Convolutions: every kernel-5 convolution of the residual blocks is a :class:`TemporalConv`, a ``Conv1d`` (same
 weights and state-dict keys) that can run as Winograd's minimal filtering F(4, 5) (:func:`winograd_conv1d`), 2.5x
-fewer multiplications than the direct form, or as a 2-D convolution over ``[B, C, 1, H]`` in channels-last memory
-(:func:`channels_last_conv1d`: oneDNN's ``nhwc`` kernels, which in bf16 ran 1.15-1.8x faster per umaze layer than
-its ``conv1d`` on an AVX-512-BF16 CPU); :func:`set_conv_algorithm` chooses ``direct`` (oneDNN's ``conv1d``),
-``winograd`` or ``channels-last`` for a model. All give the same function up to float rounding (tested).
+fewer multiplications than the direct form; :func:`set_conv_algorithm` chooses ``direct`` (oneDNN) or
+``winograd`` for a model. Both give the same function up to float32 rounding (tested against float64).
 
 Short sequences: HalfCheetah's U-Net plans 4 steps, so its inner levels convolve sequences of 1 or 2 steps, where
 oneDNN's convolutions and PyTorch's softmax over a last axis of a few elements spend most of their time outside the
@@ -39,7 +37,6 @@ from collections.abc import Callable
 
 import torch
 from torch import nn
-from torch.nn import functional as F
 
 from rediffuser.errors import ConfigError
 
@@ -263,8 +260,7 @@ def set_short_sequence_lengths(
     return model
 
 
-CONV_ALGORITHMS = ("direct", "winograd", "channels-last", "auto")
-CPU_CONV_ALGORITHMS = ("direct", "winograd", "channels-last")  # what ``auto`` measures on a CPU
+CONV_ALGORITHMS = ("direct", "winograd", "auto")
 WINOGRAD_TILE = 4  # outputs per tile of F(4, 5)
 WINOGRAD_POINTS = (0.0, 1.0, -1.0, 2.0, -2.0, 0.5, -0.5)  # the finite Toom-Cook points; the eighth is infinity
 WINOGRAD_MIN_CHANNELS = 64  # narrower layers stay direct: the transforms cost more than the products save there
@@ -349,20 +345,8 @@ def cached_winograd_weights(weight: torch.Tensor) -> torch.Tensor:
     return entry[2]
 
 
-def channels_last_conv1d(
-    x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, padding: int
-) -> torch.Tensor:
-    """``conv1d(x, weight, bias, padding)`` for ``x`` ``[B, C, H]`` as a 2-D convolution of ``[B, C, 1, H]`` in
-    channels-last memory format, so that oneDNN runs its ``nhwc`` kernels: the same sums (equal up to float
-    rounding), in training too. Returns ``[B, C_out, H_out]`` (channels-last strides: elementwise layers keep them,
-    and the next layer's conversion is then free)."""
-    images = x.unsqueeze(2).contiguous(memory_format=torch.channels_last)
-    return F.conv2d(images, weight.unsqueeze(2), bias, padding=(0, padding)).squeeze(2)
-
-
 class TemporalConv(ShortSequenceConv1d):
-    """``Conv1d(kernel k, padding k // 2)`` over time that runs as :func:`channels_last_conv1d` when
-    ``algorithm == "channels-last"`` (where the short-sequence GEMM does not apply), as :func:`winograd_conv1d` when
+    """``Conv1d(kernel k, padding k // 2)`` over time that runs as :func:`winograd_conv1d` when
     ``algorithm == "winograd"`` and the call allows it (no gradient recorded, kernel 5, float32 outside autocast,
     horizon a multiple of 4, at least :data:`WINOGRAD_MIN_CHANNELS` channels in and out); otherwise PyTorch's
     direct convolution. The transformed kernels come from :func:`cached_winograd_weights` (eager and compiled
@@ -390,8 +374,6 @@ class TemporalConv(ShortSequenceConv1d):
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if self.algorithm == "channels-last" and not self._short_applies(x):
-            return channels_last_conv1d(x, self.weight, self.bias, self.padding[0])
         if not self._short_applies(x) and self._winograd_applies(x):
             if torch.compiler.is_compiling():  # one opaque node: the graph stays whole around it
                 return torch.ops.rediffuser.winograd_conv1d(x, self.weight, self.bias)
@@ -411,12 +393,11 @@ def _(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch
     return x.new_empty(x.shape[0], weight.shape[0], x.shape[2])
 
 
-WINOGRAD_MIN_SPEEDUP = 1.10  # measured ``auto`` leaves direct only for a call at least this much faster
+WINOGRAD_MIN_SPEEDUP = 1.10  # measured ``auto`` takes Winograd only when a call is at least this much faster
 
 
 def resolve_conv_algorithm(algorithm: str, device: torch.device) -> str:
-    """``direct``, ``winograd``, ``channels-last`` or (CPUs) ``auto`` for ``algorithm`` (:data:`CONV_ALGORITHMS`).
-    On GPUs ``auto`` is
+    """``direct``, ``winograd`` or (CPUs) ``auto`` for ``algorithm`` (:data:`CONV_ALGORITHMS`). On GPUs ``auto`` is
     ``direct`` (cuDNN chooses its own convolution algorithms, Winograd among them). On CPUs it stays ``auto``, to be
     decided by measuring a call at the shape it will run (:func:`choose_conv_algorithm`; the planners do): which
     one is faster depends on the CPU's convolution library, not on its instruction set alone. Measured
@@ -431,19 +412,14 @@ def resolve_conv_algorithm(algorithm: str, device: torch.device) -> str:
 
 
 def choose_conv_algorithm(
-    model: nn.Module,
-    call: Callable[[], object],
-    repeats: int = 3,
-    algorithms: tuple[str, ...] = ("direct", "winograd"),
+    model: nn.Module, call: Callable[[], object], repeats: int = 3
 ) -> tuple[str, dict[str, float]]:
-    """Time ``call`` (one forward of ``model`` at the shape it will run) with each of ``algorithms`` (``direct``
-    first), round-robin after one warm-up each, and return the fastest with the best milliseconds of each. Another
-    than ``direct`` is chosen only when at least :data:`WINOGRAD_MIN_SPEEDUP` faster than it, so that a close race
-    on a busy machine settles the same way (and on the PyTorch numerics) run after run. Leaves ``model`` on the
+    """Time ``call`` (one forward of ``model`` at the shape it will run) with direct and with Winograd
+    convolutions, round-robin after one warm-up each, and return the faster algorithm with the best milliseconds
+    of each. Winograd is chosen only when at least :data:`WINOGRAD_MIN_SPEEDUP` faster, so that a close race on a
+    busy machine settles the same way (and on the PyTorch numerics) run after run. Leaves ``model`` on the
     chosen algorithm."""
-    if algorithms[0] != "direct" or not set(algorithms) <= set(CONV_ALGORITHMS) - {"auto"}:
-        raise ConfigError(f"choose among direct (first) and other algorithms, not {', '.join(algorithms)}")
-    best = dict.fromkeys(algorithms, float("inf"))
+    best = dict.fromkeys(("direct", "winograd"), float("inf"))
     with torch.inference_mode():
         for algorithm in best:
             set_conv_algorithm(model, algorithm)
@@ -454,15 +430,13 @@ def choose_conv_algorithm(
                 start = time.perf_counter()
                 call()
                 best[algorithm] = min(best[algorithm], time.perf_counter() - start)
-    fastest = min(best, key=best.__getitem__)
-    chosen = fastest if best["direct"] >= WINOGRAD_MIN_SPEEDUP * best[fastest] else "direct"
+    chosen = "winograd" if best["direct"] >= WINOGRAD_MIN_SPEEDUP * best["winograd"] else "direct"
     set_conv_algorithm(model, chosen)
     return chosen, {algorithm: 1000 * seconds for algorithm, seconds in best.items()}
 
 
 def set_conv_algorithm(model: nn.Module, algorithm: str) -> nn.Module:
-    """Run every :class:`TemporalConv` of ``model`` with ``algorithm`` (``direct``, ``winograd`` or
-    ``channels-last``; ``auto`` only
+    """Run every :class:`TemporalConv` of ``model`` with ``algorithm`` (``direct`` or ``winograd``; ``auto`` only
     where it resolves without a measurement, i.e. on GPUs: see :func:`choose_conv_algorithm`). Returns ``model``."""
     parameter = next(model.parameters(), None)
     algorithm = resolve_conv_algorithm(algorithm, torch.device("cpu") if parameter is None else parameter.device)

@@ -94,8 +94,8 @@ class LocomotionExperimentConfig:
     precision: str = doc("fp32", PRECISION_DOC)
     conv: str = doc(
         "direct",
-        "the denoiser's kernel-5 convolutions: direct, winograd (F(4, 5)), channels-last (oneDNN's nhwc kernels; "
-        "all equal up to float rounding) or auto (on CPUs the fastest, measured when the planner is built)",
+        "the denoiser's kernel-5 convolutions: direct, winograd (F(4, 5), equal up to float32 rounding) or auto "
+        "(winograd on CPUs)",
     )
     compile: bool = doc(
         False,

@@ -11,12 +11,7 @@ import torch
 
 from rediffuser.data.normalizers import Normalizer
 from rediffuser.diffusion.gaussian import GaussianDiffusion, Guide, Sampler, SampleResult, apply_conditions
-from rediffuser.diffusion.networks import (
-    CPU_CONV_ALGORITHMS,
-    choose_conv_algorithm,
-    resolve_conv_algorithm,
-    set_conv_algorithm,
-)
+from rediffuser.diffusion.networks import choose_conv_algorithm, resolve_conv_algorithm, set_conv_algorithm
 from rediffuser.errors import ConfigError
 from rediffuser.hardware import autocast, resolve_precision
 from rediffuser.planning.base import Plan
@@ -38,8 +33,8 @@ class DiffuserPlanner:
         guide: value guidance settings (locomotion).
         precision: ``fp32`` or ``bf16`` (autocast while sampling; results are fp32); ``auto`` is fp32 here, where no
             task's bf16 check is known (:func:`rediffuser.evaluation.loading.build_planner` resolves it per task).
-        conv: the denoiser's convolution algorithm, ``direct``, ``winograd``, ``channels-last`` or ``auto``: on
-            CPUs the fastest for one denoiser call of ``n_candidates`` rows at this precision, measured here once
+        conv: the denoiser's convolution algorithm, ``direct``, ``winograd`` or ``auto``: on CPUs the faster of the
+            two for one denoiser call of ``n_candidates`` rows, measured here once
             (:func:`~rediffuser.diffusion.networks.choose_conv_algorithm`; the times in ``conv_measured_ms``);
             the resolved one is recorded.
         elite: the first planned action is the mean first action of the ``elite`` best candidates by value
@@ -81,26 +76,22 @@ class DiffuserPlanner:
             self.conv = self._measure_conv()
 
     def _measure_conv(self) -> str:
-        """``auto`` on a CPU: time one denoiser call of ``n_candidates`` rows at the top diffusion step (a fixed
-        input) with direct, Winograd and channels-last convolutions (under bf16 autocast, where Winograd never runs:
-        direct and channels-last). Measured once per process for a shape and precision (:data:`_CONV_CHOICES`), so
-        that planners of one model, and runs compared within one process, plan with the same numerics."""
+        """``auto`` on a CPU: Winograd never runs under bf16 autocast, so ``direct`` there; otherwise time one
+        denoiser call of ``n_candidates`` rows at the top diffusion step both ways (a fixed input). Measured once per
+        process for a shape (:data:`_CONV_CHOICES`), so that planners of one model, and runs compared within one
+        process, plan with the same numerics."""
+        if self.precision == "bf16":
+            return "direct"
         diffusion = self.diffusion
         rows = self.n_candidates
         shapes = tuple(tuple(p.shape) for p in diffusion.model.parameters())
-        key = (type(diffusion.model).__name__, shapes, rows, self.horizon, str(self.device), self.precision)
+        key = (type(diffusion.model).__name__, shapes, rows, self.horizon, str(self.device))
         if key not in _CONV_CHOICES:
             generator = torch.Generator(self.device).manual_seed(0)
             x = torch.randn(rows, self.horizon, diffusion.transition_dim, generator=generator, device=self.device)
             t = torch.full((rows,), diffusion.n_timesteps - 1, dtype=torch.long, device=self.device)
             conditions = {0: x[:, 0, diffusion.action_dim :]}
-            algorithms = ("direct", "channels-last") if self.precision == "bf16" else (*CPU_CONV_ALGORITHMS,)
-
-            def call() -> object:
-                with autocast(self.precision, self.device):
-                    return diffusion.network(x, t, conditions)
-
-            _CONV_CHOICES[key] = choose_conv_algorithm(diffusion.model, call, algorithms=algorithms)
+            _CONV_CHOICES[key] = choose_conv_algorithm(diffusion.model, lambda: diffusion.network(x, t, conditions))
         chosen, self.conv_measured_ms = _CONV_CHOICES[key]
         return chosen
 

@@ -65,10 +65,9 @@ class PlannerOptions:
         precision: ``fp32``, ``bf16`` (autocast) or ``auto`` (:func:`rediffuser.hardware.resolve_precision`).
         compile: ``torch.compile`` the denoiser (and the value network) before planning.
         conv: the denoiser's kernel-5 convolutions, ``direct`` (PyTorch's), ``winograd`` (F(4, 5), fewer
-            multiplications; :func:`rediffuser.diffusion.networks.winograd_conv1d`; equal up to float32 rounding),
-            ``channels-last`` (:func:`rediffuser.diffusion.networks.channels_last_conv1d`) or ``auto`` (on CPUs
-            the fastest, measured on the model at the run's precision when the planner is built; direct on GPUs);
-            ``direct`` by default, the numerics every committed result ran with.
+            multiplications; :func:`rediffuser.diffusion.networks.winograd_conv1d`; equal up to float32 rounding)
+            or ``auto`` (on CPUs the faster of the two, measured on the model when the planner is built; direct on
+            GPUs); ``direct`` by default, the numerics every committed result ran with.
         elite: the Diffuser planner executes the mean first action of the ``elite`` best candidates by value
             (:func:`rediffuser.planning.diffuser.elite_mean_action`; beyond the paper); 1: the best one's.
     """
