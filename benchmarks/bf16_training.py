@@ -51,6 +51,17 @@ def train(
     }
 
 
+def median_interval_rate(run: dict) -> float:
+    """Steps per second of the median logging interval. The Trainer logs ``steps_per_s`` since the run began, so
+    each point's elapsed time is ``step / steps_per_s`` and an interval's rate is its steps over its seconds: the
+    median interval leaves out the first one, which holds a compiled run's compilation."""
+    elapsed = [step / rate for step, rate in zip(run["steps"], run["steps_per_s"], strict=True)]
+    rates = [
+        (run["steps"][i] - run["steps"][i - 1]) / (elapsed[i] - elapsed[i - 1]) for i in range(1, len(elapsed))
+    ] or [run["steps_per_s"][0]]
+    return sorted(rates)[len(rates) // 2]
+
+
 def compare(fp32: dict, bf16: dict, tolerance: float) -> dict:
     """Relative differences of bf16's logged losses from fp32's (same steps)."""
     if fp32["steps"] != bf16["steps"]:
@@ -67,8 +78,7 @@ def compare(fp32: dict, bf16: dict, tolerance: float) -> dict:
     fp32_half = mean([fp32["loss"][i] for i in second_half])
     bf16_half = mean([bf16["loss"][i] for i in second_half])
     half_relative = abs(bf16_half - fp32_half) / fp32_half
-    # steps_per_s is logged over each interval; the median interval is robust to the first, slower one
-    rate = {k: sorted(run["steps_per_s"])[len(run["steps_per_s"]) // 2] for k, run in (("fp32", fp32), ("bf16", bf16))}
+    rate = {k: median_interval_rate(run) for k, run in (("fp32", fp32), ("bf16", bf16))}
     return {
         "second_half_mean_loss": {"fp32": fp32_half, "bf16": bf16_half, "relative_difference": half_relative},
         "max_relative_difference_after_first_tenth": max(late),
