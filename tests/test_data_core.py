@@ -178,6 +178,23 @@ def test_max_start_keeps_only_windows_that_start_near_a_demonstrations_start():
         WindowDataset(data, horizon=8, kind="ends", max_start=-1)
 
 
+def test_min_episode_length_drops_the_windows_of_short_episodes_and_keeps_the_normalizer():
+    data = locomotion_like()  # episodes of 20-40 steps
+    every = WindowDataset(data, horizon=4, kind="padded", with_values=True)
+    lengths = np.diff(every.bounds, axis=1)[:, 0]
+    threshold = int(np.median(lengths))
+    kept = WindowDataset(data, horizon=4, kind="padded", with_values=True, min_episode_length=threshold)
+    long_starts = np.concatenate([np.arange(s, e - 1) for s, e in every.bounds if e - s >= threshold])
+    np.testing.assert_array_equal(kept.starts, long_starts)  # every window of a long episode, none of a short one
+    assert 0 < len(kept) < len(every)
+    assert kept.normalizer.to_dict() == every.normalizer.to_dict()  # fitted on every step: one normalizer for both
+    np.testing.assert_array_equal(kept.values, every.values[np.isin(every.starts, kept.starts)])
+    with pytest.raises(DatasetError, match=r"lower data\.min_episode_length"):
+        WindowDataset(data, horizon=4, kind="padded", min_episode_length=int(lengths.max()) + 1)
+    with pytest.raises(ConfigError, match="min_episode_length must be at least 1"):
+        WindowDataset(data, horizon=4, min_episode_length=0)
+
+
 def test_first_windows_condition_on_the_first_state_only():
     data = straight_paths(n_paths=5, length=20)
     windows = WindowDataset(data, horizon=8, kind="first", normalizer="limits")

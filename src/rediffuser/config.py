@@ -82,6 +82,10 @@ class DataConfig:
         "windows start at most this many rows into an episode (None: at every start; the KUKA quick preset: plans "
         "start at home, as at test time)",
     )
+    min_episode_length: int = doc(
+        1,
+        "episodes (pieces) shorter than this give no windows; the normalizer still sees every step (1: all episodes)",
+    )
     maze2d_resegment: bool = doc(False, "Maze2D: end a path where the agent leaves the goal (ignore timeouts)")
     termination_penalty: float = doc(-100.0, "added to the last reward of terminated episodes (value targets)")
     discount: float = doc(0.997, "discount of the value targets")

@@ -14,6 +14,9 @@ Four kinds (the first three as the reference Diffuser uses them):
   every plan is at test time.
 * ``max_start`` (any kind): windows start only within the first ``max_start + 1`` rows of an episode (the KUKA
   quick preset: every plan at test time starts at home, where a demonstration starts).
+* ``min_episode_length`` (any kind): episodes (pieces) shorter than this give no windows; the normalizer is still
+  fitted on every real step, so that models trained with and without it share one normalizer (a Diffuser trained
+  without the short, falling episodes of a replay dataset plans with the value model of all windows).
 * value targets (for either kind, ``with_values=True``): the discounted return from the window's first step to
   the end of its episode, ``V_t = sum_k gamma^k r_{t+k}``, with ``termination_penalty`` added to the last reward of
   episodes that end by termination (not by time-out).
@@ -77,6 +80,7 @@ class WindowDataset:
         normalizer: ``"gaussian"`` or ``"limits"``, fitted on the real steps of complete episodes only.
         max_path_length: episodes longer than this are cut into consecutive pieces.
         max_start: windows start at rows ``0 .. max_start`` of an episode (piece) only; None: at every start.
+        min_episode_length: episodes (pieces) shorter than this give no windows (1: every episode).
         timeouts: optional replacement for the stored timeouts (e.g. Maze2D's leave-goal re-segmentation).
         with_values: also compute value targets (discount, termination_penalty).
     """
@@ -89,6 +93,7 @@ class WindowDataset:
         normalizer: str = "gaussian",
         max_path_length: int = 1000,
         max_start: int | None = None,
+        min_episode_length: int = 1,
         timeouts: np.ndarray | None = None,
         with_values: bool = False,
         discount: float = 0.997,
@@ -102,8 +107,11 @@ class WindowDataset:
         self.kind = kind
         if max_start is not None and max_start < 0:
             raise ConfigError(f"max_start must be at least 0 (or None for every start), got {max_start}")
+        if min_episode_length < 1:
+            raise ConfigError(f"min_episode_length must be at least 1, got {min_episode_length}")
         self.max_path_length = max_path_length
         self.max_start = max_start
+        self.min_episode_length = min_episode_length
         self.action_dim = data.action_dim
         self.observation_dim = data.observation_dim
         stored_timeouts = data.timeouts if timeouts is None else np.asarray(timeouts, dtype=bool)
@@ -117,6 +125,11 @@ class WindowDataset:
         self.starts, self.ends = self._window_starts(bounds)
         if self.starts.size == 0:
             longest = int((bounds[:, 1] - bounds[:, 0]).max())
+            if longest < min_episode_length:
+                raise DatasetError(
+                    f"no episode has min_episode_length {min_episode_length} steps (longest has {longest}); "
+                    "lower data.min_episode_length"
+                )
             raise DatasetError(
                 f"no episode is long enough for horizon {horizon} (longest has {longest} steps); "
                 "use a shorter horizon or padded windows"
@@ -131,6 +144,8 @@ class WindowDataset:
     def _window_starts(self, bounds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         starts, ends = [], []
         for start, end in bounds:
+            if end - start < self.min_episode_length:
+                continue
             if self.kind == "padded":  # the reference: starts below min(L - 1, max_path_length - H)
                 count = min(end - start - 1, self.max_path_length - self.horizon)
             else:  # every window that lies inside the path

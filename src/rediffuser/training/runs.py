@@ -43,6 +43,7 @@ def build_windows(
         normalizer=config.data.normalizer,
         max_path_length=config.data.max_path_length,
         max_start=config.data.max_start,
+        min_episode_length=config.data.min_episode_length,
         timeouts=timeouts,
         with_values=with_values,
         discount=config.data.discount,
