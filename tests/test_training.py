@@ -476,6 +476,9 @@ def test_a_run_made_before_a_field_existed_matches_only_that_fields_former_behav
     # how the steps are computed may change on resume (a bf16 run going on where bf16 is emulated)
     assert same_run_setting(stored, {**current, "train": {"learning_rate": 2e-4, "compile": True, "bf16": True}})
     assert not same_run_setting(stored, {**current, "train": {"learning_rate": 1e-4}})
+    every_episode = {**current, "data": {"min_episode_length": 1}}  # the windows of every episode, as before
+    assert same_run_setting({**stored, "data": {}}, every_episode)
+    assert not same_run_setting({**stored, "data": {}}, {**current, "data": {"min_episode_length": 32}})
 
 
 def test_warm_start_begins_from_the_sources_ema_and_refuses_other_models(tmp_path):

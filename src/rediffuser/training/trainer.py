@@ -616,7 +616,7 @@ class Trainer:
 # CPU without bf16 goes on in fp32; every switch is kept in the meta's ``precision_history``).
 _RESUMABLE_CHANGES = ("steps", "save_every", "log_every", "bf16", "compile")
 # Fields added after runs were made, with the value that means what those runs did (besides False / None / 0).
-_ADDED_FIELDS = {"loss": "l2", "observation_weight": 1.0}
+_ADDED_FIELDS = {"loss": "l2", "observation_weight": 1.0, "min_episode_length": 1}
 
 
 def same_run_setting(stored: Any, current: Any) -> bool:
