@@ -12,6 +12,8 @@ from rediffuser.errors import CheckpointError, ConfigError
 from rediffuser.evaluation.loading import build_planner
 from rediffuser.evaluation.maze2d import evaluate_maze2d
 from rediffuser.planning import ReDiffuserPlanner, load_rediffuser_planner
+from rediffuser.planning.options import PlannerOptions
+from rediffuser.planning.rediffuser import expected_first_actions
 from rediffuser.planning.selection import (
     GuidanceSelection,
     ReferenceSelection,
@@ -116,6 +118,60 @@ def test_sample_categorical_inverts_the_cdf_and_rules_have_names():
     ]
     with pytest.raises(ConfigError, match="unknown selection rule 'best'"):
         make_selection("best", 1.0)
+
+
+def test_every_rule_states_the_probabilities_it_selects_with():
+    one_hot = np.zeros_like(U)
+    one_hot[0, 1, 2] = one_hot[1, 0, 0] = 1.0  # the reference rule's picks (above)
+    np.testing.assert_array_equal(ReferenceSelection(beta=20.0).probabilities(U), one_hot)
+    argmax = np.zeros_like(U)
+    argmax[0, 0, 1] = argmax[1, 2, 1] = 1.0
+    np.testing.assert_array_equal(GuidanceSelection(beta=20.0, sample=False).probabilities(U), argmax)
+    g = np.exp(-10.0 * U.reshape(2, -1))
+    np.testing.assert_allclose(
+        GuidanceSelection(beta=10.0).probabilities(U), (g / g.sum(-1, keepdims=True)).reshape(U.shape)
+    )
+    within = np.exp(-10.0 * U[0, 1])
+    softmax = ReferenceSelection(beta=10.0, softmax=True).probabilities(U)
+    np.testing.assert_allclose(softmax[0, 1], within / within.sum())
+    assert softmax[0, [0, 2]].sum() == 0.0  # only the horizon with the lowest mean u can be chosen
+    unscored = np.array([[[0.1, np.inf, 0.3, np.inf]]])  # candidates outside the top k: never chosen
+    for beta in (0.0, 2.0):
+        weights = np.exp(-beta * np.array([0.1, 0.3]))
+        np.testing.assert_allclose(
+            GuidanceSelection(beta).probabilities(unscored)[0, 0], [weights[0], 0, weights[1], 0] / weights.sum()
+        )
+
+
+def test_expected_first_actions_average_under_the_probabilities():
+    candidates = [np.arange(2 * 3 * 4 * 3, dtype=np.float32).reshape(2, 3, 4, 3), np.ones((2, 3, 2, 3), np.float32)]
+    probabilities = np.zeros((2, 2, 3))
+    probabilities[0, 0] = [0.5, 0.25, 0.25]
+    probabilities[1, 1, 2] = 1.0
+    actions = expected_first_actions(candidates, probabilities, action_dim=2)
+    first = candidates[0][0, :, 0, :2]
+    np.testing.assert_allclose(actions[0], 0.5 * first[0] + 0.25 * first[1] + 0.25 * first[2])
+    np.testing.assert_array_equal(actions[1], [1.0, 1.0])  # one candidate for sure: its own first action
+    assert actions.shape == (2, 2) and actions.dtype == np.float32
+
+
+@pytest.mark.parametrize(
+    "options,message",
+    [
+        ({"selection": "reference"}, "--selection reference picks one candidate for sure"),
+        ({"selection": "guidance-argmax"}, "--selection guidance-argmax picks one candidate for sure"),
+        ({"beta": 0.0}, "beta 0 is the plain Diffuser"),
+    ],
+)
+def test_an_expected_action_that_would_change_nothing_is_refused(models, options, message):
+    with pytest.raises(ConfigError, match=message):
+        PlannerOptions(expected_action=True, **options)
+    _, diffuser, confidence, _ = models
+    with pytest.raises(ConfigError, match="picks one candidate for sure"):  # Maze2D's rule is the reference argmin
+        ReDiffuserPlanner(diffuser, confidence, expected_action=True)
+    run = models[0]
+    with pytest.raises(ConfigError, match="which the diffuser planner does not make"):
+        build_planner("diffuser", run, "maze2d-umaze-v1", torch.device("cpu"), PlannerOptions(expected_action=True))
 
 
 # ----------------------------------------------------------------------------------------- the planner

@@ -419,6 +419,31 @@ def test_published_planning_settings_follow_the_dataset():
     assert unguided.top_k is None and unguided.beta is None  # no value model: nothing to rank by
 
 
+def test_the_expected_action_averages_the_top_k_under_the_confidence(hopper_runs, tmp_path):
+    guided, confidence, value_dir, data = _guided_with_confidence(hopper_runs, tmp_path)
+    options = PlannerOptions(value=value_dir, samples_per_horizon=8, top_k=3, beta=0.5)
+    drawn = ReDiffuserPlanner(guided, confidence, options)
+    expected = ReDiffuserPlanner(guided, confidence, options.with_(expected_action=True))
+    assert expected.describe()["expected_action"] and "expected_action" not in drawn.describe()
+    proposals = drawn.propose(data.observations[:4], None, torch.Generator().manual_seed(0))
+    one = drawn.choose(proposals, torch.Generator().manual_seed(1))
+    other = expected.choose(proposals, torch.Generator().manual_seed(1))
+    action_dim = guided.diffusion.action_dim
+    for episode, (a, b) in enumerate(zip(one, other, strict=True)):
+        top = np.argsort(-proposals.values[0][episode], kind="stable")[:3]
+        weights = np.exp(-0.5 * proposals.distances[episode, 0, top])
+        first = proposals.candidates[0][episode, top, 0, :action_dim]
+        np.testing.assert_allclose(b.actions[0], weights @ first / weights.sum(), rtol=1e-5, atol=1e-6)
+        assert a.chosen == b.chosen and a.confidence == b.confidence  # the same draw, its states and confidence
+        np.testing.assert_array_equal(a.actions[1:], b.actions[1:])
+        np.testing.assert_array_equal(a.observations, b.observations)
+        assert b.info["expected_action"] and not a.info["expected_action"]
+        assert not np.allclose(a.actions[0], b.actions[0])
+    familiar = expected.choose(proposals, torch.Generator().manual_seed(1), beta=1e9)
+    for episode, plan in enumerate(familiar):  # a large scaling: the most familiar candidate's own action
+        np.testing.assert_allclose(plan.actions[0], proposals.candidates[0][episode, plan.chosen, 0, :action_dim])
+
+
 def test_value_embedded_selection_between_uniform_and_most_familiar(hopper_runs, tmp_path):
     guided, confidence, value_dir, data = _guided_with_confidence(hopper_runs, tmp_path)
     options = PlannerOptions(value=value_dir, samples_per_horizon=8, top_k=3, beta=1.0)

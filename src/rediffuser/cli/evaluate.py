@@ -100,6 +100,14 @@ def evaluate(
             "(1: the best one's, the paper's).",
         ),
     ] = 1,
+    expected_action: Annotated[
+        bool,
+        typer.Option(
+            "--expected-action",
+            help="Planner rediffuser: execute the first action averaged under the selection's probabilities (with "
+            "--value: the top k weighted by exp(-scaling d)) instead of the drawn candidate's (beyond the paper).",
+        ),
+    ] = False,
     precision: PrecisionOption = "fp32",
     compile_: CompileOption = False,
     conv: ConvOption = "auto",
@@ -154,6 +162,7 @@ def evaluate(
         compile=compile_,
         conv=conv,
         elite=elite,
+        expected_action=expected_action,
     )
     execution = Execution(execute_actions, gate_confidence)
     task = task_of_env(env)

@@ -71,6 +71,11 @@ def build_planner(
             f"--elite applies to the diffuser planner: the {planner} planner executes one candidate's action; "
             "drop --elite or use --planner diffuser"
         )
+    if planner != "rediffuser" and options.expected_action:
+        raise ConfigError(
+            f"--expected-action averages over the confidence's choice, which the {planner} planner does not make; "
+            "use --planner rediffuser, or --elite K with --planner diffuser"
+        )
     task = task_of_env(env_name)
     if planner == "bc":
         from rediffuser.baselines.bc import load_bc_policy

@@ -12,7 +12,7 @@ from rediffuser.diffusion.networks import CONV_ALGORITHMS
 from rediffuser.errors import ConfigError
 from rediffuser.hardware import check_precision
 from rediffuser.planning.diffuser import check_elite
-from rediffuser.planning.selection import SELECTIONS, check_beta
+from rediffuser.planning.selection import SELECTIONS, check_beta, check_expected_action
 from rediffuser.tasks import Task
 
 
@@ -70,6 +70,9 @@ class PlannerOptions:
             GPUs); ``direct`` by default, the numerics every committed result ran with.
         elite: the Diffuser planner executes the mean first action of the ``elite`` best candidates by value
             (:func:`rediffuser.planning.diffuser.elite_mean_action`; beyond the paper); 1: the best one's.
+        expected_action: the ``rediffuser`` planner executes the first action averaged under its selection rule's
+            probabilities (value-embedded planning: the top k weighted by Eq. 11's ``exp(-scaling d)``) instead of
+            the drawn candidate's (beyond the paper; needs a sampling rule and beta > 0).
     """
 
     sampler: str = "ddpm"
@@ -88,6 +91,7 @@ class PlannerOptions:
     compile: bool = False
     conv: str = "direct"
     elite: int = 1
+    expected_action: bool = False
 
     def __post_init__(self) -> None:  # checked before any checkpoint is read
         if self.sampler not in SAMPLERS:
@@ -104,6 +108,8 @@ class PlannerOptions:
             raise ConfigError(f"unknown selection rule '{self.selection}'; choose one of {', '.join(SELECTIONS)}")
         if self.selection is not None:
             check_beta(self.beta, self.selection)
+        if self.expected_action:
+            check_expected_action(self.selection, self.beta)
         if self.p is not None and not (math.isfinite(self.p) and 0.0 <= self.p <= 1.0):
             raise ConfigError(f"--p (the horizon discount power) must be in [0, 1], got {self.p}")
         if self.samples_per_horizon is not None and self.samples_per_horizon < 1:

@@ -36,7 +36,7 @@ from rediffuser.hardware import autocast
 from rediffuser.planning.base import Plan
 from rediffuser.planning.diffuser import DiffuserPlanner
 from rediffuser.planning.options import PlannerOptions
-from rediffuser.planning.selection import confidence_discount, make_selection
+from rediffuser.planning.selection import check_expected_action, confidence_discount, make_selection
 from rediffuser.tasks import get_task
 
 
@@ -75,7 +75,9 @@ class ReDiffuserPlanner:
             rule and ``top_k`` (see :class:`PlannerOptions`); keyword ``overrides`` replace single fields.
 
     Every :class:`Plan` holds the chosen horizon ``h`` (``plan.horizon``), its ``h`` planned states and actions
-    (unpadded), the ``K`` candidates of that horizon ``[K, h, A + O]`` with their confidences
+    (unpadded; with ``options.expected_action`` the first action is the average of every candidate's first action
+    under the rule's probabilities, :func:`expected_first_actions`, while the states, the confidence and the draw
+    stay the chosen candidate's), the ``K`` candidates of that horizon ``[K, h, A + O]`` with their confidences
     (``candidate_confidences``; ``-inf`` for a candidate outside the ``top_k``, which is never scored) and values,
     the chosen one's confidence ``c = -d`` (Eq. 7, not discounted), and in ``info`` the horizons tried,
     ``alpha(h)``, the mean (over the scored candidates) and minimum ``u`` per horizon and every candidate's
@@ -146,6 +148,9 @@ class ReDiffuserPlanner:
         self.samples_per_horizon = samples_per_horizon
         self.top_k = options.top_k
         self.rule = make_selection(selection, self.beta)
+        self.expected_action = options.expected_action
+        if self.expected_action:
+            check_expected_action(selection, self.beta)
         self.alpha = confidence_discount(np.asarray(self.horizons), horizon, self.p)
         self._sampler = DiffuserPlanner(
             diffuser.diffusion,
@@ -170,6 +175,7 @@ class ReDiffuserPlanner:
             "samples_per_horizon": self.samples_per_horizon,
             "top_k": self.top_k,
             "selection": self.rule.describe(),
+            **({"expected_action": True} if self.expected_action else {}),
             "sampler": self.diffuser.sampler,
             "steps": self.diffuser.steps or self.diffuser.diffusion.n_timesteps,
             "diffuser": self.diffuser.describe(),
@@ -261,13 +267,16 @@ class ReDiffuserPlanner:
             self.rule if beta == self.beta and selection is None else make_selection(selection or self.rule.name, beta)
         )
         alpha = confidence_discount(np.asarray(self.horizons), self.horizon, p)
+        action_dim = self.diffuser.diffusion.action_dim
         distance = proposals.distances  # [N, n horizons, K]
         u = distance / alpha[None, :, None]
         if self.top_k is not None:
             u = np.where(top_k_mask(proposals.values, self.top_k), u, np.inf)
         choice = rule.select(u, generator)
+        executed = None
+        if self.expected_action:
+            executed = expected_first_actions(proposals.candidates, rule.probabilities(u), action_dim)
         seconds = proposals.seconds + (time.perf_counter() - began) / len(distance)
-        action_dim = self.diffuser.diffusion.action_dim
         plans = []
         for episode in range(len(distance)):
             h_index = int(choice.horizon_index[episode])
@@ -275,10 +284,14 @@ class ReDiffuserPlanner:
             group = proposals.candidates[h_index][episode]
             best = group[chosen]
             group_values = proposals.values[h_index]
+            actions = best[:, :action_dim]
+            if executed is not None:
+                actions = actions.copy()
+                actions[0] = executed[episode]
             plans.append(
                 Plan(
                     observations=best[:, action_dim:],
-                    actions=best[:, :action_dim],
+                    actions=actions,
                     horizon=self.horizons[h_index],
                     candidates=group,
                     chosen=chosen,
@@ -293,6 +306,7 @@ class ReDiffuserPlanner:
                         "min_u": u[episode].min(axis=-1).tolist(),
                         "confidences": (-distance[episode]).tolist(),
                         "selection": rule.name,
+                        "expected_action": executed is not None,
                         "scoring_seconds": proposals.scoring_seconds,
                     },
                 )
@@ -324,6 +338,14 @@ class ReDiffuserPlanner:
                 selection="diffuser (beta = 0)",
             )
         return plans
+
+
+def expected_first_actions(candidates: list[np.ndarray], probabilities: np.ndarray, action_dim: int) -> np.ndarray:
+    """``[N, A]``: the first action of the candidates ``[N, K, h, A + O]`` of every horizon averaged under the
+    selection probabilities ``[N, n horizons, K]`` (the expectation of the action Eq. 5's draw would execute; with
+    value-embedded planning the mean of the top k weighted by Eq. 11's ``exp(-scaling d)``)."""
+    first = np.stack([group[:, :, 0, :action_dim] for group in candidates], axis=1)  # [N, n horizons, K, A]
+    return np.einsum("nhk,nhka->na", probabilities, first.astype(np.float64)).astype(first.dtype)
 
 
 def finite_mean(u: np.ndarray) -> np.ndarray:

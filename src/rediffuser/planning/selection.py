@@ -19,6 +19,9 @@ Rules (:func:`make_selection`):
   Euclidean-norm distance; its KUKA planner uses ``beta = 20``).
 * ``guidance`` -- Eq. 5 literally: one candidate of any horizon sampled with probability proportional to ``g``.
 * ``guidance-argmax`` -- the candidate of any horizon with the highest ``g`` (lowest ``u``).
+
+Every rule also states the probability with which it picks each candidate (``probabilities``): the planner's
+``expected_action`` option executes the first action averaged under them instead of one drawn candidate's.
 """
 
 from __future__ import annotations
@@ -57,6 +60,21 @@ def check_beta(beta: float | None, selection: str, option: str = "--beta") -> No
         )
 
 
+def check_expected_action(selection: str | None, beta: float | None) -> None:
+    """Refuse the expected action where it would equal the chosen candidate's (an argmin rule) or where the
+    planner is the plain Diffuser (beta 0); ``None`` settings are the task's and are checked by the planner."""
+    if selection in ARGMIN_SELECTIONS:
+        raise ConfigError(
+            f"--expected-action averages over the selection rule's probabilities, but --selection {selection} "
+            "picks one candidate for sure; choose --selection guidance or reference-softmax"
+        )
+    if beta == 0:
+        raise ConfigError(
+            "--expected-action averages over the confidence's probabilities, but beta 0 is the plain Diffuser; "
+            "give beta > 0 or use --planner diffuser --elite K"
+        )
+
+
 def confidence_discount(h: int | np.ndarray, longest: int, p: float) -> np.ndarray:
     """``alpha(h) = (h / h_N) ^ p`` (Eq. 9): 1 at the longest horizon, smaller for shorter ones when ``p > 0``."""
     return np.power(np.asarray(h, dtype=np.float64) / longest, p)
@@ -75,6 +93,22 @@ def guidance(c: np.ndarray, h: int | np.ndarray, longest: int, beta: float, p: f
 def uniforms(generator: torch.Generator, shape: tuple[int, ...]) -> np.ndarray:
     """Uniform draws in [0, 1) from ``generator`` (on its own device), as float64 numpy."""
     return randomness.uniform(shape, generator).cpu().numpy()
+
+
+def softmax_probabilities(logits: np.ndarray) -> np.ndarray:
+    """``softmax(logits)`` along the last axis; a ``-inf`` logit (an unscored candidate) gets probability 0."""
+    weights = np.exp(logits - logits.max(axis=-1, keepdims=True))
+    return weights / weights.sum(axis=-1, keepdims=True)
+
+
+def guidance_logits(u: np.ndarray, beta: float) -> np.ndarray:
+    """``log g = -beta u`` (Eq. 9), ``-inf`` where ``u`` is ``inf`` (a candidate outside the top k), also at beta 0."""
+    return np.where(np.isfinite(u), -beta * np.where(np.isfinite(u), u, 0.0), -np.inf)
+
+
+def one_hot(index: np.ndarray, size: int) -> np.ndarray:
+    """``[..., size]`` float rows with a 1 at ``index`` ``[...]``."""
+    return (np.arange(size) == np.asarray(index)[..., None]).astype(np.float64)
 
 
 def sample_categorical(logits: np.ndarray, draws: np.ndarray) -> np.ndarray:
@@ -101,6 +135,10 @@ class SelectionRule(Protocol):
 
     def select(self, u: np.ndarray, generator: torch.Generator) -> Selection:
         """The choice for every episode; may draw from ``generator``."""
+        ...
+
+    def probabilities(self, u: np.ndarray) -> np.ndarray:
+        """``[N, n horizons, K]``: the probability that :meth:`select` picks each candidate (rows sum to 1)."""
         ...
 
     def describe(self) -> dict[str, Any]:
@@ -136,6 +174,14 @@ class ReferenceSelection:
         horizon = u.mean(axis=-1).argmin(axis=-1)
         return Selection(horizon, within[episodes, horizon])
 
+    def probabilities(self, u: np.ndarray) -> np.ndarray:
+        horizon = one_hot(u.mean(axis=-1).argmin(axis=-1), u.shape[1])  # [N, n horizons]
+        if self.softmax:
+            within = softmax_probabilities(guidance_logits(u, self.beta))
+        else:
+            within = one_hot(u.argmin(axis=-1), u.shape[2])
+        return horizon[..., None] * within
+
     def describe(self) -> dict[str, Any]:
         return {"rule": self.name, "beta": self.beta}
 
@@ -163,6 +209,14 @@ class GuidanceSelection:
         else:
             index = flat.argmin(axis=-1)
         return Selection(index // u.shape[2], index % u.shape[2])
+
+    def probabilities(self, u: np.ndarray) -> np.ndarray:
+        flat = u.reshape(u.shape[0], -1)
+        if self.sample:
+            chosen = softmax_probabilities(guidance_logits(flat, self.beta))
+        else:
+            chosen = one_hot(flat.argmin(axis=-1), flat.shape[1])
+        return chosen.reshape(u.shape)
 
     def describe(self) -> dict[str, Any]:
         return {"rule": self.name, "beta": self.beta}
