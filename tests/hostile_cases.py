@@ -490,6 +490,11 @@ def _locomotion_experiment_zero_jobs(ws, fx):
             "--runs", str(ws / "runs")]  # fmt: skip
 
 
+def _locomotion_experiment_expected_action_at_scaling_zero(ws, fx):
+    return ["experiment", "locomotion", "--preset", "tiny", "--expected-action", "--scaling", "0", "--out",
+            str(ws / "x"), "--runs", str(ws / "runs")]  # fmt: skip
+
+
 def _locomotion_experiment_more_jobs_than_cores(ws, fx):
     return ["experiment", "locomotion", "--preset", "tiny", "--jobs", "4096", "--out", str(ws / "x"),
             "--runs", str(ws / "runs")]  # fmt: skip
@@ -661,6 +666,7 @@ CASES: dict[str, Builder] = {
         _locomotion_experiment_into_another_confidence_presets_folder,
         _eval_seed_files_in_a_user_folder,
         _locomotion_experiment_zero_jobs,
+        _locomotion_experiment_expected_action_at_scaling_zero,
         _locomotion_experiment_more_jobs_than_cores,
         _warm_start_from_nothing,
         _quickstart_maze_without_shipped_models,

@@ -433,3 +433,26 @@ def test_elite_changes_only_the_diffuser_half_in_its_own_folder(tmp_path, monkey
     assert "the Diffuser executing the mean first action of its 2 best" in (tmp_path / "mean" / "tables.md").read_text()
     with pytest.raises(ConfigError, match="elite"):  # another experiment: a folder of elite 1 is refused
         run_experiment("tiny", tmp_path / "best", runs, "cpu", dataclasses.replace(elite, seeds=(0,)), progress=False)
+
+
+def test_expected_action_changes_only_the_rediffuser_half_in_its_own_folder(tmp_path, monkeypatch):
+    monkeypatch.setenv("REDIFFUSER_DATA", str(tmp_path / "data"))
+    runs, tiny = tmp_path / "runs", dataclasses.replace(experiment_preset("tiny"), seeds=(0,))
+    expected = with_changes(tiny, {"expected_action": True})
+    assert output_suffix("tiny", expected) == "-expected-action"
+    with pytest.raises(ConfigError, match="beta 0 is the plain Diffuser"):
+        run_experiment("tiny", tmp_path / "bad", runs, "cpu", with_changes(expected, {"scaling": 0.0}), progress=False)
+    assert not (tmp_path / "bad").exists() and not runs.exists()  # refused before any model is trained
+    run_experiment("tiny", tmp_path / "drawn", runs, "cpu", tiny, progress=False, bc_dir=None)
+    run_experiment("tiny", tmp_path / "expected", runs, "cpu", expected, progress=False, bc_dir=None)
+    drawn, mean = (
+        json.loads((tmp_path / f / "hopper-medium-v2" / "seed0.json").read_text()) for f in ("drawn", "expected")
+    )
+    assert "expected_action" not in drawn["settings"]["rediffuser"]  # the stored seeds keep their key
+    assert mean["settings"]["rediffuser"]["expected_action"] is True
+    for key in ("raw_returns", "lengths", "executed_confidences"):  # the Diffuser plans and executes as before
+        assert mean["variants"]["diffuser"][key] == drawn["variants"]["diffuser"][key]
+    assert mean["variants"]["rediffuser"]["raw_returns"] != drawn["variants"]["rediffuser"]["raw_returns"]
+    assert "ReDiffuser executing its expected first action" in (tmp_path / "expected" / "tables.md").read_text()
+    with pytest.raises(ConfigError, match="expected_action"):  # another experiment: a drawn-action folder refuses it
+        run_experiment("tiny", tmp_path / "drawn", runs, "cpu", expected, progress=False)

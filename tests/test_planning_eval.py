@@ -175,6 +175,8 @@ def test_eval_cli_writes_json_table_and_plot(umaze_run, tmp_path, capsys):
         (["--candidates", "4", "--elite", "2"], "--elite averages the best candidates by value"),
         (["--elite", "2"], "--elite must be in [1, --candidates = 1], got 2"),
         (["--planner", "rediffuser", "--candidates", "4", "--value", "v", "--elite", "2"], "--elite applies to the"),
+        (["--expected-action"], "which the diffuser planner does not make"),
+        (["--planner", "rediffuser", "--expected-action", "--beta", "0"], "beta 0 is the plain Diffuser"),
     ],
 )
 def test_eval_bad_input_is_one_line_and_exit_2(umaze_run, tmp_path, capsys, extra, message):

@@ -97,7 +97,8 @@ def locomotion(
         typer.Option(
             "--out",
             help="Results folder. Default: results/locomotion/experiment-<preset>, plus -dataset-states, "
-            "-<confidence preset>, -top-k-K, -scaling-S and -elite-K where those differ from the preset's.",
+            "-<confidence preset>, -top-k-K, -scaling-S, -elite-K and -expected-action where those differ from the "
+            "preset's.",
         ),
     ] = None,
     precision: PresetPrecisionOption = None,
@@ -163,6 +164,16 @@ def locomotion(
             "Default 1: the best candidate's, as the paper.",
         ),
     ] = None,
+    expected_action: Annotated[
+        bool | None,
+        typer.Option(
+            "--expected-action/--drawn-action",
+            help="The ReDiffuser half executes the first action averaged under its selection probabilities (the "
+            "top k weighted by exp(-scaling d)) instead of the drawn candidate's (beyond the paper; the Diffuser "
+            "half and the decisions unchanged); another experiment: the default --out gains -expected-action. "
+            "Default: the drawn candidate's, as the paper.",
+        ),
+    ] = None,
     jobs: Annotated[
         int,
         typer.Option(
@@ -181,6 +192,7 @@ def locomotion(
     changes |= {"guide_scale": guide_scale, "diffuser": diffuser, "value": value}
     changes |= {"conv": conv, "compile": compile_networks, "decision_states": decision_states}
     changes |= {"confidence_preset": confidence_preset, "top_k": top_k, "scaling": scaling, "elite": elite}
+    changes |= {"expected_action": expected_action}
     run_experiment_command(locomotion_experiment, "locomotion", preset, out, runs, device, progress, changes, jobs=jobs)
 
 

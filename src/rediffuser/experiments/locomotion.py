@@ -130,6 +130,12 @@ class LocomotionExperimentConfig:
         "the Diffuser half executes the mean first action of its elite best candidates by value (beyond the paper; "
         "1: the best one's, as the paper); ReDiffuser and the decisions are unchanged",
     )
+    expected_action: bool = doc(
+        False,
+        "the ReDiffuser half executes the first action averaged under its selection probabilities (the top k "
+        "weighted by exp(-scaling d)) instead of the drawn candidate's (beyond the paper); the Diffuser half and "
+        "the decisions are unchanged",
+    )
     diffuser: str | None = doc(
         None, "a trained Diffuser (run, checkpoint or shipped:NAME) instead of the preset's; one dataset only"
     )
@@ -270,6 +276,7 @@ def ensure_models(
         samples_per_horizon=config.candidates,
         top_k=config.top_k,
         beta=config.scaling,
+        expected_action=config.expected_action,
     ).resolved(task, name, confidence_planner=True)
     rediffuser = load_rediffuser_planner(diffuser, confidence_dir / CHECKPOINT_DIR, task.name, options)
     return DatasetModels(diffuser_dir, value_dir, confidence_dir / CHECKPOINT_DIR, decisions, diffuser, rediffuser)
@@ -297,7 +304,7 @@ def _decisions_suffix(preset: str, config: LocomotionExperimentConfig) -> str:
     return suffix
 
 
-IDENTITY = ("confidence_preset", "decision_states", "top_k", "scaling", "elite")
+IDENTITY = ("confidence_preset", "decision_states", "top_k", "scaling", "elite", "expected_action")
 """The config fields that make another experiment (its own folder: see :func:`output_suffix`) rather than a changed
 run of this one."""
 
@@ -305,8 +312,8 @@ run of this one."""
 def output_suffix(preset: str, config: LocomotionExperimentConfig) -> str:
     """Suffix of the default experiment folder ``results/locomotion/experiment-<preset><suffix>`` for the
     :data:`IDENTITY` fields that differ from the preset's: ``-<states>-states``, ``-<confidence preset>``,
-    ``-top-k-<k>``, ``-scaling-<scaling>``, ``-elite-<K>`` (e.g. ``experiment-quick-quick``: the quick preset with
-    the quick confidence preset)."""
+    ``-top-k-<k>``, ``-scaling-<scaling>``, ``-elite-<K>``, ``-expected-action`` (e.g. ``experiment-quick-quick``:
+    the quick preset with the quick confidence preset)."""
     suffix = _states_suffix(config)  # every preset collects at reset states; refuses an unknown state set
     default = experiment_preset(preset)
     if config.confidence_preset != default.confidence_preset:
@@ -317,6 +324,8 @@ def output_suffix(preset: str, config: LocomotionExperimentConfig) -> str:
         suffix += f"-scaling-{config.scaling:g}"
     if config.elite != default.elite:
         suffix += f"-elite-{config.elite}"
+    if config.expected_action != default.expected_action:
+        suffix += "-expected-action"
     return suffix
 
 
@@ -404,6 +413,8 @@ def seed_settings(config: LocomotionExperimentConfig, models: DatasetModels) -> 
     if models.diffuser.elite != 1:  # the paper's single best keeps the settings earlier results were stored with
         settings["elite"] = models.diffuser.elite
     settings["rediffuser"] = {k: models.rediffuser.describe()[k] for k in ("beta", "top_k", "selection")}
+    if models.rediffuser.expected_action:  # the drawn candidate keeps the settings earlier results were stored with
+        settings["rediffuser"]["expected_action"] = True
     if config.decision_states != "reset":  # reset states keep the settings earlier results were stored with
         settings["decision_states"] = config.decision_states
     settings["decisions"] = models.decisions.fingerprint()
@@ -416,7 +427,7 @@ def seed_settings(config: LocomotionExperimentConfig, models: DatasetModels) -> 
 def paired_planners(models: DatasetModels) -> dict[str, ReDiffuserPlanner]:
     """The two planners of a paired seed: ``diffuser`` (ReDiffuser's options at beta 0: the Diffuser, its top k
     scored, so that every executed decision has a confidence) and ``rediffuser``."""
-    options = models.rediffuser.options.with_(beta=0.0)
+    options = models.rediffuser.options.with_(beta=0.0, expected_action=False)
     scored_diffuser = ReDiffuserPlanner(models.diffuser, models.rediffuser.confidence, options)
     return {"diffuser": scored_diffuser, "rediffuser": models.rediffuser}
 
@@ -651,7 +662,8 @@ def table_markdown(summary: dict[str, Any], preset: str, config: LocomotionExper
         + f", confidence preset {config.confidence_preset}"
         + (f", top k {config.top_k} on every dataset" if config.top_k is not None else "")
         + (f", scaling {config.scaling:g} on every dataset" if config.scaling is not None else "")
-        + (f", the Diffuser executing the mean first action of its {config.elite} best" if config.elite > 1 else ""),
+        + (f", the Diffuser executing the mean first action of its {config.elite} best" if config.elite > 1 else "")
+        + (", ReDiffuser executing its expected first action" if config.expected_action else ""),
         "",
         "| dataset | seeds x episodes | BC (ours) | Diffuser (ours) | ReDiffuser (ours) | "
         "BC / Diffuser / ReDiffuser (paper) | ms per decision, batched (Diffuser / ReDiffuser) |",
