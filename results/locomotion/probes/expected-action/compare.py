@@ -8,7 +8,9 @@ and Diffuser (``variant diffuser``) episodes of ``../../experiment-quick/DATASET
 the per-dataset elite size chosen on held-out seeds (``../elite-mean/summary-chosen-k.json``). Prints a table and
 writes ``summary.json`` here: per dataset the means, the paired differences with their standard errors, and the
 spread across seeds (the standard deviation of the seed means, as the experiment's); over the datasets with all
-three seeds the average, how many reach the Diffuser, and the mean spreads (issue 14's targets).
+three seeds the average, how many reach the Diffuser, and the mean spreads (issue 14's targets). Held-out seeds
+(3 and up, which the experiment never ran) pair ``DATASET-expected-seedS.json`` with ``DATASET-drawn-seedS.json``,
+both run here (``expected_action.py DATASET S`` and ``... --drawn``), under ``held_out``.
 """
 
 from __future__ import annotations
@@ -81,6 +83,21 @@ def dataset_row(dataset: str) -> dict | None:
     }
 
 
+def held_out_row(dataset: str) -> dict | None:
+    """Expected against drawn on the held-out seeds that have both points."""
+    seeds = sorted(
+        int(p.stem.rsplit("seed", 1)[1])
+        for p in HERE.glob(f"{dataset}-drawn-seed*.json")
+        if (HERE / p.name.replace("-drawn-", "-expected-")).exists()
+    )
+    if not seeds:
+        return None
+    expected = [x for s in seeds for x in scores(HERE / f"{dataset}-expected-seed{s}.json")]
+    drawn = [x for s in seeds for x in scores(HERE / f"{dataset}-drawn-seed{s}.json")]
+    means = {"expected": float(np.mean(expected)), "drawn": float(np.mean(drawn))}
+    return {"dataset": dataset, "seeds": seeds, "mean": means, "against_drawn": paired(expected, drawn)}
+
+
 def main() -> None:
     rows = [row for row in map(dataset_row, DATASETS) if row is not None]
     print(
@@ -107,7 +124,14 @@ def main() -> None:
                 row["std_across_seeds"]["expected"] < row["std_across_seeds"][name] for row in complete
             )
         print(json.dumps(totals, indent=1))
-    write_json_atomic(HERE / "summary.json", {"rows": rows, "totals": totals})
+    held_out = [row for row in map(held_out_row, DATASETS) if row is not None]
+    for row in held_out:
+        a = row["against_drawn"]
+        print(
+            f"held out {row['dataset']} seeds {row['seeds']}: expected {row['mean']['expected']:.1f}, drawn "
+            f"{row['mean']['drawn']:.1f}, paired {a['difference']:+.1f} ± {a['standard_error']:.1f}"
+        )
+    write_json_atomic(HERE / "summary.json", {"rows": rows, "totals": totals, "held_out": held_out})
 
 
 if __name__ == "__main__":
