@@ -259,7 +259,8 @@ class ReDiffuserPlanner:
         p: float | None = None,
         selection: str | None = None,
     ) -> list[Plan]:
-        """Pick one candidate per episode from ``proposals`` (defaults: this planner's beta, p and rule)."""
+        """Pick one candidate per episode from ``proposals`` (defaults: this planner's beta, p and rule); with
+        ``expected_action`` the first action is averaged under the rule's probabilities at that beta and p."""
         began = time.perf_counter()
         beta = self.beta if beta is None else beta
         p = self.p if p is None else p
