@@ -22,7 +22,6 @@ from rediffuser.experiments._ranks import is_writer, log, sync
 from rediffuser.hardware import machine
 from rediffuser.outputs import EXPERIMENT, claim_output
 from rediffuser.planning.options import PlannerOptions
-from rediffuser.planning.selection import check_expected_action
 from rediffuser.training.checkpoint import CHECKPOINT_DIR, WEIGHTS_FILE, load_checkpoint
 from rediffuser.training.trainer import same_run_setting
 
@@ -54,8 +53,6 @@ def check_experiment_settings(config: Any) -> None:
     scaling = getattr(config, "scaling", None)
     if scaling is not None and not (math.isfinite(scaling) and scaling >= 0):
         raise ConfigError(f"--scaling must be a number >= 0 (0: the Diffuser exactly), got {scaling}")
-    if getattr(config, "expected_action", False):
-        check_expected_action(None, scaling)
     candidates = getattr(config, "candidates", None)
     for name in ("keep", "top_k", "elite"):
         value = getattr(config, name, None)
@@ -66,6 +63,8 @@ def check_experiment_settings(config: Any) -> None:
         steps=config.sampling_steps,
         precision=config.precision,
         conv=getattr(config, "conv", "direct"),
+        beta=scaling,  # checked against expected_action: scaling 0 is the plain Diffuser
+        expected_action=getattr(config, "expected_action", False),
     )
     confidence_preset(config.confidence_preset)
 

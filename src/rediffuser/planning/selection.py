@@ -103,7 +103,10 @@ def softmax_probabilities(logits: np.ndarray) -> np.ndarray:
 
 def guidance_logits(u: np.ndarray, beta: float) -> np.ndarray:
     """``log g = -beta u`` (Eq. 9), ``-inf`` where ``u`` is ``inf`` (a candidate outside the top k), also at beta 0."""
-    return np.where(np.isfinite(u), -beta * np.where(np.isfinite(u), u, 0.0), -np.inf)
+    finite = np.isfinite(u)
+    logits = np.full(u.shape, -np.inf)
+    logits[finite] = -beta * u[finite]
+    return logits
 
 
 def one_hot(index: np.ndarray, size: int) -> np.ndarray:
