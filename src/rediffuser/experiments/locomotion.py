@@ -95,7 +95,7 @@ class LocomotionExperimentConfig:
     conv: str = doc(
         "direct",
         "the denoiser's kernel-5 convolutions: direct, winograd (F(4, 5), equal up to float32 rounding) or auto "
-        "(winograd on CPUs)",
+        "(on CPUs the faster of the two, measured on the model at startup; direct on GPUs)",
     )
     compile: bool = doc(
         False,
