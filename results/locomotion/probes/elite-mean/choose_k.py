@@ -4,7 +4,11 @@ The rule, fixed before the held-out seeds of the thirty-first session were all i
 its held-out episodes (evaluation seeds 3 and up, never run by the experiment; K = 8 and K = 1 both run here on one
 CPU) score higher on average with K = 8 than with K = 1, paired by reset state; K = 1 otherwise, and where no
 held-out pair exists. The chosen K's score on seeds 0-2 is then the experiment's Diffuser (K = 1,
-``../../experiment-quick/``) or this folder's elite-8 points (the same models and reset states), beside BC.
+``../../experiment-quick/``) or this folder's elite-K points (the same models and reset states), beside BC.
+
+Second stage (thirty-third session, fixed before its first point): where K = 8 was chosen, K = 64 (the mean first
+action of all candidates, which ignores the value) replaces it if its held-out episodes score higher than K = 8's,
+paired by reset state on the same held-out seeds.
 
     python results/locomotion/probes/elite-mean/choose_k.py      # prints the table, writes summary-chosen-k.json
 """
@@ -61,11 +65,17 @@ def main() -> None:
         if held_out is not None and min(s["seed"] for s in held_out["seeds"]) < HELD_OUT_FROM:
             raise SystemExit(f"{dataset}: a K = 1 point on an experiment seed; only held-out seeds may choose")
         chosen = 8 if held_out is not None and held_out["paired_difference"] > 0 else 1
+        held_out_64 = None
+        if chosen == 8:
+            held_out_64 = paired(dataset, "elite-64", "elite-8", HERE, min_seed=HELD_OUT_FROM)
+            if held_out_64["paired_difference"] > 0:
+                chosen = 64
         score = float(np.mean(test_seed_scores(dataset, chosen)))
         bc = summary[dataset]["bc"]["mean"]
         rows.append({
             "dataset": dataset,
             "held_out": held_out,
+            "held_out_64_against_8": held_out_64,
             "chosen_k": chosen,
             "test_score": score,
             "k1_test_score": float(np.mean(test_seed_scores(dataset, 1))),
@@ -74,15 +84,22 @@ def main() -> None:
         })  # fmt: skip
     average = float(np.mean([r["test_score"] for r in rows]))
     above = sum(r["above_bc"] for r in rows)
-    print("| dataset | held-out seeds | K 8 / K 1 (held-out) | paired | chosen K | seeds 0-2, chosen K | K 1 | BC |")
-    print("|---|---|---|---|---|---|---|---|")
+    print(
+        "| dataset | held-out seeds | K 8 / K 1 (held-out) | paired | K 64 / K 8 (held-out) | paired | chosen K | "
+        "seeds 0-2, chosen K | K 1 | BC |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         h = r["held_out"]
         seeds = ", ".join(str(s["seed"]) for s in h["seeds"]) if h else "none"
         held = f"{h['point_mean']:.1f} / {h['experiment_mean']:.1f}" if h else "-"
         pair = f"{h['paired_difference']:+.1f} ± {h['paired_standard_error']:.1f}" if h else "-"
+        h64 = r["held_out_64_against_8"]
+        held64 = f"{h64['point_mean']:.1f} / {h64['experiment_mean']:.1f}" if h64 else "-"
+        pair64 = f"{h64['paired_difference']:+.1f} ± {h64['paired_standard_error']:.1f}" if h64 else "-"
         print(
-            f"| {r['dataset']} | {seeds} | {held} | {pair} | {r['chosen_k']} | {r['test_score']:.1f} | "
+            f"| {r['dataset']} | {seeds} | {held} | {pair} | {held64} | {pair64} | {r['chosen_k']} | "
+            f"{r['test_score']:.1f} | "
             f"{r['k1_test_score']:.1f} | {r['bc']:.1f} |"
         )
     k1_average = float(np.mean([r["k1_test_score"] for r in rows]))

@@ -40,10 +40,12 @@ def baseline_scores(dataset: str, seed: int, against: str | None, points: Path =
     return json.loads(path.read_text())["per_seed"][0]["normalized_scores"] if path.exists() else None
 
 
-def paired(dataset: str, tag: str, against: str | None = None, points: Path = HERE) -> dict:
+def paired(dataset: str, tag: str, against: str | None = None, points: Path = HERE, min_seed: int = 0) -> dict:
     seeds, new_all, old_all = [], [], []
     for point in sorted(points.glob(f"{dataset}-{tag}-seed*.json")):
         seed = int(point.stem.rsplit("seed", 1)[1])
+        if seed < min_seed:
+            continue
         new = json.loads(point.read_text())["per_seed"][0]["normalized_scores"]
         old = baseline_scores(dataset, seed, against, points)
         if old is None:
