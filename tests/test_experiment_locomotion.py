@@ -7,6 +7,7 @@ import hashlib
 import json
 import os
 
+import numpy as np
 import pytest
 
 from rediffuser.cli.experiment import with_changes
@@ -18,6 +19,7 @@ from rediffuser.experiments.locomotion import (
     experiment_preset,
     output_suffix,
     run_experiment,
+    spread_test_line,
     table3_totals,
     totals_row,
 )
@@ -64,6 +66,9 @@ def test_tiny_locomotion_experiment_pairs_planners_and_resumes(tmp_path, monkeyp
     stored["summary"]["walker2d-medium-v2"] = {**earlier_row, "config": {**earlier_row["config"], "candidates": 7}}
     (out / "summary.json").write_text(json.dumps(stored))
     assert "walker2d-medium-v2" not in run_experiment("tiny", out, runs, "cpu", progress=False, bc_dir=None)
+    stored["summary"]["walker2d-medium-v2"] = {**earlier_row, "config": {**earlier_row["config"], "conv": "winograd"}}
+    (out / "summary.json").write_text(json.dumps(stored))  # another convolution algorithm: float rounding only
+    assert "walker2d-medium-v2" in run_experiment("tiny", out, runs, "cpu", progress=False, bc_dir=None)
     del stored["summary"]["walker2d-medium-v2"]
     (out / "summary.json").write_text(json.dumps(stored))
     capsys.readouterr()
@@ -282,6 +287,34 @@ def test_table3_totals_count_the_targets_over_the_datasets_held():
     assert (
         totals["bc_mean"] is None and totals["datasets_with_bc"] == 2 and "| - | - | 45.0 ± 2.3 |" in totals_row(totals)
     )
+    assert totals["spread_test"] is None  # rows without their episode scores (summarized before they kept them)
+
+
+def test_table3_totals_test_the_spread_difference_over_the_rows_with_episodes():
+    def row(diffuser_seeds, rediffuser_seeds):
+        def stats(seeds):
+            means = [sum(s) / len(s) for s in seeds]
+            spread = float(np.std(means, ddof=1)) if len(means) > 1 else 0.0
+            return {"mean": float(np.mean(means)), "std_across_seeds": spread, "seeds": len(seeds),
+                    "per_seed_scores": seeds}  # fmt: skip
+
+        return {"diffuser": stats(diffuser_seeds), "rediffuser": stats(rediffuser_seeds), "published": {}}
+
+    summary = {
+        "a": row([[10.0, 12.0], [30.0, 32.0], [50.0, 52.0]], [[30.0, 31.0], [31.0, 32.0], [30.0, 33.0]]),
+        "b": row([[5.0, 6.0], [25.0, 26.0]], [[15.0, 16.0], [16.0, 15.0]]),
+        "c": row([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]], [[1.0, 2.0], [4.0, 5.0]]),  # episodes differ: not tested
+        "d": row([[7.0, 8.0]], [[7.0, 9.0]]),  # one seed: no spread
+    }
+    test = table3_totals(summary)["spread_test"]
+    assert test["tested"] == ["a", "b"] and test["datasets"] == 2
+    expected = np.mean([summary[n]["rediffuser"]["std_across_seeds"] - summary[n]["diffuser"]["std_across_seeds"]
+                        for n in ("a", "b")])  # fmt: skip
+    assert test["difference"] == pytest.approx(expected) and test["difference"] < 0
+    assert 0.0 <= test["p_smaller"] <= 1.0 and 0.0 <= test["p_two_sided"] <= 1.0
+    line = spread_test_line(test)
+    assert line.startswith("Spread across seeds, ReDiffuser - Diffuser, mean of 2 datasets: -")
+    assert "two-sided p" in line
 
 
 def test_an_interrupted_seed_resumes_from_the_planner_it_was_running(tmp_path, monkeypatch, capsys):

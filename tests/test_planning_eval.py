@@ -17,7 +17,7 @@ from rediffuser.envs.maze2d_control import maze2d_follow_actions
 from rediffuser.errors import ConfigError
 from rediffuser.evaluation.loading import build_planner
 from rediffuser.evaluation.maze2d import evaluate_maze2d
-from rediffuser.evaluation.results import strip_timing, summarize_seeds
+from rediffuser.evaluation.results import spread_difference_test, strip_timing, summarize_seeds
 from rediffuser.planning.options import PlannerOptions
 from rediffuser.presets import diffuser_preset
 from rediffuser.training.runs import prepare_diffuser_run
@@ -136,6 +136,29 @@ def test_summary_statistics():
     assert summary["mean"] == 130.0
     assert summary["std_across_seeds"] == pytest.approx(np.std([110.0, 150.0], ddof=1))
     assert summary["sem"] == pytest.approx(np.std([100, 120, 140, 160], ddof=1) / 2)
+
+
+def test_the_spread_test_resolves_a_real_difference_and_not_a_tie():
+    rng = np.random.default_rng(0)
+    base = rng.normal(50.0, 2.0, size=(3, 5, 10))  # 3 datasets, 5 seeds x 10 paired episodes
+    offsets = np.array([-12.0, -6.0, 0.0, 6.0, 12.0])[:, None]  # planner A's seeds differ; B's do not
+    pairs = [np.stack([b + offsets, b + rng.normal(0.0, 0.1, size=b.shape)]) for b in base]
+    spread_a, spread_b = np.std(offsets.ravel(), ddof=1), 0.0
+    test = spread_difference_test(pairs, rounds=500, seed=1)
+    assert test["datasets"] == 3 and test["rounds"] == 500
+    assert test["difference"] == pytest.approx(spread_b - spread_a, abs=1.5)  # B the more reliable
+    assert test["p_smaller"] < 0.01 and test["p_two_sided"] < 0.01
+    assert test["null_sd"] > 0
+    assert spread_difference_test(pairs, rounds=500, seed=1) == test  # determined by its seed
+    reversed_pairs = [p[::-1] for p in pairs]  # A the more reliable: the claim's one-sided p is large
+    assert spread_difference_test(reversed_pairs, rounds=500, seed=1)["p_smaller"] > 0.99
+    tie = [np.stack([b, b]) for b in base]  # the same scores: no difference, and no flip can make one
+    tied = spread_difference_test(tie, rounds=100)
+    assert tied["difference"] == 0.0 and tied["null_sd"] == 0.0 and tied["p_two_sided"] == 1.0
+    with pytest.raises(ValueError, match=r"\[2, seeds >= 2, episodes\]"):
+        spread_difference_test([base[0][None]])  # one planner only
+    with pytest.raises(ValueError, match="seeds >= 2"):
+        spread_difference_test([np.zeros((2, 1, 10))])  # one seed has no spread
 
 
 def test_eval_cli_writes_json_table_and_plot(umaze_run, tmp_path, capsys):

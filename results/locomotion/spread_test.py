@@ -12,13 +12,16 @@ start from the same reset state):
   keeps the pairing), recompute the seed means, spreads and the nine-dataset difference; its 2.5-97.5 percentiles.
 * ``sign_flip``: under "the planners are equally reliable" swapping the two planners' scores within a pair changes
   nothing; flip each pair at random and recompute the difference: the share of flips with a difference at least as
-  negative as the observed one (one-sided p for the claim) and at least as large in size (two-sided).
+  negative as the observed one (one-sided p for the claim) and at least as large in size (two-sided). This is
+  ``rediffuser.evaluation.results.spread_difference_test``, which every locomotion experiment's ``totals`` now
+  carries (``spread_test``).
 * ``seeds_needed``: the standard deviation of the difference when ``n`` seeds of 10 episodes are drawn from each
   dataset's 30 pairs (pseudo-seeds, pairs drawn with replacement), for n = 3, 5, 10, 20, beside the paper's
   Table 3 difference (its ± columns, ReDiffuser - Diffuser, averaged over the nine).
 
     python results/locomotion/spread_test.py                                   # experiment-quick, the table, JSON
     python results/locomotion/spread_test.py --experiment results/locomotion/experiment-quick-elite-8
+    python results/locomotion/spread_test.py --seeds 0 1 2 3 4       # the datasets with five seeds: its own file
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from rediffuser._io import write_json_atomic
+from rediffuser.evaluation.results import spread_difference_test
 
 HERE = Path(__file__).parent
 # Table 3's ± after Diffuser and ReDiffuser (the paper), per dataset
@@ -47,19 +51,19 @@ PUBLISHED_SPREAD = {
 PLANNERS = ("diffuser", "rediffuser")
 
 
-def paired_scores(folder: Path) -> dict[str, np.ndarray]:
-    """``{dataset: [planner, seed, episode]}`` normalized scores of every dataset with all its seeds in ``folder``."""
+def paired_scores(folder: Path, seeds: list[int]) -> dict[str, np.ndarray]:
+    """``{dataset: [planner, seed, episode]}`` normalized scores of every dataset of ``folder`` that has ``seeds``."""
     out = {}
     for dataset_folder in sorted(p for p in folder.iterdir() if p.is_dir()):
-        seeds = sorted(dataset_folder.glob("seed*.json"))
-        if len(seeds) < 2:
+        seed_files = [dataset_folder / f"seed{s}.json" for s in seeds]
+        if not all(f.exists() for f in seed_files):
             continue
-        files = [json.loads(s.read_text()) for s in seeds]
+        files = [json.loads(f.read_text()) for f in seed_files]
         out[dataset_folder.name] = np.array(
             [[f["variants"][p]["normalized_scores"] for f in files] for p in PLANNERS], dtype=np.float64
         )
     if not out:
-        raise SystemExit(f"{folder}: no dataset folder with at least two seed*.json files")
+        raise SystemExit(f"{folder}: no dataset folder with the seed files of seeds {seeds}")
     return out
 
 
@@ -85,18 +89,6 @@ def bootstrap(data: dict[str, np.ndarray], rng: np.random.Generator, rounds: int
     return draws
 
 
-def sign_flips(data: dict[str, np.ndarray], rng: np.random.Generator, rounds: int) -> np.ndarray:
-    """Differences with the two planners swapped in a random subset of the pairs."""
-    draws = np.empty(rounds)
-    for r in range(rounds):
-        flipped = []
-        for s in data.values():
-            swap = rng.random(s.shape[1:]) < 0.5
-            flipped.append(np.stack([np.where(swap, s[1], s[0]), np.where(swap, s[0], s[1])]))
-        draws[r] = mean_difference(flipped)
-    return draws
-
-
 def pseudo_seed_spread(data: dict[str, np.ndarray], rng: np.random.Generator, seeds: int, rounds: int) -> float:
     """Standard deviation of the difference when ``seeds`` seeds of as many episodes are drawn from all pairs."""
     draws = np.empty(rounds)
@@ -113,14 +105,17 @@ def pseudo_seed_spread(data: dict[str, np.ndarray], rng: np.random.Generator, se
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--experiment", type=Path, default=HERE / "experiment-quick")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="evaluation seeds (at least two)")
     parser.add_argument("--rounds", type=int, default=4000)
     parser.add_argument("--seed", type=int, default=0, help="the resampling's random seed")
     args = parser.parse_args()
-    data = paired_scores(args.experiment)
+    if len(args.seeds) < 2:
+        raise SystemExit("a spread across seeds needs at least two seeds")
+    data = paired_scores(args.experiment, args.seeds)
     rng = np.random.default_rng(args.seed)
     observed = mean_difference(list(data.values()))
     boot = bootstrap(data, rng, args.rounds)
-    flips = sign_flips(data, rng, args.rounds)
+    flips = spread_difference_test(list(data.values()), rounds=args.rounds, seed=args.seed)
     needed = {n: pseudo_seed_spread(data, rng, n, args.rounds // 4) for n in (3, 5, 10, 20)}
     published = [PUBLISHED_SPREAD[d] for d in data if d in PUBLISHED_SPREAD]
     published_difference = float(np.mean([r - d for d, r in published])) if published else None
@@ -128,6 +123,7 @@ def main() -> None:
     result = {
         "experiment": str(args.experiment),
         "datasets": len(data),
+        "seeds": args.seeds,
         "seeds_x_episodes": [int(s.shape[1]) for s in data.values()],
         "per_dataset_spread": rows,
         "observed": {
@@ -138,14 +134,15 @@ def main() -> None:
         "bootstrap": {"rounds": args.rounds, "interval_95": [float(np.percentile(boot, q)) for q in (2.5, 97.5)]},
         "sign_flip": {
             "rounds": args.rounds,
-            "p_one_sided_claim": float(np.mean(flips <= observed)),
-            "p_two_sided": float(np.mean(np.abs(flips) >= abs(observed))),
-            "null_sd": float(flips.std(ddof=1)),
+            "p_one_sided_claim": flips["p_smaller"],
+            "p_two_sided": flips["p_two_sided"],
+            "null_sd": flips["null_sd"],
         },
         "seeds_needed": {"sd_of_difference_by_seeds": needed, "published_difference": published_difference},
         "resampling_seed": args.seed,
     }
-    out = args.experiment / "spread-test.json"
+    suffix = "" if args.seeds == [0, 1, 2] else "-seeds-" + "-".join(map(str, args.seeds))
+    out = args.experiment / f"spread-test{suffix}.json"
     write_json_atomic(out, result)
     obs = result["observed"]
     print(

@@ -49,6 +49,49 @@ def paired_gain(scores: Sequence[Sequence[float]], base: Sequence[Sequence[float
     return {"gain": float(gains.mean()), "gain_sem": sem}
 
 
+def spread_difference_test(
+    paired_scores: Sequence[np.ndarray], rounds: int = 4000, seed: int = 0
+) -> dict[str, float | int]:
+    """Is planner B's spread across seeds (``std_across_seeds``) smaller or larger than planner A's beyond chance?
+
+    ``paired_scores``: per dataset an array ``[2, seeds, episodes]`` of planner A's and B's scores, episode ``i`` of
+    seed ``s`` of both started from the same state. The statistic is the mean over datasets of spread(B) -
+    spread(A) (the paper's reliability claim says < 0 for B = ReDiffuser). Under "equally reliable" the two scores
+    of a pair are exchangeable, so the null distribution comes from swapping them in random pairs (a sign-flip
+    permutation test, ``rounds`` draws from ``seed``). Returns the observed ``difference``, the null's standard
+    deviation ``null_sd`` (what this protocol can resolve), ``p_smaller`` (the share of draws at most the observed
+    difference: small when B is the more reliable) and ``p_two_sided``.
+    """
+    arrays = [np.asarray(a, dtype=np.float64) for a in paired_scores]
+    for a in arrays:
+        if a.ndim != 3 or a.shape[0] != 2 or a.shape[1] < 2:
+            raise ValueError(f"each dataset needs scores of shape [2, seeds >= 2, episodes], got {a.shape}")
+
+    def difference(pairs: list[np.ndarray]) -> float:
+        spreads = [a.mean(axis=-1).std(axis=-1, ddof=1) for a in pairs]
+        return float(np.mean([b - a for a, b in spreads]))
+
+    observed = difference(arrays)
+    rng = np.random.default_rng(seed)
+    null = np.empty(rounds)
+    for r in range(rounds):
+        flipped = []
+        for a in arrays:
+            swap = rng.random(a.shape[1:]) < 0.5
+            flipped.append(np.stack([np.where(swap, a[1], a[0]), np.where(swap, a[0], a[1])]))
+        null[r] = difference(flipped)
+    tolerance = 1e-12  # a draw equal to the observed difference counts as at least as extreme
+    return {
+        "datasets": len(arrays),
+        "difference": observed,
+        "null_sd": float(null.std(ddof=1)),
+        "p_smaller": float(np.mean(null <= observed + tolerance)),
+        "p_two_sided": float(np.mean(np.abs(null) >= abs(observed) - tolerance)),
+        "rounds": rounds,
+        "seed": seed,
+    }
+
+
 def strip_timing(result: Any) -> Any:
     """A copy of a result payload without wall-clock fields (``timing`` keys), for comparing runs."""
     if isinstance(result, dict):

@@ -45,7 +45,7 @@ from rediffuser.evaluation.calibration import fall_warning
 from rediffuser.evaluation.harness import rollout_seed, rollout_shard
 from rediffuser.evaluation.loading import build_planner
 from rediffuser.evaluation.plots import plot_planned_vs_executed, pyplot, save_figure
-from rediffuser.evaluation.results import summarize_seeds
+from rediffuser.evaluation.results import spread_difference_test, summarize_seeds
 from rediffuser.experiments._parallel import available_cores, core_shares, run_in_workers
 from rediffuser.experiments._ranks import is_writer, log
 from rediffuser.experiments._resume import (
@@ -562,6 +562,7 @@ def summarize(results: list[dict[str, Any]], bc_dir: Path | None = None) -> dict
             stats["ms_per_decision"] = 1000 * float(np.mean([s["timing"]["seconds_per_decision"] for s in seeds]))
             stats["ms_per_call"] = 1000 * float(np.mean([s["timing"]["seconds_per_call"] for s in seeds]))
             stats["per_seed_means"] = [float(np.mean(s["normalized_scores"])) for s in seeds]
+            stats["per_seed_scores"] = [[float(x) for x in s["normalized_scores"]] for s in seeds]
             stats["fall_warning"] = fall_warning(
                 [c for s in seeds for c in s["executed_confidences"]],
                 [n for s in seeds for n in s["lengths"]],
@@ -611,7 +612,21 @@ def table3_totals(summary: dict[str, Any]) -> dict[str, Any]:
         "datasets_with_several_seeds": len(several_seeds),
         "diffuser_mean_spread": average([spread(n, "diffuser") for n in names]),
         "rediffuser_mean_spread": average([spread(n, "rediffuser") for n in names]),
+        "spread_test": spread_test(summary, several_seeds),
     }
+
+
+def spread_test(summary: dict[str, Any], names: list[str]) -> dict[str, Any] | None:
+    """:func:`~rediffuser.evaluation.results.spread_difference_test` of ReDiffuser against the Diffuser over the
+    datasets of ``names`` whose rows keep their episode scores (``per_seed_scores``; rows summarized before the
+    thirty-third session lack them and are left out), or None when there is none."""
+    pairs, tested = [], []
+    for name in names:
+        scores = [summary[name][label].get("per_seed_scores") for label in ("diffuser", "rediffuser")]
+        if all(scores) and len(scores[0]) == len(scores[1]) and len({len(s) for seeds in scores for s in seeds}) == 1:
+            pairs.append(np.array(scores))
+            tested.append(name)
+    return {"tested": tested, **spread_difference_test(pairs)} if pairs else None
 
 
 def was_compiled(result: dict[str, Any]) -> bool:
@@ -622,8 +637,11 @@ def was_compiled(result: dict[str, Any]) -> bool:
 
 def row_config(config: dict[str, Any]) -> dict[str, Any]:
     """What makes rows of different runs comparable: the experiment config (as stored in JSON) without the
-    datasets and seeds it ran, and without ``compile`` (it changes float rounding only)."""
-    return {k: v for k, v in json.loads(json.dumps(config)).items() if k not in ("datasets", "seeds", "compile")}
+    datasets and seeds it ran, and without ``compile`` and ``conv`` (they change float rounding only; each seed
+    records the convolutions it planned with)."""
+    return {
+        k: v for k, v in json.loads(json.dumps(config)).items() if k not in ("datasets", "seeds", "compile", "conv")
+    }
 
 
 def with_earlier_datasets(
@@ -688,8 +706,21 @@ def table_markdown(summary: dict[str, Any], preset: str, config: LocomotionExper
             + " |"
         )
     if len(summary) > 1:
-        lines.append(totals_row(table3_totals(summary)))
+        totals = table3_totals(summary)
+        lines.append(totals_row(totals))
+        if totals["spread_test"] is not None:
+            lines += ["", spread_test_line(totals["spread_test"])]
     return "\n".join(lines) + "\n"
+
+
+def spread_test_line(test: dict[str, Any]) -> str:
+    """The reliability claim as a test: the spread difference, what the protocol resolves, its p-values."""
+    return (
+        f"Spread across seeds, ReDiffuser - Diffuser, mean of {test['datasets']} datasets: {test['difference']:+.2f} "
+        f"(< 0: ReDiffuser the more reliable); sign-flip test over the paired episodes ({test['rounds']} draws): "
+        f"null sd {test['null_sd']:.2f}, p (ReDiffuser smaller) {test['p_smaller']:.2f}, "
+        f"two-sided p {test['p_two_sided']:.2f}."
+    )
 
 
 def totals_row(totals: dict[str, Any]) -> str:
