@@ -313,7 +313,7 @@ def test_table3_totals_test_the_spread_difference_over_the_rows_with_episodes():
     assert test["difference"] == pytest.approx(expected) and test["difference"] < 0
     assert 0.0 <= test["p_smaller"] <= 1.0 and 0.0 <= test["p_two_sided"] <= 1.0
     line = spread_test_line(test)
-    assert line.startswith("Spread across seeds, ReDiffuser - Diffuser, mean of 2 datasets: -")
+    assert line.startswith("Spread across seeds, ReDiffuser - Diffuser, mean over 2 datasets: -")
     assert "two-sided p" in line
 
 

@@ -107,7 +107,8 @@ def locomotion(
         typer.Option(
             "--conv",
             help="The denoiser's kernel-5 convolutions: direct, winograd (equal up to float32 rounding) or auto "
-            "(on CPUs the faster of the two, measured at startup; direct on GPUs). Default: the preset's (quick: auto).",
+            "(on CPUs the faster of the two, measured at startup; direct on GPUs). "
+            "Default: the preset's (quick: auto).",
         ),
     ] = None,
     compile_networks: Annotated[

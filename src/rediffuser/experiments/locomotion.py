@@ -716,7 +716,8 @@ def table_markdown(summary: dict[str, Any], preset: str, config: LocomotionExper
 def spread_test_line(test: dict[str, Any]) -> str:
     """The reliability claim as a test: the spread difference, what the protocol resolves, its p-values."""
     return (
-        f"Spread across seeds, ReDiffuser - Diffuser, mean of {test['datasets']} datasets: {test['difference']:+.2f} "
+        f"Spread across seeds, ReDiffuser - Diffuser, mean over {test['datasets']} "
+        f"dataset{'' if test['datasets'] == 1 else 's'}: {test['difference']:+.2f} "
         f"(< 0: ReDiffuser the more reliable); sign-flip test over the paired episodes ({test['rounds']} draws): "
         f"null sd {test['null_sd']:.2f}, p (ReDiffuser smaller) {test['p_smaller']:.2f}, "
         f"two-sided p {test['p_two_sided']:.2f}."
