@@ -19,7 +19,7 @@ start from the same reset state):
   dataset's 30 pairs (pseudo-seeds, pairs drawn with replacement), for n = 3, 5, 10, 20, beside the paper's
   Table 3 difference (its ± columns, ReDiffuser - Diffuser, averaged over the nine).
 
-    python results/locomotion/spread_test.py                                   # experiment-quick, the table, JSON
+    python results/locomotion/spread_test.py                     # experiment-quick: the table, spread-test.json / .png
     python results/locomotion/spread_test.py --experiment results/locomotion/experiment-quick-elite-8
     python results/locomotion/spread_test.py --seeds 0 1 2 3 4       # the datasets with five seeds: its own file
 """
@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from rediffuser._io import write_json_atomic
+from rediffuser.evaluation.plots import pyplot, save_figure
 from rediffuser.evaluation.results import spread_difference_test
 
 HERE = Path(__file__).parent
@@ -102,6 +103,31 @@ def pseudo_seed_spread(data: dict[str, np.ndarray], rng: np.random.Generator, se
     return float(draws.std(ddof=1))
 
 
+def plot(out: Path, boot: np.ndarray, observed: float, published: float | None, needed: dict[int, float]) -> None:
+    """Left: the bootstrap distribution of the difference, the observed one and the paper's. Right: the difference's
+    standard deviation against seeds per dataset, beside the size of the paper's difference."""
+    plt = pyplot()
+    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 3.6))
+    left.hist(boot, bins=60, color="0.7")
+    left.axvline(observed, color="C3", label=f"observed {observed:+.2f}")
+    left.axvline(0.0, color="k", lw=0.8)
+    if published is not None:
+        left.axvline(published, color="C0", ls="--", label=f"paper {published:+.2f}")
+    left.set_xlabel("mean spread, ReDiffuser - Diffuser (resampled episodes)")
+    left.legend(fontsize=8)
+    seeds = sorted(needed)
+    right.plot(seeds, [needed[n] for n in seeds], "o-", color="C3", label="sd of the difference")
+    if published is not None:
+        right.axhline(abs(published) / 2, color="C0", ls="--", label="half the paper's difference (2 sd)")
+    right.set_xlabel("seeds x 10 episodes per dataset")
+    right.set_xscale("log")
+    right.minorticks_off()
+    right.set_xticks(seeds, [str(n) for n in seeds])
+    right.legend(fontsize=8)
+    fig.tight_layout()
+    save_figure(fig, out)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--experiment", type=Path, default=HERE / "experiment-quick")
@@ -144,6 +170,7 @@ def main() -> None:
     suffix = "" if args.seeds == [0, 1, 2] else "-seeds-" + "-".join(map(str, args.seeds))
     out = args.experiment / f"spread-test{suffix}.json"
     write_json_atomic(out, result)
+    plot(out.with_suffix(".png"), boot, observed, published_difference, needed)
     obs = result["observed"]
     print(
         f"mean spread: Diffuser {obs['diffuser_mean_spread']:.2f}, ReDiffuser {obs['rediffuser_mean_spread']:.2f}, "
