@@ -668,8 +668,11 @@ def with_earlier_datasets(
     return dict(sorted(merged.items(), key=lambda item: order.get(item[0], len(order))))
 
 
-def table_markdown(summary: dict[str, Any], preset: str, config: LocomotionExperimentConfig) -> str:
-    """Table 3 beside the published columns (normalized score, mean +- spread across seeds)."""
+def table_markdown(
+    summary: dict[str, Any], preset: str, config: LocomotionExperimentConfig, totals: dict[str, Any] | None = None
+) -> str:
+    """Table 3 beside the published columns (normalized score, mean +- spread across seeds); ``totals``: its
+    :func:`table3_totals`, when the caller has them (the spread test is not cheap)."""
     lines = [
         f"Locomotion, preset {preset}: paired episodes, {config.candidates} candidates, sampler {config.sampler}"
         + (f" ({config.sampling_steps} steps)" if config.sampling_steps else "")
@@ -706,7 +709,7 @@ def table_markdown(summary: dict[str, Any], preset: str, config: LocomotionExper
             + " |"
         )
     if len(summary) > 1:
-        totals = table3_totals(summary)
+        totals = table3_totals(summary) if totals is None else totals
         lines.append(totals_row(totals))
         if totals["spread_test"] is not None:
             lines += ["", spread_test_line(totals["spread_test"])]
@@ -811,9 +814,10 @@ def run_experiment(
         summary = with_earlier_datasets(summarize(results, bc_dir), out, preset, config)
         if not is_writer():
             return summary
-        write_summary(out, preset, config, summary, totals=table3_totals(summary))
+        totals = table3_totals(summary)
+        write_summary(out, preset, config, summary, totals=totals)
         with atomic_path(out / "tables.md") as tmp:
-            tmp.write_text(table_markdown(summary, preset, config))
+            tmp.write_text(table_markdown(summary, preset, config, totals))
         plot_table3(summary, out / "table3.png")
     return summary
 
