@@ -7,6 +7,7 @@
 # Writes DATASET-diffuser-plusSTEPS-seedS.json here (tag diffuser-plusSTEPS for ../value-steps/paired.py --points).
 set -euo pipefail
 cd "$(dirname "$0")/../../../.."
+. .venv/bin/activate
 dataset=$1 steps=$2 core=$3
 shift 3
 here=results/locomotion/probes/diffuser-steps
