@@ -17,8 +17,5 @@ run=runs/$dataset-quick-$tag
   OMP_NUM_THREADS=1 taskset -c "$core" rediffuser train diffuser --dataset "$dataset" --preset quick \
     --steps "$steps" --init-from "runs/$dataset-quick-diffuser" --out "$run" --no-progress
 for seed in "$@"; do
-  [ -e "$here/$dataset-$tag-seed$seed.json" ] ||
-    OMP_NUM_THREADS=1 taskset -c "$core" rediffuser eval --checkpoint "$run" --value "runs/$dataset-quick-value" \
-      --planner diffuser --env "$dataset" --seeds "$seed" --episodes 10 --candidates 64 --sampler dpm++2m \
-      --sampling-steps 5 --conv winograd --guide-scale 0 --no-progress --out "$here/$dataset-$tag-seed$seed.json"
+  bash results/locomotion/probes/eval_diffuser_half.sh "$run" "$dataset" "$core" "$seed" "$here/$dataset-$tag-seed$seed.json"
 done
